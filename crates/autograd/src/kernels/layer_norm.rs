@@ -1,0 +1,167 @@
+//! Fused layer normalisation over the last axis with an affine transform.
+
+use rayon::prelude::*;
+
+use super::{PARALLEL_CHUNK, PARALLEL_MIN_ELEMENTS};
+use crate::element::Float;
+use crate::tensor::Tensor;
+
+/// What the forward pass keeps for backward: the normalised input and `1/σ` per row.
+pub struct LayerNormSaved<T> {
+    /// `(x − μ)/σ`, the input's shape.
+    pub xhat: Tensor<T>,
+    /// `1/sqrt(var + eps)` per row.
+    pub rstd: Vec<T>,
+}
+
+/// `y = γ ⊙ (x − μ)/sqrt(σ² + eps) + β` over the last axis (biased variance, as PyTorch).
+///
+/// # Panics
+/// If `gamma` or `beta` is not a vector of the last dimension's length.
+#[track_caller]
+pub fn layer_norm<T: Float>(
+    x: &Tensor<T>,
+    gamma: &Tensor<T>,
+    beta: &Tensor<T>,
+    eps: T,
+) -> (Tensor<T>, LayerNormSaved<T>) {
+    let Some(&d) = x.shape().last() else {
+        panic!("layer_norm: input must have rank >= 1, got a scalar")
+    };
+    assert!(
+        gamma.shape() == [d] && beta.shape() == [d],
+        "layer_norm: gamma {:?} and beta {:?} must both be [{d}] for input {:?}",
+        gamma.shape(),
+        beta.shape(),
+        x.shape()
+    );
+    let rows = x.numel() / d.max(1);
+    let mut y = vec![T::ZERO; x.numel()];
+    let mut xhat = vec![T::ZERO; x.numel()];
+    let mut rstd = vec![T::ZERO; rows];
+    if d == 0 {
+        return (
+            Tensor::from_vec(y, x.shape()),
+            LayerNormSaved { xhat: Tensor::from_vec(xhat, x.shape()), rstd },
+        );
+    }
+    let (g, b, src) = (gamma.data(), beta.data(), x.data());
+    let inv_d = T::ONE / T::from_usize(d);
+    let row = |(((y, xh), r), x): (((&mut [T], &mut [T]), &mut T), &[T])| {
+        let mean = x.iter().copied().sum::<T>() * inv_d;
+        let var = x.iter().map(|&v| (v - mean) * (v - mean)).sum::<T>() * inv_d;
+        let rs = T::ONE / (var + eps).sqrt();
+        *r = rs;
+        for j in 0..d {
+            xh[j] = (x[j] - mean) * rs;
+            y[j] = xh[j] * g[j] + b[j];
+        }
+    };
+    if x.numel() >= PARALLEL_MIN_ELEMENTS {
+        y.par_chunks_mut(d)
+            .zip(xhat.par_chunks_mut(d))
+            .zip(rstd.par_iter_mut())
+            .zip(src.par_chunks(d))
+            .for_each(row);
+    } else {
+        y.chunks_mut(d)
+            .zip(xhat.chunks_mut(d))
+            .zip(rstd.iter_mut())
+            .zip(src.chunks(d))
+            .for_each(row);
+    }
+    (
+        Tensor::from_vec(y, x.shape()),
+        LayerNormSaved { xhat: Tensor::from_vec(xhat, x.shape()), rstd },
+    )
+}
+
+/// Gradients `(dx, dγ, dβ)` of layer norm given the upstream gradient `g`.
+///
+/// `dx = rstd · (ĝ − mean(ĝ) − x̂ · mean(ĝ ⊙ x̂))` with `ĝ = g ⊙ γ`. The parameter gradients
+/// are summed over rows in fixed-size chunks, so the result does not depend on the thread count.
+pub fn layer_norm_backward<T: Float>(
+    saved: &LayerNormSaved<T>,
+    gamma: &Tensor<T>,
+    g: &Tensor<T>,
+) -> (Tensor<T>, Tensor<T>, Tensor<T>) {
+    let d = gamma.numel();
+    let shape = g.shape();
+    let mut dx = vec![T::ZERO; g.numel()];
+    if d == 0 {
+        return (Tensor::from_vec(dx, shape), Tensor::zeros(&[0]), Tensor::zeros(&[0]));
+    }
+    let (gm, xh, gd) = (gamma.data(), saved.xhat.data(), g.data());
+    let inv_d = T::ONE / T::from_usize(d);
+    let row = |((dx, (xh, gr)), &rs): ((&mut [T], (&[T], &[T])), &T)| {
+        let mut mean_g = T::ZERO;
+        let mut mean_gx = T::ZERO;
+        for j in 0..d {
+            let gh = gr[j] * gm[j];
+            mean_g += gh;
+            mean_gx += gh * xh[j];
+        }
+        mean_g *= inv_d;
+        mean_gx *= inv_d;
+        for j in 0..d {
+            dx[j] = rs * (gr[j] * gm[j] - mean_g - xh[j] * mean_gx);
+        }
+    };
+    if g.numel() >= PARALLEL_MIN_ELEMENTS {
+        dx.par_chunks_mut(d)
+            .zip(xh.par_chunks(d).zip(gd.par_chunks(d)))
+            .zip(saved.rstd.par_iter())
+            .for_each(row);
+    } else {
+        dx.chunks_mut(d)
+            .zip(xh.chunks(d).zip(gd.chunks(d)))
+            .zip(saved.rstd.iter())
+            .for_each(row);
+    }
+    let rows_per_chunk = (PARALLEL_CHUNK / d).max(1);
+    let partial = |(xh, gr): (&[T], &[T])| {
+        let mut dg = vec![T::ZERO; d];
+        let mut db = vec![T::ZERO; d];
+        for (xr, grr) in xh.chunks(d).zip(gr.chunks(d)) {
+            for j in 0..d {
+                dg[j] += grr[j] * xr[j];
+                db[j] += grr[j];
+            }
+        }
+        (dg, db)
+    };
+    let chunk = rows_per_chunk * d;
+    let partials: Vec<(Vec<T>, Vec<T>)> = if g.numel() >= PARALLEL_MIN_ELEMENTS {
+        xh.par_chunks(chunk).zip(gd.par_chunks(chunk)).map(partial).collect()
+    } else {
+        xh.chunks(chunk).zip(gd.chunks(chunk)).map(partial).collect()
+    };
+    let mut dgamma = vec![T::ZERO; d];
+    let mut dbeta = vec![T::ZERO; d];
+    for (pg, pb) in partials {
+        dgamma.iter_mut().zip(pg).for_each(|(a, b)| *a += b);
+        dbeta.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
+    }
+    (
+        Tensor::from_vec(dx, shape),
+        Tensor::from_vec(dgamma, &[d]),
+        Tensor::from_vec(dbeta, &[d]),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normalises_rows() {
+        let x = Tensor::<f64>::from_vec(vec![1.0, 2.0, 3.0, 4.0, -2.0, 0.0, 2.0, 4.0], &[2, 4]);
+        let (y, _) = layer_norm(&x, &Tensor::ones(&[4]), &Tensor::zeros(&[4]), 0.0);
+        for r in 0..2 {
+            let row = &y.data()[r * 4..(r + 1) * 4];
+            let mean: f64 = row.iter().sum::<f64>() / 4.0;
+            let var: f64 = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
+            assert!(mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-12);
+        }
+    }
+}

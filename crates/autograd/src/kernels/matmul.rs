@@ -1,0 +1,172 @@
+//! Matrix products over faer: 2-D and batched, broadcast batch dimensions, either operand
+//! transposed without a copy.
+
+use faer::linalg::matmul::matmul as faer_matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+use crate::element::Float;
+use crate::shape::{broadcast_shapes, broadcast_strides, numel, strides};
+use crate::tensor::Tensor;
+
+/// Multiply-adds below which a batch of products is not worth splitting across threads.
+const PARALLEL_MIN_MACS: usize = 1 << 15;
+
+/// The shapes of one matmul: batch shape and `m × k @ k × n`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct MatmulDims {
+    /// Broadcast batch shape of the output.
+    pub batch: Vec<usize>,
+    /// Rows of the (possibly transposed) left operand.
+    pub m: usize,
+    /// Inner dimension.
+    pub k: usize,
+    /// Columns of the (possibly transposed) right operand.
+    pub n: usize,
+}
+
+/// Checks operand shapes and returns the product's dimensions.
+///
+/// # Panics
+/// If either operand has rank below 2, the inner dimensions differ or the batch dimensions
+/// do not broadcast; the message names both shapes.
+#[track_caller]
+pub fn matmul_dims(a: &[usize], b: &[usize], ta: bool, tb: bool) -> MatmulDims {
+    assert!(
+        a.len() >= 2 && b.len() >= 2,
+        "matmul: operands need rank >= 2, got {a:?} and {b:?}"
+    );
+    let (ra, ca) = (a[a.len() - 2], a[a.len() - 1]);
+    let (rb, cb) = (b[b.len() - 2], b[b.len() - 1]);
+    let (m, ka) = if ta { (ca, ra) } else { (ra, ca) };
+    let (kb, n) = if tb { (cb, rb) } else { (rb, cb) };
+    assert_eq!(
+        ka, kb,
+        "matmul: inner dimensions differ for {a:?}{} @ {b:?}{}",
+        if ta { "ᵀ" } else { "" },
+        if tb { "ᵀ" } else { "" }
+    );
+    let Some(batch) = broadcast_shapes(&a[..a.len() - 2], &b[..b.len() - 2]) else {
+        panic!("matmul: batch dimensions of {a:?} and {b:?} do not broadcast")
+    };
+    MatmulDims { batch, m, k: ka, n }
+}
+
+/// A zero-copy view of one stored matrix, transposed when asked.
+#[inline]
+fn view<T: Float>(data: &[T], rows: usize, cols: usize, transpose: bool) -> MatRef<'_, T> {
+    let mat = MatRef::from_row_major_slice(data, rows, cols);
+    if transpose { mat.transpose() } else { mat }
+}
+
+/// `op(a) @ op(b)` where `op` transposes the last two dimensions when its flag is set.
+/// Batch dimensions broadcast under NumPy rules.
+///
+/// Work is spread over rayon threads across the batch when there are enough products to
+/// share; a single large product is split inside faer instead.
+///
+/// # Panics
+/// See [`matmul_dims`].
+#[track_caller]
+pub fn matmul<T: Float>(a: &Tensor<T>, b: &Tensor<T>, ta: bool, tb: bool) -> Tensor<T> {
+    let dims = matmul_dims(a.shape(), b.shape(), ta, tb);
+    let MatmulDims { ref batch, m, k, n } = dims;
+    let (sa, sb) = (a.shape(), b.shape());
+    let (ra, ca) = (sa[sa.len() - 2], sa[sa.len() - 1]);
+    let (rb, cb) = (sb[sb.len() - 2], sb[sb.len() - 1]);
+    let batches = numel(batch);
+    let mut out_shape = batch.clone();
+    out_shape.extend([m, n]);
+    let mut out = vec![T::ZERO; batches * m * n];
+    if m * n == 0 {
+        return Tensor::from_vec(out, &out_shape);
+    }
+    let a_batch = broadcast_strides(&sa[..sa.len() - 2], batch);
+    let b_batch = broadcast_strides(&sb[..sb.len() - 2], batch);
+    let batch_strides = strides(batch);
+    let offset = |bi: usize, own: &[usize], mat: usize| -> usize {
+        let mut off = 0;
+        for d in 0..batch.len() {
+            off += (bi / batch_strides[d] % batch[d]) * own[d];
+        }
+        off * mat
+    };
+    let (xa, xb) = (a.data(), b.data());
+    let product = |bi: usize, dst: &mut [T], par: Par| {
+        let oa = offset(bi, &a_batch, ra * ca);
+        let ob = offset(bi, &b_batch, rb * cb);
+        let lhs = view(&xa[oa..oa + ra * ca], ra, ca, ta);
+        let rhs = view(&xb[ob..ob + rb * cb], rb, cb, tb);
+        let dst = MatMut::from_row_major_slice_mut(dst, m, n);
+        faer_matmul(dst, Accum::Replace, lhs, rhs, T::ONE, par);
+    };
+    let threads = rayon::current_num_threads();
+    let macs = batches * m * n * k;
+    if batches >= 2 * threads && macs >= PARALLEL_MIN_MACS && threads > 1 {
+        out.par_chunks_mut(m * n)
+            .enumerate()
+            .for_each(|(bi, dst)| product(bi, dst, Par::Seq));
+    } else {
+        let par = if threads > 1 && m * n * k >= PARALLEL_MIN_MACS {
+            Par::rayon(threads)
+        } else {
+            Par::Seq
+        };
+        for (bi, dst) in out.chunks_mut(m * n).enumerate() {
+            product(bi, dst, par);
+        }
+    }
+    Tensor::from_vec(out, &out_shape)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &Tensor<f64>, b: &Tensor<f64>) -> Tensor<f64> {
+        let (m, k, n) = (a.shape()[0], a.shape()[1], b.shape()[1]);
+        Tensor::from_fn(&[m, n], |f| {
+            let (i, j) = (f / n, f % n);
+            (0..k).map(|p| a.at(&[i, p]) * b.at(&[p, j])).sum()
+        })
+    }
+
+    fn transpose(x: &Tensor<f64>) -> Tensor<f64> {
+        let (r, c) = (x.shape()[0], x.shape()[1]);
+        Tensor::from_fn(&[c, r], |f| x.at(&[f % r, f / r]))
+    }
+
+    #[test]
+    fn all_transpose_flags_match_naive() {
+        let a = Tensor::<f64>::from_fn(&[3, 4], |i| (i as f64).sin());
+        let b = Tensor::<f64>::from_fn(&[4, 5], |i| (i as f64).cos());
+        let want = naive(&a, &b);
+        let (at, bt) = (transpose(&a), transpose(&b));
+        assert!(matmul(&a, &b, false, false).max_abs_diff(&want) < 1e-12);
+        assert!(matmul(&at, &b, true, false).max_abs_diff(&want) < 1e-12);
+        assert!(matmul(&a, &bt, false, true).max_abs_diff(&want) < 1e-12);
+        assert!(matmul(&at, &bt, true, true).max_abs_diff(&want) < 1e-12);
+    }
+
+    #[test]
+    fn batch_dims_broadcast() {
+        let a = Tensor::<f64>::from_fn(&[2, 1, 3, 4], |i| i as f64 * 0.1);
+        let b = Tensor::<f64>::from_fn(&[5, 4, 2], |i| i as f64 * 0.01);
+        let c = matmul(&a, &b, false, false);
+        assert_eq!(c.shape(), &[2, 5, 3, 2]);
+        let a1 = Tensor::from_fn(&[3, 4], |f| a.data()[12 + f]);
+        let b3 = Tensor::from_fn(&[4, 2], |f| b.data()[3 * 8 + f]);
+        let want = naive(&a1, &b3);
+        for i in 0..3 {
+            for j in 0..2 {
+                assert!((c.at(&[1, 3, i, j]) - want.at(&[i, j])).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "matmul: inner dimensions differ for [2, 3] @ [4, 5]")]
+    fn inner_mismatch_names_shapes() {
+        matmul(&Tensor::<f32>::zeros(&[2, 3]), &Tensor::zeros(&[4, 5]), false, false);
+    }
+}

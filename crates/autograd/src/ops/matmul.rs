@@ -1,0 +1,35 @@
+//! Matrix products.
+
+use crate::element::Float;
+use crate::kernels::matmul::matmul;
+use crate::op::Op;
+use crate::var::Var;
+
+impl<T: Float> Var<T> {
+    /// `self @ other` over the last two dimensions; leading (batch) dimensions broadcast.
+    ///
+    /// # Panics
+    /// If either operand has rank below 2, the inner dimensions differ, or the batch
+    /// dimensions do not broadcast; the message names both shapes.
+    #[track_caller]
+    pub fn matmul(&self, other: &Var<T>) -> Var<T> {
+        self.matmul_t(other, false, false)
+    }
+
+    /// `op(self) @ op(other)`, where `op` transposes the last two dimensions when the flag
+    /// is set. The transposes are free: faer reads the stored matrices through transposed
+    /// views.
+    ///
+    /// # Panics
+    /// As [`Var::matmul`].
+    #[track_caller]
+    pub fn matmul_t(&self, other: &Var<T>, transpose_self: bool, transpose_other: bool) -> Var<T> {
+        let value = matmul(self.value(), other.value(), transpose_self, transpose_other);
+        self.tape().record(&[self, other], value, || Op::MatMul {
+            a: self.value().clone(),
+            b: other.value().clone(),
+            ta: transpose_self,
+            tb: transpose_other,
+        })
+    }
+}

@@ -1,0 +1,32 @@
+//! `rankformer`: train, evaluate and inspect RankFormer trajectory predictors.
+
+mod demo;
+
+use clap::{Parser, Subcommand};
+
+/// RankFormer: multi-agent, multimodal trajectory prediction on a from-scratch autograd engine.
+#[derive(Parser)]
+#[command(name = "rankformer", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a small MLP trajectory extrapolator with the autograd engine on seeded synthetic
+    /// curved tracks and compare it with constant velocity (the main job until the RankFormer
+    /// model lands).
+    Demo(demo::DemoArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(args) => demo::run(&args),
+    };
+    if let Err(message) = result {
+        eprintln!("error: {message}");
+        std::process::exit(2);
+    }
+}
