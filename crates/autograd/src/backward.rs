@@ -55,7 +55,9 @@ pub(crate) fn vector_jacobian_products<T: Float>(
         Op::Sqrt { out } => vec![Some(zip_same("sqrt", g, out, |g, y| g * half / y))],
         Op::Powf { x, p } => {
             let p = *p;
-            vec![Some(zip_same("powf", g, x, |g, x| g * p * x.powf(p - T::ONE)))]
+            vec![Some(zip_same("powf", g, x, |g, x| {
+                g * p * x.powf(p - T::ONE)
+            }))]
         }
         Op::Abs { x } => vec![Some(zip_same("abs", g, x, |g, x| {
             if x > T::ZERO {
@@ -71,7 +73,9 @@ pub(crate) fn vector_jacobian_products<T: Float>(
         }))],
         Op::Gelu { x } => {
             let inv_sqrt2 = T::from_f64(std::f64::consts::FRAC_1_SQRT_2);
-            let inv_sqrt_2pi = T::from_f64(0.5 * std::f64::consts::FRAC_2_SQRT_PI * std::f64::consts::FRAC_1_SQRT_2);
+            let inv_sqrt_2pi = T::from_f64(
+                0.5 * std::f64::consts::FRAC_2_SQRT_PI * std::f64::consts::FRAC_1_SQRT_2,
+            );
             vec![Some(zip_same("gelu", g, x, |g, x| {
                 let cdf = half * (T::ONE + (x * inv_sqrt2).erf());
                 let pdf = inv_sqrt_2pi * (-half * x * x).exp();
@@ -79,7 +83,9 @@ pub(crate) fn vector_jacobian_products<T: Float>(
             }))]
         }
         Op::Tanh { out } => vec![Some(zip_same("tanh", g, out, |g, y| g * (T::ONE - y * y)))],
-        Op::Sigmoid { out } => vec![Some(zip_same("sigmoid", g, out, |g, y| g * y * (T::ONE - y)))],
+        Op::Sigmoid { out } => vec![Some(zip_same("sigmoid", g, out, |g, y| {
+            g * y * (T::ONE - y)
+        }))],
         Op::MatMul { a, b, ta, tb } => {
             let (ta, tb) = (*ta, *tb);
             let da = want(0).then(|| {
@@ -102,12 +108,22 @@ pub(crate) fn vector_jacobian_products<T: Float>(
             });
             vec![da, db]
         }
-        Op::Sum { in_shape, keep_shape } => {
+        Op::Sum {
+            in_shape,
+            keep_shape,
+        } => {
             vec![Some(broadcast_to(&g.reshape(keep_shape), in_shape))]
         }
-        Op::Mean { in_shape, keep_shape, count } => {
+        Op::Mean {
+            in_shape,
+            keep_shape,
+            count,
+        } => {
             let scale = T::ONE / T::from_usize(*count);
-            vec![Some(map(&broadcast_to(&g.reshape(keep_shape), in_shape), |v| v * scale))]
+            vec![Some(map(
+                &broadcast_to(&g.reshape(keep_shape), in_shape),
+                |v| v * scale,
+            ))]
         }
         Op::Extremum { in_shape, arg } => {
             let mut out = Tensor::zeros(in_shape);
@@ -134,8 +150,16 @@ pub(crate) fn vector_jacobian_products<T: Float>(
         }
         Op::BroadcastTo { in_shape } => vec![Some(sum_to_shape(g, in_shape))],
         Op::IndexSelect { axis, indices, len } => vec![Some(index_add(g, *axis, indices, *len))],
-        Op::Gather { axis, index, in_shape } => vec![Some(scatter_add(g, *axis, index, in_shape))],
-        Op::Where { cond, a_shape, b_shape } => vec![
+        Op::Gather {
+            axis,
+            index,
+            in_shape,
+        } => vec![Some(scatter_add(g, *axis, index, in_shape))],
+        Op::Where {
+            cond,
+            a_shape,
+            b_shape,
+        } => vec![
             want(0).then(|| sum_to_shape(&mask_grad(cond, g, true), a_shape)),
             want(1).then(|| sum_to_shape(&mask_grad(cond, g, false), b_shape)),
         ],
@@ -143,7 +167,11 @@ pub(crate) fn vector_jacobian_products<T: Float>(
         Op::LogSoftmax { axis, x, out } => vec![Some(log_softmax_backward(x, out, g, *axis))],
         Op::LayerNorm { saved, gamma } => {
             let (dx, dgamma, dbeta) = layer_norm_backward(saved, gamma, g);
-            vec![Some(dx), want(1).then_some(dgamma), want(2).then_some(dbeta)]
+            vec![
+                Some(dx),
+                want(1).then_some(dgamma),
+                want(2).then_some(dbeta),
+            ]
         }
         Op::Cumsum { axis } => vec![Some(cumsum(g, *axis, true))],
         Op::Mse { diff } => {
@@ -152,11 +180,24 @@ pub(crate) fn vector_jacobian_products<T: Float>(
             let db = want(1).then(|| map(&da, |v| -v));
             vec![Some(da), db]
         }
-        Op::SoftCrossEntropy { probs, target, axis, rows } => {
+        Op::SoftCrossEntropy {
+            probs,
+            target,
+            axis,
+            rows,
+        } => {
             let scale = g.item() / T::from_usize((*rows).max(1));
-            let mass = sum_to_shape(target, &crate::kernels::reduce::keepdim_shape(target.shape(), &[*axis]));
+            let mass = sum_to_shape(
+                target,
+                &crate::kernels::reduce::keepdim_shape(target.shape(), &[*axis]),
+            );
             let pm = zip_broadcast("soft_cross_entropy", probs, &mass, |p, m| p * m);
-            vec![Some(zip_same("soft_cross_entropy", &pm, target, |pm, q| (pm - q) * scale))]
+            vec![Some(zip_same(
+                "soft_cross_entropy",
+                &pm,
+                target,
+                |pm, q| (pm - q) * scale,
+            ))]
         }
         Op::Custom(custom) => {
             let grads = custom.backward(g, needs);

@@ -108,7 +108,11 @@ pub enum GradCheckError {
 impl fmt::Display for GradCheckError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Mismatch { worst, failed, checked } => write!(
+            Self::Mismatch {
+                worst,
+                failed,
+                checked,
+            } => write!(
                 f,
                 "gradient check failed on {failed} of {checked} elements; worst: {worst}"
             ),
@@ -174,7 +178,11 @@ where
     let mut rng = SplitMix(config.seed);
     let weights = Tensor::from_fn(out.shape(), |_| {
         let magnitude = 0.5 + rng.next_unit();
-        if rng.next_unit() < 0.5 { -magnitude } else { magnitude }
+        if rng.next_unit() < 0.5 {
+            -magnitude
+        } else {
+            magnitude
+        }
     });
     let project = |out: &Var<f64>| -> f64 {
         out.value()
@@ -185,7 +193,9 @@ where
             .sum()
     };
     if !project(&out).is_finite() {
-        return Err(GradCheckError::NonFinite { at: "at the input".into() });
+        return Err(GradCheckError::NonFinite {
+            at: "at the input".into(),
+        });
     }
     let loss = out.mul(&tape.constant(weights.clone())).sum_all();
     let grads = tape.backward(&loss);
@@ -224,7 +234,10 @@ where
             if score > 1.0 || score.is_nan() {
                 failed += 1;
             }
-            if worst.as_ref().is_none_or(|w| score > w.score || score.is_nan()) {
+            if worst
+                .as_ref()
+                .is_none_or(|w| score > w.score || score.is_nan())
+            {
                 worst = Some(ElementCheck {
                     input: i,
                     index: unravel(j, x.shape()),

@@ -39,7 +39,11 @@ pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
 /// The dimension `k` places from the right (1 beyond the rank).
 #[inline]
 fn dim_from_right(shape: &[usize], k: usize) -> usize {
-    if k < shape.len() { shape[shape.len() - 1 - k] } else { 1 }
+    if k < shape.len() {
+        shape[shape.len() - 1 - k]
+    } else {
+        1
+    }
 }
 
 /// Strides for reading a tensor of shape `from` as if broadcast to shape `to`:
@@ -75,7 +79,11 @@ pub fn normalize_axis(op: &str, axis: isize, rank: usize) -> usize {
         (-r..r).contains(&axis),
         "{op}: axis {axis} is out of range for a tensor of rank {rank}"
     );
-    if axis < 0 { (axis + r) as usize } else { axis as usize }
+    if axis < 0 {
+        (axis + r) as usize
+    } else {
+        axis as usize
+    }
 }
 
 /// Splits a shape around one axis into `(outer, axis_len, inner)` element counts.
@@ -154,10 +162,7 @@ mod tests {
     fn offsets_walk_row_major() {
         let mut seen = Vec::new();
         for_each_offset(&[2, 3], [&[3, 1], &[0, 1]], |[a, b]| seen.push((a, b)));
-        assert_eq!(
-            seen,
-            vec![(0, 0), (1, 1), (2, 2), (3, 0), (4, 1), (5, 2)]
-        );
+        assert_eq!(seen, vec![(0, 0), (1, 1), (2, 2), (3, 0), (4, 1), (5, 2)]);
     }
 
     #[test]

@@ -145,7 +145,10 @@ impl<T: Float> Tape<T> {
             "backward: loss must hold one element, got shape {:?}",
             loss.shape()
         );
-        assert!(loss.tape().same_as(self), "backward: loss belongs to another tape");
+        assert!(
+            loss.tape().same_as(self),
+            "backward: loss belongs to another tape"
+        );
         let inner = self.0.borrow();
         let mut grads: Vec<Option<Tensor<T>>> = vec![None; inner.nodes.len()];
         let Some(root) = loss.node() else {
@@ -175,7 +178,11 @@ fn accumulate<T: Float>(slot: &mut Option<Tensor<T>>, grad: Tensor<T>) {
     match slot {
         None => *slot = Some(grad),
         Some(acc) => {
-            assert_eq!(acc.shape(), grad.shape(), "backward: gradient shapes disagree");
+            assert_eq!(
+                acc.shape(),
+                grad.shape(),
+                "backward: gradient shapes disagree"
+            );
             acc.data_mut()
                 .iter_mut()
                 .zip(grad.data())

@@ -127,7 +127,11 @@ impl<T: Copy> Tensor<T> {
         );
         let mut flat = 0;
         for ((&i, &d), s) in index.iter().zip(&self.shape).zip(self.strides()) {
-            assert!(i < d, "Tensor::at: index {index:?} out of bounds for shape {:?}", self.shape);
+            assert!(
+                i < d,
+                "Tensor::at: index {index:?} out of bounds for shape {:?}",
+                self.shape
+            );
             flat += i * s;
         }
         self.data[flat]
@@ -193,7 +197,12 @@ impl<T: Float> Tensor<T> {
     }
 
     /// Independent samples uniform on `[low, high)` drawn from `rng`.
-    pub fn rand_uniform<R: Rng + ?Sized>(shape: &[usize], low: f64, high: f64, rng: &mut R) -> Self {
+    pub fn rand_uniform<R: Rng + ?Sized>(
+        shape: &[usize],
+        low: f64,
+        high: f64,
+        rng: &mut R,
+    ) -> Self {
         Self::from_fn(shape, |_| T::from_f64(rng.random_range(low..high)))
     }
 
@@ -203,7 +212,12 @@ impl<T: Float> Tensor<T> {
     /// If the tensor is not rank 2.
     #[track_caller]
     pub fn as_mat(&self) -> MatRef<'_, T> {
-        assert_eq!(self.rank(), 2, "Tensor::as_mat: shape {:?} is not a matrix", self.shape);
+        assert_eq!(
+            self.rank(),
+            2,
+            "Tensor::as_mat: shape {:?} is not a matrix",
+            self.shape
+        );
         MatRef::from_row_major_slice(&self.data, self.shape[0], self.shape[1])
     }
 
@@ -213,7 +227,12 @@ impl<T: Float> Tensor<T> {
     /// If the tensor is not rank 2.
     #[track_caller]
     pub fn as_mat_mut(&mut self) -> MatMut<'_, T> {
-        assert_eq!(self.rank(), 2, "Tensor::as_mat_mut: shape {:?} is not a matrix", self.shape);
+        assert_eq!(
+            self.rank(),
+            2,
+            "Tensor::as_mat_mut: shape {:?} is not a matrix",
+            self.shape
+        );
         let (r, c) = (self.shape[0], self.shape[1]);
         MatMut::from_row_major_slice_mut(self.data_mut(), r, c)
     }

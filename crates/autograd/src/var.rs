@@ -75,7 +75,11 @@ impl<T: Float> Var<T> {
     /// # Panics
     /// If `operands` is empty or they belong to different tapes.
     #[track_caller]
-    pub fn custom(operands: &[&Var<T>], value: Tensor<T>, op: impl CustomOp<T> + 'static) -> Var<T> {
+    pub fn custom(
+        operands: &[&Var<T>],
+        value: Tensor<T>,
+        op: impl CustomOp<T> + 'static,
+    ) -> Var<T> {
         let Some(first) = operands.first() else {
             panic!("{}: a custom op needs at least one operand", op.name())
         };

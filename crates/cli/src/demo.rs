@@ -38,7 +38,11 @@ fn arcs(n: usize, rng: &mut ChaCha8Rng) -> (Tensor<f32>, Tensor<f32>) {
         for t in 0..OBS + PRED {
             heading += turn;
             let step = [speed * heading.cos(), speed * heading.sin()];
-            if t < OBS { obs.extend(step) } else { fut.extend(step) }
+            if t < OBS {
+                obs.extend(step)
+            } else {
+                fut.extend(step)
+            }
         }
     }
     (
@@ -86,7 +90,11 @@ impl Mlp {
     }
 
     fn forward(p: &[Var<f32>], x: &Var<f32>) -> Var<f32> {
-        let h = x.matmul(&p[0]).add(&p[1]).layer_norm(&p[2], &p[3], 1e-5).gelu();
+        let h = x
+            .matmul(&p[0])
+            .add(&p[1])
+            .layer_norm(&p[2], &p[3], 1e-5)
+            .gelu();
         h.matmul(&p[4]).add(&p[5])
     }
 }
@@ -100,7 +108,11 @@ pub fn run(args: &DemoArgs) -> Result<(), String> {
     let (train_x, train_y) = arcs(4096, &mut rng);
     let (test_x, test_y) = arcs(1024, &mut rng);
     let mut model = Mlp::new(args.hidden, &mut rng);
-    let mut velocity: Vec<Tensor<f32>> = model.params.iter().map(|p| Tensor::zeros(p.shape())).collect();
+    let mut velocity: Vec<Tensor<f32>> = model
+        .params
+        .iter()
+        .map(|p| Tensor::zeros(p.shape()))
+        .collect();
     let (batch, lr, momentum) = (128, 0.05f32, 0.9f32);
     let n = train_x.shape()[0];
     for epoch in 1..=args.epochs {
@@ -119,7 +131,12 @@ pub fn run(args: &DemoArgs) -> Result<(), String> {
             let grads = tape.backward(&loss);
             for ((param, vel), leaf) in model.params.iter_mut().zip(&mut velocity).zip(&p) {
                 let g = grads.get_or_zeros(leaf);
-                for ((w, v), &g) in param.data_mut().iter_mut().zip(vel.data_mut()).zip(g.data()) {
+                for ((w, v), &g) in param
+                    .data_mut()
+                    .iter_mut()
+                    .zip(vel.data_mut())
+                    .zip(g.data())
+                {
                     *v = momentum * *v + g;
                     *w -= lr * *v;
                 }
@@ -130,7 +147,11 @@ pub fn run(args: &DemoArgs) -> Result<(), String> {
         }
     }
     let tape = Tape::no_grad();
-    let p: Vec<Var<f32>> = model.params.iter().map(|t| tape.constant(t.clone())).collect();
+    let p: Vec<Var<f32>> = model
+        .params
+        .iter()
+        .map(|t| tape.constant(t.clone()))
+        .collect();
     let pred = Mlp::forward(&p, &tape.constant(test_x.clone()));
     let last = test_x.data();
     let cv = Tensor::from_fn(test_y.shape(), |k| {

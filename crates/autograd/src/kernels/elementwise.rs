@@ -43,7 +43,10 @@ pub fn zip_same<T: Float>(
     let mut out = vec![T::ZERO; x.len()];
     if x.len() >= PARALLEL_MIN_ELEMENTS {
         out.par_chunks_mut(PARALLEL_CHUNK)
-            .zip(x.par_chunks(PARALLEL_CHUNK).zip(y.par_chunks(PARALLEL_CHUNK)))
+            .zip(
+                x.par_chunks(PARALLEL_CHUNK)
+                    .zip(y.par_chunks(PARALLEL_CHUNK)),
+            )
             .for_each(|(o, (x, y))| {
                 for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
                     *o = f(x, y);

@@ -42,37 +42,43 @@ pub fn layer_norm<T: Float>(
     if d == 0 {
         return (
             Tensor::from_vec(y, x.shape()),
-            LayerNormSaved { xhat: Tensor::from_vec(xhat, x.shape()), rstd },
+            LayerNormSaved {
+                xhat: Tensor::from_vec(xhat, x.shape()),
+                rstd,
+            },
         );
     }
     let (g, b, src) = (gamma.data(), beta.data(), x.data());
     let inv_d = T::ONE / T::from_usize(d);
-    let row = |(((y, xh), r), x): (((&mut [T], &mut [T]), &mut T), &[T])| {
+    let row = |y: &mut [T], xh: &mut [T], x: &[T]| -> T {
         let mean = x.iter().copied().sum::<T>() * inv_d;
         let var = x.iter().map(|&v| (v - mean) * (v - mean)).sum::<T>() * inv_d;
         let rs = T::ONE / (var + eps).sqrt();
-        *r = rs;
         for j in 0..d {
             xh[j] = (x[j] - mean) * rs;
             y[j] = xh[j] * g[j] + b[j];
         }
+        rs
     };
     if x.numel() >= PARALLEL_MIN_ELEMENTS {
         y.par_chunks_mut(d)
             .zip(xhat.par_chunks_mut(d))
             .zip(rstd.par_iter_mut())
             .zip(src.par_chunks(d))
-            .for_each(row);
+            .for_each(|(((y, xh), r), x)| *r = row(y, xh, x));
     } else {
         y.chunks_mut(d)
             .zip(xhat.chunks_mut(d))
             .zip(rstd.iter_mut())
             .zip(src.chunks(d))
-            .for_each(row);
+            .for_each(|(((y, xh), r), x)| *r = row(y, xh, x));
     }
     (
         Tensor::from_vec(y, x.shape()),
-        LayerNormSaved { xhat: Tensor::from_vec(xhat, x.shape()), rstd },
+        LayerNormSaved {
+            xhat: Tensor::from_vec(xhat, x.shape()),
+            rstd,
+        },
     )
 }
 
@@ -89,11 +95,15 @@ pub fn layer_norm_backward<T: Float>(
     let shape = g.shape();
     let mut dx = vec![T::ZERO; g.numel()];
     if d == 0 {
-        return (Tensor::from_vec(dx, shape), Tensor::zeros(&[0]), Tensor::zeros(&[0]));
+        return (
+            Tensor::from_vec(dx, shape),
+            Tensor::zeros(&[0]),
+            Tensor::zeros(&[0]),
+        );
     }
     let (gm, xh, gd) = (gamma.data(), saved.xhat.data(), g.data());
     let inv_d = T::ONE / T::from_usize(d);
-    let row = |((dx, (xh, gr)), &rs): ((&mut [T], (&[T], &[T])), &T)| {
+    let row = |dx: &mut [T], xh: &[T], gr: &[T], rs: T| {
         let mut mean_g = T::ZERO;
         let mut mean_gx = T::ZERO;
         for j in 0..d {
@@ -111,12 +121,12 @@ pub fn layer_norm_backward<T: Float>(
         dx.par_chunks_mut(d)
             .zip(xh.par_chunks(d).zip(gd.par_chunks(d)))
             .zip(saved.rstd.par_iter())
-            .for_each(row);
+            .for_each(|((dx, (xh, gr)), &rs)| row(dx, xh, gr, rs));
     } else {
         dx.chunks_mut(d)
             .zip(xh.chunks(d).zip(gd.chunks(d)))
             .zip(saved.rstd.iter())
-            .for_each(row);
+            .for_each(|((dx, (xh, gr)), &rs)| row(dx, xh, gr, rs));
     }
     let rows_per_chunk = (PARALLEL_CHUNK / d).max(1);
     let partial = |(xh, gr): (&[T], &[T])| {
@@ -132,9 +142,15 @@ pub fn layer_norm_backward<T: Float>(
     };
     let chunk = rows_per_chunk * d;
     let partials: Vec<(Vec<T>, Vec<T>)> = if g.numel() >= PARALLEL_MIN_ELEMENTS {
-        xh.par_chunks(chunk).zip(gd.par_chunks(chunk)).map(partial).collect()
+        xh.par_chunks(chunk)
+            .zip(gd.par_chunks(chunk))
+            .map(partial)
+            .collect()
     } else {
-        xh.chunks(chunk).zip(gd.chunks(chunk)).map(partial).collect()
+        xh.chunks(chunk)
+            .zip(gd.chunks(chunk))
+            .map(partial)
+            .collect()
     };
     let mut dgamma = vec![T::ZERO; d];
     let mut dbeta = vec![T::ZERO; d];

@@ -13,7 +13,9 @@ pub fn permute<T: Copy + Default>(x: &Tensor<T>, perm: &[usize]) -> Tensor<T> {
     let rank = x.rank();
     let mut seen = vec![false; rank];
     let valid = perm.len() == rank
-        && perm.iter().all(|&p| p < rank && !std::mem::replace(&mut seen[p], true));
+        && perm
+            .iter()
+            .all(|&p| p < rank && !std::mem::replace(&mut seen[p], true));
     assert!(
         valid,
         "permute: {perm:?} is not a permutation of the axes of shape {:?}",
@@ -28,7 +30,9 @@ pub fn permute<T: Copy + Default>(x: &Tensor<T>, perm: &[usize]) -> Tensor<T> {
     let out_strides = strides(&out_shape);
     let mut out = vec![T::default(); x.numel()];
     let src = x.data();
-    for_each_offset(&out_shape, [&out_strides, &src_strides], |[o, i]| out[o] = src[i]);
+    for_each_offset(&out_shape, [&out_strides, &src_strides], |[o, i]| {
+        out[o] = src[i]
+    });
     Tensor::from_vec(out, &out_shape)
 }
 
@@ -46,7 +50,12 @@ pub fn inverse_permutation(perm: &[usize]) -> Vec<usize> {
 /// # Panics
 /// If the range exceeds the axis.
 #[track_caller]
-pub fn narrow<T: Copy + Default>(x: &Tensor<T>, axis: usize, start: usize, len: usize) -> Tensor<T> {
+pub fn narrow<T: Copy + Default>(
+    x: &Tensor<T>,
+    axis: usize,
+    start: usize,
+    len: usize,
+) -> Tensor<T> {
     let shape = x.shape();
     assert!(
         start + len <= shape[axis],
@@ -87,12 +96,21 @@ pub fn pad_axis<T: Float>(x: &Tensor<T>, axis: usize, start: usize, full: usize)
 pub fn concat<T: Copy + Default>(parts: &[&Tensor<T>], axis: usize) -> Tensor<T> {
     assert!(!parts.is_empty(), "concat: no tensors to join");
     let first = parts[0].shape();
-    assert!(axis < first.len(), "concat: axis {axis} out of range for shape {first:?}");
+    assert!(
+        axis < first.len(),
+        "concat: axis {axis} out of range for shape {first:?}"
+    );
     for p in parts {
         let s = p.shape();
         let same = s.len() == first.len()
-            && s.iter().zip(first).enumerate().all(|(i, (a, b))| i == axis || a == b);
-        assert!(same, "concat: shape {s:?} does not match {first:?} off axis {axis}");
+            && s.iter()
+                .zip(first)
+                .enumerate()
+                .all(|(i, (a, b))| i == axis || a == b);
+        assert!(
+            same,
+            "concat: shape {s:?} does not match {first:?} off axis {axis}"
+        );
     }
     let (outer, _, inner) = split_at_axis(first, axis);
     let total: usize = parts.iter().map(|p| p.shape()[axis]).sum();
@@ -161,7 +179,11 @@ pub fn index_add<T: Float>(g: &Tensor<T>, axis: usize, indices: &[usize], len: u
 fn gather_offsets(shape: &[usize], axis: usize, index: &Tensor<usize>) -> Vec<usize> {
     let is = index.shape();
     let ok = is.len() == shape.len()
-        && is.iter().zip(shape).enumerate().all(|(d, (&i, &s))| d == axis || i <= s);
+        && is
+            .iter()
+            .zip(shape)
+            .enumerate()
+            .all(|(d, (&i, &s))| d == axis || i <= s);
     assert!(
         ok,
         "gather: index shape {is:?} does not fit input shape {shape:?} along axis {axis}"
@@ -176,7 +198,11 @@ fn gather_offsets(shape: &[usize], axis: usize, index: &Tensor<usize>) -> Vec<us
         );
         let mut off = 0;
         for d in 0..is.len() {
-            let c = if d == axis { i } else { flat / idx_strides[d] % is[d] };
+            let c = if d == axis {
+                i
+            } else {
+                flat / idx_strides[d] % is[d]
+            };
             off += c * in_strides[d];
         }
         offsets.push(off);
@@ -197,7 +223,12 @@ pub fn gather<T: Copy + Default>(x: &Tensor<T>, axis: usize, index: &Tensor<usiz
 }
 
 /// The adjoint of gather: adds `g` into zeros of `shape` at the gathered positions.
-pub fn scatter_add<T: Float>(g: &Tensor<T>, axis: usize, index: &Tensor<usize>, shape: &[usize]) -> Tensor<T> {
+pub fn scatter_add<T: Float>(
+    g: &Tensor<T>,
+    axis: usize,
+    index: &Tensor<usize>,
+    shape: &[usize],
+) -> Tensor<T> {
     let offsets = gather_offsets(shape, axis, index);
     let mut out = vec![T::ZERO; numel(shape)];
     for (&o, &v) in offsets.iter().zip(g.data()) {
@@ -225,7 +256,12 @@ pub fn cumsum<T: Float>(x: &Tensor<T>, axis: usize, reverse: bool) -> Tensor<T> 
 }
 
 /// Elementwise `cond ? a : b` with all three broadcast to `shape`.
-pub fn select<T: Float>(cond: &Tensor<bool>, a: &Tensor<T>, b: &Tensor<T>, shape: &[usize]) -> Tensor<T> {
+pub fn select<T: Float>(
+    cond: &Tensor<bool>,
+    a: &Tensor<T>,
+    b: &Tensor<T>,
+    shape: &[usize],
+) -> Tensor<T> {
     let out_strides = strides(shape);
     let sc = broadcast_strides(cond.shape(), shape);
     let sa = broadcast_strides(a.shape(), shape);
@@ -284,7 +320,10 @@ mod tests {
     #[test]
     fn cumsum_both_directions() {
         let x = Tensor::<f64>::from_vec(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &[2, 3]);
-        assert_eq!(cumsum(&x, 1, false).data(), &[1.0, 3.0, 6.0, 4.0, 9.0, 15.0]);
+        assert_eq!(
+            cumsum(&x, 1, false).data(),
+            &[1.0, 3.0, 6.0, 4.0, 9.0, 15.0]
+        );
         assert_eq!(cumsum(&x, 0, true).data(), &[5.0, 7.0, 9.0, 4.0, 5.0, 6.0]);
     }
 

@@ -41,7 +41,8 @@ pub fn matmul_dims(a: &[usize], b: &[usize], ta: bool, tb: bool) -> MatmulDims {
     let (m, ka) = if ta { (ca, ra) } else { (ra, ca) };
     let (kb, n) = if tb { (cb, rb) } else { (rb, cb) };
     assert_eq!(
-        ka, kb,
+        ka,
+        kb,
         "matmul: inner dimensions differ for {a:?}{} @ {b:?}{}",
         if ta { "ᵀ" } else { "" },
         if tb { "ᵀ" } else { "" }
@@ -167,6 +168,11 @@ mod tests {
     #[test]
     #[should_panic(expected = "matmul: inner dimensions differ for [2, 3] @ [4, 5]")]
     fn inner_mismatch_names_shapes() {
-        matmul(&Tensor::<f32>::zeros(&[2, 3]), &Tensor::zeros(&[4, 5]), false, false);
+        matmul(
+            &Tensor::<f32>::zeros(&[2, 3]),
+            &Tensor::zeros(&[4, 5]),
+            false,
+            false,
+        );
     }
 }

@@ -59,7 +59,9 @@ pub fn sum_axes<T: Float>(x: &Tensor<T>, axes: &[usize]) -> Tensor<T> {
     if axes.iter().copied().eq(first..rank) {
         let run = numel(&shape[first..]);
         let out: Vec<T> = if src.len() >= PARALLEL_MIN_ELEMENTS && run > 0 {
-            src.par_chunks(run).map(|c| c.iter().copied().sum()).collect()
+            src.par_chunks(run)
+                .map(|c| c.iter().copied().sum())
+                .collect()
         } else if run > 0 {
             src.chunks(run).map(|c| c.iter().copied().sum()).collect()
         } else {
@@ -82,7 +84,9 @@ pub fn sum_axes<T: Float>(x: &Tensor<T>, axes: &[usize]) -> Tensor<T> {
     let mut out = vec![T::ZERO; numel(&out_shape)];
     let out_strides = broadcast_strides(&out_shape, shape);
     let in_strides = strides(shape);
-    for_each_offset(shape, [&in_strides, &out_strides], |[i, o]| out[o] += src[i]);
+    for_each_offset(shape, [&in_strides, &out_strides], |[i, o]| {
+        out[o] += src[i]
+    });
     Tensor::from_vec(out, &out_shape)
 }
 
@@ -125,7 +129,9 @@ pub fn broadcast_to<T: Float>(x: &Tensor<T>, target: &[usize]) -> Tensor<T> {
     let out_strides = strides(target);
     let mut out = vec![T::ZERO; numel(target)];
     let src = x.data();
-    for_each_offset(target, [&out_strides, &src_strides], |[o, i]| out[o] = src[i]);
+    for_each_offset(target, [&out_strides, &src_strides], |[o, i]| {
+        out[o] = src[i]
+    });
     Tensor::from_vec(out, target)
 }
 
@@ -190,10 +196,19 @@ mod tests {
         let middle = sum_axes(&x, &[1]);
         assert_eq!(middle.shape(), &[2, 1, 4]);
         assert_eq!(middle.at(&[1, 0, 2]), 14.0 + 18.0 + 22.0);
-        assert_eq!(sum_axes(&x, &[0, 1, 2]).item(), (0..24).sum::<usize>() as f64);
+        assert_eq!(
+            sum_axes(&x, &[0, 1, 2]).item(),
+            (0..24).sum::<usize>() as f64
+        );
         assert_eq!(sum_axes(&x, &[0]).at(&[0, 2, 3]), 11.0 + 23.0);
-        assert_eq!(sum_axes(&x, &[1, 2]).at(&[1, 0, 0]), (12..24).sum::<usize>() as f64);
-        assert_eq!(sum_axes(&x, &[0, 2]).at(&[0, 1, 0]), (4..8).chain(16..20).sum::<usize>() as f64);
+        assert_eq!(
+            sum_axes(&x, &[1, 2]).at(&[1, 0, 0]),
+            (12..24).sum::<usize>() as f64
+        );
+        assert_eq!(
+            sum_axes(&x, &[0, 2]).at(&[0, 1, 0]),
+            (4..8).chain(16..20).sum::<usize>() as f64
+        );
     }
 
     #[test]

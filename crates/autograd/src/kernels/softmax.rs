@@ -154,7 +154,14 @@ mod tests {
     #[test]
     fn rows_sum_to_one_and_masked_rows_are_zero() {
         let x = Tensor::<f64>::from_vec(
-            vec![1.0, 2.0, 3.0, f64::NEG_INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY],
+            vec![
+                1.0,
+                2.0,
+                3.0,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ],
             &[2, 3],
         );
         let y = softmax(&x, 1);

@@ -215,14 +215,16 @@ impl<T: Float> Var<T> {
 /// Replaces one `usize::MAX` entry of `shape` by the size that makes the counts agree.
 #[track_caller]
 fn resolve_wildcard(from: &[usize], shape: &[usize]) -> Vec<usize> {
-    let wild: Vec<usize> = (0..shape.len()).filter(|&i| shape[i] == usize::MAX).collect();
+    let wild: Vec<usize> = (0..shape.len())
+        .filter(|&i| shape[i] == usize::MAX)
+        .collect();
     match wild.as_slice() {
         [] => shape.to_vec(),
         [w] => {
             let known: usize = shape.iter().filter(|&&d| d != usize::MAX).product();
             let total = numel(from);
             assert!(
-                known > 0 && total % known == 0,
+                known > 0 && total.is_multiple_of(known),
                 "reshape: cannot view shape {from:?} as {shape:?}"
             );
             let mut out = shape.to_vec();

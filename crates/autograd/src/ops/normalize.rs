@@ -47,10 +47,11 @@ impl<T: Float> Var<T> {
     #[track_caller]
     pub fn layer_norm(&self, gamma: &Var<T>, beta: &Var<T>, eps: T) -> Var<T> {
         let (value, saved) = layer_norm(self.value(), gamma.value(), beta.value(), eps);
-        self.tape().record(&[self, gamma, beta], value, || Op::LayerNorm {
-            saved,
-            gamma: gamma.value().clone(),
-        })
+        self.tape()
+            .record(&[self, gamma, beta], value, || Op::LayerNorm {
+                saved,
+                gamma: gamma.value().clone(),
+            })
     }
 
     /// Mean squared error `mean((self − target)²)` over all elements (a scalar). The target

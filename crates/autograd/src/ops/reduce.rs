@@ -5,9 +5,9 @@ use crate::kernels::elementwise::map;
 use crate::kernels::reduce::{
     Extremum, arg_extremum, extremum_axes, keepdim_shape, normalize_axes, reduced_shape, sum_axes,
 };
+use crate::op::Op;
 use crate::shape::{normalize_axis, numel};
 use crate::tensor::Tensor;
-use crate::op::Op;
 use crate::var::Var;
 
 impl<T: Float> Var<T> {
@@ -43,7 +43,8 @@ impl<T: Float> Var<T> {
         let count: usize = axes.iter().map(|&a| self.shape()[a]).product();
         let scale = T::ONE / T::from_usize(count.max(1));
         let summed = sum_axes(self.value(), &axes);
-        let value = map(&summed, |v| v * scale).reshape(&reduced_shape(self.shape(), &axes, keepdim));
+        let value =
+            map(&summed, |v| v * scale).reshape(&reduced_shape(self.shape(), &axes, keepdim));
         self.tape().record(&[self], value, || Op::Mean {
             in_shape: self.shape().to_vec(),
             keep_shape: summed.shape().to_vec(),

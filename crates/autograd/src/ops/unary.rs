@@ -9,8 +9,7 @@ impl<T: Float> Var<T> {
     /// `e^x`.
     pub fn exp(&self) -> Var<T> {
         let out = map(self.value(), T::exp);
-        self.tape()
-            .record(&[self], out.clone(), || Op::Exp { out })
+        self.tape().record(&[self], out.clone(), || Op::Exp { out })
     }
 
     /// Natural logarithm.
@@ -62,7 +61,9 @@ impl<T: Float> Var<T> {
     pub fn gelu(&self) -> Var<T> {
         let half = T::from_f64(0.5);
         let inv_sqrt2 = T::from_f64(std::f64::consts::FRAC_1_SQRT_2);
-        let value = map(self.value(), |x| half * x * (T::ONE + (x * inv_sqrt2).erf()));
+        let value = map(self.value(), |x| {
+            half * x * (T::ONE + (x * inv_sqrt2).erf())
+        });
         self.tape().record(&[self], value, || Op::Gelu {
             x: self.value().clone(),
         })
