@@ -4,6 +4,11 @@ mod demo;
 
 use clap::{Parser, Subcommand};
 
+/// mimalloc keeps freed pages for reuse: glibc returns large blocks to the OS and pays page
+/// faults on every step (measured: 2–3× slower backward passes; docs/benchmarks.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// RankFormer: multi-agent, multimodal trajectory prediction on a from-scratch autograd engine.
 #[derive(Parser)]
 #[command(name = "rankformer", version, about, long_about = None)]

@@ -106,10 +106,31 @@ pub fn zip_broadcast<T: Float>(
                 oa += i * sa[d];
                 ob += i * sb[d];
             }
-            for o in row.iter_mut() {
-                *o = f(xa[oa], xb[ob]);
-                oa += ia;
-                ob += ib;
+            match (ia, ib) {
+                (1, 1) => row
+                    .iter_mut()
+                    .zip(&xa[oa..oa + inner])
+                    .zip(&xb[ob..ob + inner])
+                    .for_each(|((o, &x), &y)| *o = f(x, y)),
+                (1, 0) => {
+                    let y = xb[ob];
+                    row.iter_mut()
+                        .zip(&xa[oa..oa + inner])
+                        .for_each(|(o, &x)| *o = f(x, y));
+                }
+                (0, 1) => {
+                    let x = xa[oa];
+                    row.iter_mut()
+                        .zip(&xb[ob..ob + inner])
+                        .for_each(|(o, &y)| *o = f(x, y));
+                }
+                _ => {
+                    for o in row.iter_mut() {
+                        *o = f(xa[oa], xb[ob]);
+                        oa += ia;
+                        ob += ib;
+                    }
+                }
             }
         }
     };

@@ -2,7 +2,7 @@
 
 use rayon::prelude::*;
 
-use super::PARALLEL_MIN_ELEMENTS;
+use super::{PARALLEL_CHUNK, PARALLEL_MIN_ELEMENTS};
 use crate::element::Float;
 use crate::shape::{broadcast_strides, broadcasts_to, for_each_offset, numel, strides};
 use crate::tensor::Tensor;
@@ -20,6 +20,27 @@ pub fn normalize_axes(op: &str, axes: &[isize], rank: usize) -> Vec<usize> {
     out.sort_unstable();
     out.dedup();
     out
+}
+
+/// Sum of a slice with eight independent accumulators (vectorisable, deterministic, and more
+/// accurate than one running sum).
+pub fn sum_slice<T: Float>(x: &[T]) -> T {
+    let mut acc = [T::ZERO; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    let tail: T = chunks.remainder().iter().copied().sum();
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// Sum of a long slice: fixed-size chunks summed in parallel, combined in order, so the result
+/// does not depend on the thread count.
+fn sum_long_run<T: Float>(x: &[T]) -> T {
+    let partial: Vec<T> = x.par_chunks(PARALLEL_CHUNK).map(sum_slice).collect();
+    sum_slice(&partial)
 }
 
 /// The shape after reducing `axes` (kept as size-1 dimensions).
@@ -58,14 +79,14 @@ pub fn sum_axes<T: Float>(x: &Tensor<T>, axes: &[usize]) -> Tensor<T> {
     let first = axes[0];
     if axes.iter().copied().eq(first..rank) {
         let run = numel(&shape[first..]);
-        let out: Vec<T> = if src.len() >= PARALLEL_MIN_ELEMENTS && run > 0 {
-            src.par_chunks(run)
-                .map(|c| c.iter().copied().sum())
-                .collect()
-        } else if run > 0 {
-            src.chunks(run).map(|c| c.iter().copied().sum()).collect()
-        } else {
+        let out: Vec<T> = if run == 0 {
             vec![T::ZERO; numel(&out_shape)]
+        } else if run >= PARALLEL_MIN_ELEMENTS {
+            src.chunks(run).map(sum_long_run).collect()
+        } else if src.len() >= PARALLEL_MIN_ELEMENTS {
+            src.par_chunks(run).map(sum_slice).collect()
+        } else {
+            src.chunks(run).map(sum_slice).collect()
         };
         return Tensor::from_vec(out, &out_shape);
     }
@@ -125,13 +146,30 @@ pub fn broadcast_to<T: Float>(x: &Tensor<T>, target: &[usize]) -> Tensor<T> {
         "broadcast_to: shape {:?} does not broadcast to {target:?}",
         x.shape()
     );
+    if x.numel() == 1 {
+        return Tensor::full(target, x.data()[0]);
+    }
     let src_strides = broadcast_strides(x.shape(), target);
+    let rank = target.len();
+    let inner = target[rank - 1];
+    let inner_stride = src_strides[rank - 1];
     let out_strides = strides(target);
     let mut out = vec![T::ZERO; numel(target)];
     let src = x.data();
-    for_each_offset(target, [&out_strides, &src_strides], |[o, i]| {
-        out[o] = src[i]
-    });
+    if inner > 0 {
+        for (r, row) in out.chunks_mut(inner).enumerate() {
+            let flat = r * inner;
+            let mut off = 0;
+            for d in 0..rank - 1 {
+                off += flat / out_strides[d] % target[d] * src_strides[d];
+            }
+            if inner_stride == 0 {
+                row.fill(src[off]);
+            } else {
+                row.copy_from_slice(&src[off..off + inner]);
+            }
+        }
+    }
     Tensor::from_vec(out, target)
 }
 
