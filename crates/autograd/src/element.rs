@@ -49,6 +49,12 @@ pub trait Float:
     }
     /// `e^self`.
     fn exp(self) -> Self;
+    /// `e^x` for every element of a slice, in place. `-inf` gives exactly 0. For `f32` this
+    /// is a branch-free polynomial (Cephes `expf`, within 2 ulp) that the compiler vectorises;
+    /// for `f64` it is the standard library's `exp`, so gradient checks see exact values.
+    fn exp_slice(xs: &mut [Self]) {
+        xs.iter_mut().for_each(|x| *x = x.exp());
+    }
     /// Natural logarithm.
     fn ln(self) -> Self;
     /// Square root.
@@ -76,7 +82,13 @@ pub trait Float:
 }
 
 macro_rules! impl_float {
+    ($t:ty, $erf:path, $exp_slice:path) => {
+        impl_float!(@impl $t, $erf, fn exp_slice(xs: &mut [Self]) { $exp_slice(xs) });
+    };
     ($t:ty, $erf:path) => {
+        impl_float!(@impl $t, $erf,);
+    };
+    (@impl $t:ty, $erf:path, $($extra:item)*) => {
         impl Float for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -127,9 +139,68 @@ macro_rules! impl_float {
             fn is_nan(self) -> bool {
                 <$t>::is_nan(self)
             }
+            $($extra)*
         }
     };
 }
 
-impl_float!(f32, libm::erff);
+impl_float!(f32, libm::erff, exp_slice_f32);
 impl_float!(f64, libm::erf);
+
+/// Vectorisable `expf` (Cephes): `e^x = 2^n · e^r` with `n = round(x·log2 e)`, `|r| ≤ ln2/2`,
+/// `e^r` by a degree-5 minimax polynomial, `2^n` built in the exponent bits. Inputs below
+/// `-87.3` (including `-inf`) give 0; above `88.7` give `+inf`; NaN stays NaN.
+fn exp_slice_f32(xs: &mut [f32]) {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const LO: f32 = -87.336_55;
+    const HI: f32 = 88.722_83;
+    for x in xs.iter_mut() {
+        let v = *x;
+        let c = v.clamp(LO, HI);
+        let n = (c * LOG2E).round();
+        let r = c - n * LN2_HI - n * LN2_LO;
+        let r2 = r * r;
+        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r
+            + 4.166_579_6e-2)
+            * r
+            + 1.666_666_5e-1)
+            * r
+            + 5.000_000_1e-1;
+        let e = p * r2 + r + 1.0;
+        let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+        let y = e * scale;
+        *x = if v < LO {
+            0.0
+        } else if v > HI {
+            f32::INFINITY
+        } else if v.is_nan() {
+            v
+        } else {
+            y
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_matches_std_within_2_ulp() {
+        let mut worst = 0.0f64;
+        let inputs: Vec<f32> = (0..200_001).map(|i| -87.0 + i as f32 * (175.0 / 200_000.0)).collect();
+        let mut ys = inputs.clone();
+        f32::exp_slice(&mut ys);
+        for (&x, &y) in inputs.iter().zip(&ys) {
+            let want = (x as f64).exp();
+            worst = worst.max(((y as f64 - want) / want).abs());
+        }
+        assert!(worst < 2.5e-7, "worst relative error {worst}");
+        let mut special = [f32::NEG_INFINITY, -100.0, 0.0, 100.0, f32::NAN];
+        f32::exp_slice(&mut special);
+        assert_eq!(&special[..4], &[0.0, 0.0, 1.0, f32::INFINITY]);
+        assert!(special[4].is_nan());
+    }
+}

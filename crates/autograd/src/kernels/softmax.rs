@@ -71,12 +71,11 @@ pub fn softmax<T: Float>(x: &Tensor<T>, axis: usize) -> Tensor<T> {
             dst.fill(T::ZERO);
             return;
         };
-        let mut sum = T::ZERO;
         for (d, &v) in dst.iter_mut().zip(row) {
-            *d = (v - m).exp();
-            sum += *d;
+            *d = v - m;
         }
-        let inv = T::ONE / sum;
+        T::exp_slice(dst);
+        let inv = T::ONE / crate::kernels::reduce::sum_slice(dst);
         dst.iter_mut().for_each(|d| *d *= inv);
     });
     Tensor::from_vec(out, x.shape())
