@@ -1,7 +1,32 @@
-//! Neural-network building blocks on [`autograd`].
+//! Neural-network building blocks on [`autograd`]: everything RankFormer needs below the
+//! model itself.
 //!
-//! This crate will hold (issue "nn"): Linear, LayerNorm, MLP and FFN layers, learnable
-//! embeddings, sinusoidal positional encoding, dropout, the pre-LayerNorm attention block,
-//! hand-written fused multi-head attention with per-head additive bias and key-padding
-//! masks, AdamW with warm-up and cosine decay, gradient clipping, and named parameters
-//! saved as safetensors. None of it exists yet.
+//! - Parameters live in a [`ParamStore`] under dotted names; each pass binds them to its tape
+//!   ([`ParamStore::bind`] → [`Binding`]).
+//! - Layers: [`Linear`], [`LayerNorm`], [`Mlp`] and the Transformer feed-forward network,
+//!   [`Embedding`], [`sinusoidal_encoding`], [`dropout`].
+//! - Attention: the fused kernel and its composed reference ([`attention`]),
+//!   [`MultiHeadAttention`] with per-head additive bias and key padding, and the pre-LayerNorm
+//!   [`AttentionBlock`] over any axis.
+
+pub mod attention;
+mod block;
+mod dropout;
+mod embedding;
+mod init;
+mod linear;
+mod mha;
+mod mlp;
+mod norm;
+mod params;
+
+pub use attention::{AttentionKernel, AttentionOutput};
+pub use block::{AttentionBlock, BlockArgs, BlockConfig, BlockOutput};
+pub use dropout::dropout;
+pub use embedding::{Embedding, sinusoidal_encoding};
+pub use init::Init;
+pub use linear::Linear;
+pub use mha::{AttentionArgs, MultiHeadAttention};
+pub use mlp::{Activation, FeedForward, Mlp, feed_forward};
+pub use norm::LayerNorm;
+pub use params::{Binding, Mode, Param, ParamId, ParamStore};

@@ -1,0 +1,153 @@
+//! The pre-LayerNorm ("sandwich") Transformer block, over any one axis of a `[.., L, d]`
+//! tensor.
+
+use autograd::{Float, Tensor, Var};
+use rand::Rng;
+
+use crate::attention::AttentionKernel;
+use crate::mha::{AttentionArgs, MultiHeadAttention};
+use crate::mlp::{Activation, FeedForward, feed_forward};
+use crate::norm::LayerNorm;
+use crate::params::{Binding, ParamStore};
+
+/// Sizes of a block.
+#[derive(Clone, Copy, Debug)]
+pub struct BlockConfig {
+    /// Model width `d`.
+    pub dim: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Hidden width of the feed-forward network.
+    pub ffn: usize,
+    /// Feed-forward nonlinearity.
+    pub activation: Activation,
+    /// Attention kernel.
+    pub kernel: AttentionKernel,
+    /// Whether the block also cross-attends to a memory.
+    pub cross: bool,
+}
+
+/// `x += MHA(LN(x)); [x += CrossMHA(LN(x), memory);] x += FFN(LN(x))`.
+///
+/// Parameters: `{name}.ln1`, `{name}.attn`, (`{name}.lnc`, `{name}.cattn`), `{name}.ln2`,
+/// `{name}.ffn`.
+#[derive(Clone, Debug)]
+pub struct AttentionBlock {
+    ln1: LayerNorm,
+    attn: MultiHeadAttention,
+    cross: Option<(LayerNorm, MultiHeadAttention)>,
+    ln2: LayerNorm,
+    ffn: FeedForward,
+}
+
+/// The optional inputs of a block, in the flattened `[N, L, ..]` layout of the attended axis.
+#[derive(Clone, Copy, Default)]
+pub struct BlockArgs<'a, T: Float> {
+    /// Self-attention bias broadcastable to `[N, heads, L, L]`.
+    pub bias: Option<&'a Var<T>>,
+    /// Self-attention key padding `[N, L]`, `true` = absent.
+    pub key_padding: Option<&'a Tensor<bool>>,
+    /// Cross-attention memory `[N, Lm, d]` (blocks built with `cross`).
+    pub memory: Option<&'a Var<T>>,
+    /// Cross-attention bias broadcastable to `[N, heads, L, Lm]`.
+    pub memory_bias: Option<&'a Var<T>>,
+    /// Memory padding `[N, Lm]`.
+    pub memory_padding: Option<&'a Tensor<bool>>,
+    /// Return the self-attention probabilities.
+    pub return_weights: bool,
+}
+
+/// The block's output and, when asked, its self-attention probabilities `[N, heads, L, L]`.
+pub struct BlockOutput<T: Float> {
+    /// Same shape as the input.
+    pub out: Var<T>,
+    /// Self-attention probabilities in the flattened layout.
+    pub weights: Option<Tensor<T>>,
+}
+
+impl AttentionBlock {
+    /// Creates a block.
+    pub fn new<T: Float, R: Rng + ?Sized>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        config: BlockConfig,
+        rng: &mut R,
+    ) -> Self {
+        let BlockConfig { dim, heads, ffn, activation, kernel, cross } = config;
+        Self {
+            ln1: LayerNorm::new(store, &format!("{name}.ln1"), dim),
+            attn: MultiHeadAttention::new(store, &format!("{name}.attn"), dim, heads, kernel, rng),
+            cross: cross.then(|| {
+                (
+                    LayerNorm::new(store, &format!("{name}.lnc"), dim),
+                    MultiHeadAttention::new(store, &format!("{name}.cattn"), dim, heads, kernel, rng),
+                )
+            }),
+            ln2: LayerNorm::new(store, &format!("{name}.ln2"), dim),
+            ffn: feed_forward(store, &format!("{name}.ffn"), dim, ffn, activation, rng),
+        }
+    }
+
+    /// Switches the attention kernel of every attention in the block.
+    pub fn set_kernel(&mut self, kernel: AttentionKernel) {
+        self.attn.set_kernel(kernel);
+        if let Some((_, c)) = &mut self.cross {
+            c.set_kernel(kernel);
+        }
+    }
+
+    /// Runs the block with attention along `axis` of `x` (`[.., L, .., d]`, `axis` not the
+    /// last). The attended axis is moved next to `d` and the others folded into `N`; biases
+    /// and masks are given in that flattened layout (`N` = product of the other leading
+    /// dimensions, in their original order).
+    ///
+    /// # Panics
+    /// If `axis` is the feature axis or out of range, or a bias or mask does not fit.
+    #[track_caller]
+    pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>, axis: isize, args: BlockArgs<'_, T>) -> BlockOutput<T> {
+        let rank = x.rank();
+        let axis = autograd::shape::normalize_axis("AttentionBlock", axis, rank);
+        assert!(axis + 1 < rank, "AttentionBlock: axis {axis} of {:?} is the feature axis", x.shape());
+        let mut perm: Vec<usize> = (0..rank - 1).filter(|&a| a != axis).collect();
+        perm.extend([axis, rank - 1]);
+        let moved = x.permute(&perm);
+        let moved_shape = moved.shape().to_vec();
+        let (l, d) = (moved_shape[rank - 2], moved_shape[rank - 1]);
+        let n = moved.value().numel() / (l * d).max(1);
+        let h = moved.reshape(&[n, l, d]);
+
+        let attended = self.attn.forward(
+            p,
+            &self.ln1.forward(p, &h),
+            AttentionArgs {
+                memory: None,
+                bias: args.bias,
+                key_padding: args.key_padding,
+                return_weights: args.return_weights,
+            },
+        );
+        let mut h = h.add(&attended.out);
+        if let Some((lnc, cattn)) = &self.cross {
+            let Some(memory) = args.memory else {
+                panic!("AttentionBlock: a cross-attention block needs a memory")
+            };
+            let crossed = cattn.forward(
+                p,
+                &lnc.forward(p, &h),
+                AttentionArgs {
+                    memory: Some(memory),
+                    bias: args.memory_bias,
+                    key_padding: args.memory_padding,
+                    return_weights: false,
+                },
+            );
+            h = h.add(&crossed.out);
+        }
+        let h = h.add(&self.ffn.forward(p, &self.ln2.forward(p, &h)));
+        let inverse = autograd::kernels::layout::inverse_permutation(&perm);
+        BlockOutput {
+            out: h.reshape(&moved_shape).permute(&inverse),
+            weights: attended.weights,
+        }
+    }
+}

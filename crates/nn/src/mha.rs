@@ -1,0 +1,115 @@
+//! Multi-head attention with projections: self- and cross-attention, per-head additive bias,
+//! key-padding mask.
+
+use autograd::{Float, Tensor, Var};
+use rand::Rng;
+
+use crate::attention::{AttentionKernel, AttentionOutput, attention};
+use crate::init::Init;
+use crate::linear::Linear;
+use crate::params::{Binding, ParamStore};
+
+/// Multi-head attention: `{name}.q` projects the queries, `{name}.kv` the keys and values in
+/// one GEMM (`[2·d, d]`, keys first), `{name}.o` the concatenated heads.
+#[derive(Clone, Debug)]
+pub struct MultiHeadAttention {
+    q: Linear,
+    kv: Linear,
+    o: Linear,
+    heads: usize,
+    dim: usize,
+    kernel: AttentionKernel,
+}
+
+/// The optional inputs of an attention call.
+#[derive(Clone, Copy, Default)]
+pub struct AttentionArgs<'a, T: Float> {
+    /// Keys and values come from here (`[N, Lk, d]`) instead of the queries (cross-attention).
+    pub memory: Option<&'a Var<T>>,
+    /// Additive bias broadcastable to `[N, heads, Lq, Lk]`; it receives gradients.
+    pub bias: Option<&'a Var<T>>,
+    /// Key padding `[N, Lk]`, `true` = absent key.
+    pub key_padding: Option<&'a Tensor<bool>>,
+    /// Return the attention probabilities `[N, heads, Lq, Lk]`.
+    pub return_weights: bool,
+}
+
+impl MultiHeadAttention {
+    /// Creates the projections for width `dim` split into `heads` heads.
+    ///
+    /// # Panics
+    /// If `dim` is not a multiple of `heads`.
+    #[track_caller]
+    pub fn new<T: Float, R: Rng + ?Sized>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        dim: usize,
+        heads: usize,
+        kernel: AttentionKernel,
+        rng: &mut R,
+    ) -> Self {
+        assert!(
+            heads > 0 && dim.is_multiple_of(heads),
+            "MultiHeadAttention: width {dim} does not split into {heads} heads"
+        );
+        let init = Init::XavierUniform { gain: 1.0 };
+        Self {
+            q: Linear::new(store, &format!("{name}.q"), dim, dim, true, init, rng),
+            kv: Linear::new(store, &format!("{name}.kv"), dim, 2 * dim, true, init, rng),
+            o: Linear::new(store, &format!("{name}.o"), dim, dim, true, init, rng),
+            heads,
+            dim,
+            kernel,
+        }
+    }
+
+    /// Number of heads.
+    pub fn heads(&self) -> usize {
+        self.heads
+    }
+
+    /// Uses another attention kernel (same parameters).
+    pub fn set_kernel(&mut self, kernel: AttentionKernel) {
+        self.kernel = kernel;
+    }
+
+    /// Attends from `x` (`[N, Lq, d]`) to itself or to `args.memory`.
+    ///
+    /// # Panics
+    /// If `x` or the memory is not `[N, L, d]`, or the bias or padding mask does not fit.
+    #[track_caller]
+    pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>, args: AttentionArgs<'_, T>) -> AttentionOutput<T> {
+        let memory = args.memory.unwrap_or(x);
+        let (xs, ms) = (x.shape(), memory.shape());
+        assert!(
+            xs.len() == 3 && ms.len() == 3 && xs[0] == ms[0] && xs[2] == self.dim && ms[2] == self.dim,
+            "MultiHeadAttention: queries {xs:?} and memory {ms:?} must be [N, L, {}] with equal N",
+            self.dim
+        );
+        let (n, lq, lk) = (xs[0], xs[1], ms[1]);
+        let (h, dh) = (self.heads, self.dim / self.heads);
+        let q = self.q.forward(p, x).reshape(&[n, lq, h, dh]).permute(&[0, 2, 1, 3]);
+        let kv = self
+            .kv
+            .forward(p, memory)
+            .reshape(&[n, lk, 2, h, dh])
+            .permute(&[2, 0, 3, 1, 4]);
+        let k = kv.narrow(0, 0, 1).reshape(&[n, h, lk, dh]);
+        let v = kv.narrow(0, 1, 1).reshape(&[n, h, lk, dh]);
+        let mask = args.key_padding.map(|m| {
+            assert_eq!(
+                m.shape(),
+                [n, lk],
+                "MultiHeadAttention: key padding {:?} is not [{n}, {lk}]",
+                m.shape()
+            );
+            m.reshape(&[n, 1, 1, lk])
+        });
+        let core = attention(self.kernel, &q, &k, &v, args.bias, mask.as_ref(), args.return_weights);
+        let merged = core.out.permute(&[0, 2, 1, 3]).reshape(&[n, lq, self.dim]);
+        AttentionOutput {
+            out: self.o.forward(p, &merged),
+            weights: core.weights,
+        }
+    }
+}

@@ -1,0 +1,243 @@
+//! f64 finite-difference checks of every nn layer, the fused and composed attention (bias,
+//! mask, cross-attention cases), multi-head attention, the pre-LN block and a 2-block stack,
+//! plus the fused kernel's agreement with the composed reference in f32.
+
+mod gradcheck {
+    use autograd::{Tape, Tensor, Var};
+    use nn::attention::{composed, fused};
+    use nn::{
+        Activation, AttentionArgs, AttentionBlock, AttentionKernel, BlockArgs, BlockConfig,
+        Binding, Init, LayerNorm, Linear, Mlp, Mode, MultiHeadAttention, ParamStore, dropout,
+    };
+    use proptest::prelude::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rankformer_suite::{gradcheck, gradcheck_with, tensor_in};
+
+    fn rng(seed: u64) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(seed)
+    }
+
+    /// Checks `forward` with respect to the input `x` and every parameter of `store`.
+    fn check_layer(
+        store: &ParamStore<f64>,
+        x: Tensor<f64>,
+        mode: Mode,
+        forward: impl Fn(&Binding<f64>, &Var<f64>) -> Var<f64>,
+    ) -> Result<(), TestCaseError> {
+        let mut inputs = vec![x];
+        inputs.extend(store.values());
+        gradcheck(
+            |v| {
+                let binding = Binding::from_vars(v[0].tape(), v[1..].to_vec(), mode);
+                forward(&binding, &v[0])
+            },
+            &inputs,
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(12))]
+
+        #[test]
+        fn linear(x in (1..4usize, 1..4usize, 1..5usize).prop_flat_map(|(a, b, i)| tensor_in(vec![a, b, i], -2.0, 2.0)), out in 1..5usize, seed in 0..1000u64) {
+            let mut store = ParamStore::new();
+            let inputs = *x.shape().last().unwrap();
+            let layer = Linear::new(&mut store, "lin", inputs, out, true, Init::TorchDefault, &mut rng(seed));
+            // Non-zero biases so their gradient path is exercised with real values.
+            let b = store.id("lin.bias").unwrap();
+            *store.get_mut(b) = Tensor::from_fn(&[out], |i| 0.1 * i as f64 - 0.2);
+            check_layer(&store, x, Mode::Eval, |p, x| layer.forward(p, x))?;
+        }
+
+        #[test]
+        fn layer_norm_layer(x in (1..4usize, 2..6usize).prop_flat_map(|(r, d)| tensor_in(vec![r, d], -2.0, 2.0))) {
+            let mut store = ParamStore::new();
+            let d = x.shape()[1];
+            let ln = LayerNorm::new(&mut store, "ln", d);
+            check_layer(&store, x, Mode::Eval, |p, x| ln.forward(p, x))?;
+        }
+
+        #[test]
+        fn mlp(x in (1..4usize, 1..5usize).prop_flat_map(|(r, i)| tensor_in(vec![r, i], -2.0, 2.0)), act in prop_oneof![Just(Activation::Gelu), Just(Activation::Tanh), Just(Activation::Relu)], seed in 0..1000u64) {
+            let mut store = ParamStore::new();
+            let i = x.shape()[1];
+            let mlp = Mlp::new(&mut store, "mlp", &[i, 6, 5, 2], act, &mut rng(seed));
+            // ReLU's kink: the check is valid only away from zero pre-activations; a random
+            // point lands on one with probability 0.
+            check_layer(&store, x, Mode::Eval, |p, x| mlp.forward(p, x))?;
+        }
+
+        #[test]
+        fn dropout_in_training(x in (1..4usize, 1..6usize).prop_flat_map(|(r, c)| tensor_in(vec![r, c], -2.0, 2.0)), seed in 0..1000u64) {
+            // The binding reseeds the mask generator on every pass, so the mask is fixed.
+            let store = ParamStore::new();
+            check_layer(&store, x, Mode::Train { seed }, |p, x| dropout(p, x, 0.3))?;
+        }
+    }
+
+    /// Random q, k, v `[b, h, lq|lk, dh]`, a bias of the given broadcast shape and a mask.
+    fn attention_case() -> impl Strategy<Value = (Vec<Tensor<f64>>, Tensor<bool>, usize)> {
+        (1..3usize, 1..3usize, 1..4usize, 1..5usize, 1..5usize, 0..4usize).prop_flat_map(|(b, h, lq, lk, dh, bias_kind)| {
+            let bias_shape = match bias_kind {
+                0 => vec![b, h, lq, lk],
+                1 => vec![1, h, lq, lk],
+                2 => vec![b, 1, lq, lk],
+                _ => vec![lq, lk],
+            };
+            (
+                tensor_in(vec![b, h, lq, dh], -1.5, 1.5),
+                tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
+                tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
+                tensor_in(bias_shape, -1.0, 1.0),
+                prop::collection::vec(prop::bool::weighted(0.3), b * lq * lk),
+                Just((b, lq, lk)),
+                any::<bool>(),
+            )
+                .prop_map(|(q, k, v, bias, bits, (b, lq, lk), row_mask)| {
+                    // Either a per-query mask or key padding broadcast over queries.
+                    let mask = if row_mask {
+                        Tensor::from_vec(bits, &[b, 1, lq, lk])
+                    } else {
+                        Tensor::from_vec(bits[..b * lk].to_vec(), &[b, 1, 1, lk])
+                    };
+                    (vec![q, k, v, bias], mask, 0)
+                })
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        #[test]
+        fn fused_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
+            gradcheck(|v| fused::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out, &inputs)?;
+        }
+
+        #[test]
+        fn fused_attention_plain((inputs, _, _) in attention_case()) {
+            gradcheck(|v| fused::attention(&v[0], &v[1], &v[2], None, None, false).out, &inputs[..3])?;
+        }
+
+        #[test]
+        fn composed_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
+            gradcheck(|v| composed::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out, &inputs)?;
+        }
+
+        #[test]
+        fn fused_matches_composed_in_f32((inputs, mask, _) in attention_case(), use_bias in any::<bool>(), use_mask in any::<bool>()) {
+            let f32s: Vec<Tensor<f32>> = inputs.iter().map(|t| Tensor::from_vec(t.data().iter().map(|&x| x as f32).collect(), t.shape())).collect();
+            let run = |kernel: AttentionKernel| {
+                let tape = Tape::<f32>::new();
+                let v: Vec<Var<f32>> = f32s.iter().map(|t| tape.leaf(t.clone())).collect();
+                let bias = use_bias.then_some(&v[3]);
+                let mask = use_mask.then_some(&mask);
+                let r = nn::attention::attention(kernel, &v[0], &v[1], &v[2], bias, mask, true);
+                let w = Tensor::from_fn(r.out.shape(), |i| ((i * 7) % 5) as f32 - 2.0);
+                let loss = r.out.mul(&tape.constant(w)).sum_all();
+                let grads = tape.backward(&loss);
+                let mut all = vec![r.out.value().clone(), r.weights.unwrap()];
+                all.extend(v.iter().take(if use_bias { 4 } else { 3 }).map(|x| grads.get_or_zeros(x)));
+                all
+            };
+            let (a, b) = (run(AttentionKernel::Fused), run(AttentionKernel::Composed));
+            for (x, y) in a.iter().zip(&b) {
+                let scale = y.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                let diff = x.max_abs_diff(y) as f32;
+                prop_assert!(diff <= 1e-5 * scale, "fused and composed differ by {diff} (scale {scale})");
+            }
+        }
+    }
+
+    fn block_config(cross: bool, kernel: AttentionKernel) -> BlockConfig {
+        BlockConfig { dim: 8, heads: 2, ffn: 12, activation: Activation::Gelu, kernel, cross }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(6))]
+
+        #[test]
+        fn multi_head_self_attention_with_bias_and_padding(
+            x in (1..3usize, 2..5usize).prop_flat_map(|(n, l)| tensor_in(vec![n, l, 8], -1.5, 1.5)),
+            bits in prop::collection::vec(prop::bool::weighted(0.25), 16),
+            seed in 0..1000u64,
+        ) {
+            let mut store = ParamStore::new();
+            let mha = MultiHeadAttention::new(&mut store, "attn", 8, 2, AttentionKernel::Fused, &mut rng(seed));
+            let (n, l) = (x.shape()[0], x.shape()[1]);
+            let padding = Tensor::from_fn(&[n, l], |i| bits[i % bits.len()]);
+            let bias = Tensor::from_fn(&[n, 2, l, l], |i| ((i * 37) % 11) as f64 / 10.0 - 0.5);
+            let mut inputs = vec![x, bias];
+            inputs.extend(store.values());
+            gradcheck(|v| {
+                let p = Binding::from_vars(v[0].tape(), v[2..].to_vec(), Mode::Eval);
+                mha.forward(&p, &v[0], AttentionArgs { bias: Some(&v[1]), key_padding: Some(&padding), ..Default::default() }).out
+            }, &inputs)?;
+        }
+
+        #[test]
+        fn multi_head_cross_attention(
+            (x, m) in (1..3usize, 1..4usize, 1..5usize).prop_flat_map(|(n, lq, lk)| (tensor_in(vec![n, lq, 8], -1.5, 1.5), tensor_in(vec![n, lk, 8], -1.5, 1.5))),
+            seed in 0..1000u64,
+        ) {
+            let mut store = ParamStore::new();
+            let mha = MultiHeadAttention::new(&mut store, "attn", 8, 2, AttentionKernel::Fused, &mut rng(seed));
+            let mut inputs = vec![x, m];
+            inputs.extend(store.values());
+            gradcheck(|v| {
+                let p = Binding::from_vars(v[0].tape(), v[2..].to_vec(), Mode::Eval);
+                mha.forward(&p, &v[0], AttentionArgs { memory: Some(&v[1]), ..Default::default() }).out
+            }, &inputs)?;
+        }
+
+        #[test]
+        fn block_over_any_axis(
+            x in (1..3usize, 2..4usize, 2..4usize).prop_flat_map(|(b, n, t)| tensor_in(vec![b, n, t, 8], -1.5, 1.5)),
+            axis in 1..3isize,
+            seed in 0..1000u64,
+        ) {
+            let mut store = ParamStore::new();
+            let block = AttentionBlock::new(&mut store, "blk", block_config(false, AttentionKernel::Fused), &mut rng(seed));
+            check_layer(&store, x, Mode::Eval, |p, x| block.forward(p, x, axis, BlockArgs::default()).out)?;
+        }
+
+        #[test]
+        fn two_block_stack_with_cross_attention(
+            (x, m) in (1..3usize, 2..4usize, 2..4usize).prop_flat_map(|(n, lq, lk)| (tensor_in(vec![n, lq, 8], -1.5, 1.5), tensor_in(vec![n, lk, 8], -1.5, 1.5))),
+            seed in 0..1000u64,
+        ) {
+            let mut store = ParamStore::new();
+            let first = AttentionBlock::new(&mut store, "dec.0", block_config(true, AttentionKernel::Fused), &mut rng(seed));
+            let second = AttentionBlock::new(&mut store, "dec.1", block_config(true, AttentionKernel::Fused), &mut rng(seed + 1));
+            let mut inputs = vec![x, m];
+            inputs.extend(store.values());
+            // Sample parameters: the stack has about 1.3k of them.
+            let config = autograd::gradcheck::GradCheckConfig { max_elements_per_input: Some(12), ..Default::default() };
+            gradcheck_with(|v| {
+                let p = Binding::from_vars(v[0].tape(), v[2..].to_vec(), Mode::Eval);
+                let args = BlockArgs { memory: Some(&v[1]), ..Default::default() };
+                let h = first.forward(&p, &v[0], 1, args).out;
+                second.forward(&p, &h, 1, args).out
+            }, &inputs, &config)?;
+        }
+    }
+
+    #[test]
+    fn fully_masked_query_gives_zeros_and_no_gradient() {
+        for kernel in [AttentionKernel::Fused, AttentionKernel::Composed] {
+            let tape = Tape::<f64>::new();
+            let q = tape.leaf(Tensor::from_fn(&[1, 1, 2, 3], |i| i as f64 * 0.3));
+            let k = tape.leaf(Tensor::from_fn(&[1, 1, 2, 3], |i| 1.0 - i as f64 * 0.2));
+            let v = tape.leaf(Tensor::from_fn(&[1, 1, 2, 3], |i| i as f64));
+            // Query row 1 sees no key.
+            let mask = Tensor::from_vec(vec![false, true, true, true], &[1, 1, 2, 2]);
+            let r = nn::attention::attention(kernel, &q, &k, &v, None, Some(&mask), true);
+            assert_eq!(&r.out.value().data()[3..], &[0.0, 0.0, 0.0], "{kernel:?}");
+            assert_eq!(r.weights.unwrap().data(), &[1.0, 0.0, 0.0, 0.0]);
+            let grads = tape.backward(&r.out.sum_all());
+            let gq = grads.get_or_zeros(&q);
+            assert!(gq.all_finite());
+            assert_eq!(&gq.data()[3..], &[0.0, 0.0, 0.0], "{kernel:?}");
+        }
+    }
+}
