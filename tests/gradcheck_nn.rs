@@ -6,8 +6,8 @@ mod gradcheck {
     use autograd::{Tape, Tensor, Var};
     use nn::attention::{composed, fused};
     use nn::{
-        Activation, AttentionArgs, AttentionBlock, AttentionKernel, BlockArgs, BlockConfig,
-        Binding, Init, LayerNorm, Linear, Mlp, Mode, MultiHeadAttention, ParamStore, dropout,
+        Activation, AttentionArgs, AttentionBlock, AttentionKernel, Binding, BlockArgs,
+        BlockConfig, Init, LayerNorm, Linear, Mlp, Mode, MultiHeadAttention, ParamStore, dropout,
     };
     use proptest::prelude::*;
     use rand::SeedableRng;
@@ -63,8 +63,14 @@ mod gradcheck {
             let mut store = ParamStore::new();
             let i = x.shape()[1];
             let mlp = Mlp::new(&mut store, "mlp", &[i, 6, 5, 2], act, &mut rng(seed));
-            // ReLU's kink: the check is valid only away from zero pre-activations; a random
-            // point lands on one with probability 0.
+            // Non-zero biases keep ReLU's pre-activations off its kink even at x = 0 (a random
+            // point lands on the kink with probability 0; a shrunk one would not).
+            let biases: Vec<_> = store.iter().filter(|p| p.name.ends_with(".bias")).map(|p| p.name.clone()).collect();
+            for (k, name) in biases.iter().enumerate() {
+                let id = store.id(name).unwrap();
+                let n = store.get(id).numel();
+                *store.get_mut(id) = Tensor::from_fn(&[n], |j| 0.37 + 0.11 * ((j + k) % 5) as f64);
+            }
             check_layer(&store, x, Mode::Eval, |p, x| mlp.forward(p, x))?;
         }
 
@@ -78,32 +84,40 @@ mod gradcheck {
 
     /// Random q, k, v `[b, h, lq|lk, dh]`, a bias of the given broadcast shape and a mask.
     fn attention_case() -> impl Strategy<Value = (Vec<Tensor<f64>>, Tensor<bool>, usize)> {
-        (1..3usize, 1..3usize, 1..4usize, 1..5usize, 1..5usize, 0..4usize).prop_flat_map(|(b, h, lq, lk, dh, bias_kind)| {
-            let bias_shape = match bias_kind {
-                0 => vec![b, h, lq, lk],
-                1 => vec![1, h, lq, lk],
-                2 => vec![b, 1, lq, lk],
-                _ => vec![lq, lk],
-            };
-            (
-                tensor_in(vec![b, h, lq, dh], -1.5, 1.5),
-                tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
-                tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
-                tensor_in(bias_shape, -1.0, 1.0),
-                prop::collection::vec(prop::bool::weighted(0.3), b * lq * lk),
-                Just((b, lq, lk)),
-                any::<bool>(),
-            )
-                .prop_map(|(q, k, v, bias, bits, (b, lq, lk), row_mask)| {
-                    // Either a per-query mask or key padding broadcast over queries.
-                    let mask = if row_mask {
-                        Tensor::from_vec(bits, &[b, 1, lq, lk])
-                    } else {
-                        Tensor::from_vec(bits[..b * lk].to_vec(), &[b, 1, 1, lk])
-                    };
-                    (vec![q, k, v, bias], mask, 0)
-                })
-        })
+        (
+            1..3usize,
+            1..3usize,
+            1..4usize,
+            1..5usize,
+            1..5usize,
+            0..4usize,
+        )
+            .prop_flat_map(|(b, h, lq, lk, dh, bias_kind)| {
+                let bias_shape = match bias_kind {
+                    0 => vec![b, h, lq, lk],
+                    1 => vec![1, h, lq, lk],
+                    2 => vec![b, 1, lq, lk],
+                    _ => vec![lq, lk],
+                };
+                (
+                    tensor_in(vec![b, h, lq, dh], -1.5, 1.5),
+                    tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
+                    tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
+                    tensor_in(bias_shape, -1.0, 1.0),
+                    prop::collection::vec(prop::bool::weighted(0.3), b * lq * lk),
+                    Just((b, lq, lk)),
+                    any::<bool>(),
+                )
+                    .prop_map(|(q, k, v, bias, bits, (b, lq, lk), row_mask)| {
+                        // Either a per-query mask or key padding broadcast over queries.
+                        let mask = if row_mask {
+                            Tensor::from_vec(bits, &[b, 1, lq, lk])
+                        } else {
+                            Tensor::from_vec(bits[..b * lk].to_vec(), &[b, 1, 1, lk])
+                        };
+                        (vec![q, k, v, bias], mask, 0)
+                    })
+            })
     }
 
     proptest! {
@@ -150,7 +164,14 @@ mod gradcheck {
     }
 
     fn block_config(cross: bool, kernel: AttentionKernel) -> BlockConfig {
-        BlockConfig { dim: 8, heads: 2, ffn: 12, activation: Activation::Gelu, kernel, cross }
+        BlockConfig {
+            dim: 8,
+            heads: 2,
+            ffn: 12,
+            activation: Activation::Gelu,
+            kernel,
+            cross,
+        }
     }
 
     proptest! {

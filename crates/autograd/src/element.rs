@@ -159,27 +159,24 @@ fn exp_slice_f32(xs: &mut [f32]) {
     for x in xs.iter_mut() {
         let v = *x;
         let c = v.clamp(LO, HI);
-        let n = (c * LOG2E).round();
+        // Round to nearest by the 1.5·2²³ trick: `round` would be a libm call that blocks
+        // vectorisation.
+        const SHIFTER: f32 = 12_582_912.0;
+        let n = (c * LOG2E + SHIFTER) - SHIFTER;
         let r = c - n * LN2_HI - n * LN2_LO;
         let r2 = r * r;
-        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r
-            + 4.166_579_6e-2)
+        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
             * r
             + 1.666_666_5e-1)
             * r
-            + 5.000_000_1e-1;
+            + 0.5;
         let e = p * r2 + r + 1.0;
         let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
         let y = e * scale;
-        *x = if v < LO {
-            0.0
-        } else if v > HI {
-            f32::INFINITY
-        } else if v.is_nan() {
-            v
-        } else {
-            y
-        };
+        // Independent selects (no else-if chain) so the loop stays vectorised.
+        let y = if v < LO { 0.0 } else { y };
+        let y = if v > HI { f32::INFINITY } else { y };
+        *x = if v.is_nan() { v } else { y };
     }
 }
 
@@ -190,7 +187,9 @@ mod tests {
     #[test]
     fn fast_exp_matches_std_within_2_ulp() {
         let mut worst = 0.0f64;
-        let inputs: Vec<f32> = (0..200_001).map(|i| -87.0 + i as f32 * (175.0 / 200_000.0)).collect();
+        let inputs: Vec<f32> = (0..200_001)
+            .map(|i| -87.0 + i as f32 * (175.0 / 200_000.0))
+            .collect();
         let mut ys = inputs.clone();
         f32::exp_slice(&mut ys);
         for (&x, &y) in inputs.iter().zip(&ys) {

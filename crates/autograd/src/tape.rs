@@ -145,16 +145,33 @@ impl<T: Float> Tape<T> {
             "backward: loss must hold one element, got shape {:?}",
             loss.shape()
         );
+        self.backward_from(loss, Tensor::ones(loss.shape()))
+    }
+
+    /// Back-propagates a given gradient of `output` (a vector-Jacobian product, PyTorch's
+    /// `output.backward(grad)`), returning the gradients of the leaves.
+    ///
+    /// # Panics
+    /// If `grad`'s shape differs from `output`'s or `output` belongs to another tape.
+    #[track_caller]
+    pub fn backward_from(&self, output: &Var<T>, grad: Tensor<T>) -> Gradients<T> {
+        assert_eq!(
+            output.shape(),
+            grad.shape(),
+            "backward_from: gradient {:?} does not match output {:?}",
+            grad.shape(),
+            output.shape()
+        );
         assert!(
-            loss.tape().same_as(self),
-            "backward: loss belongs to another tape"
+            output.tape().same_as(self),
+            "backward: output belongs to another tape"
         );
         let inner = self.0.borrow();
         let mut grads: Vec<Option<Tensor<T>>> = vec![None; inner.nodes.len()];
-        let Some(root) = loss.node() else {
+        let Some(root) = output.node() else {
             return Gradients { grads };
         };
-        grads[root] = Some(Tensor::ones(loss.shape()));
+        grads[root] = Some(grad);
         for id in (0..=root).rev() {
             let node = &inner.nodes[id];
             if matches!(node.op, Op::Leaf) {

@@ -1,5 +1,6 @@
 //! `rankformer`: train, evaluate and inspect RankFormer trajectory predictors.
 
+mod bench;
 mod demo;
 
 use clap::{Parser, Subcommand};
@@ -23,12 +24,15 @@ enum Command {
     /// curved tracks and compare it with constant velocity (the main job until the RankFormer
     /// model lands).
     Demo(demo::DemoArgs),
+    /// Benchmarks on this machine (`rankformer bench attention`).
+    Bench(bench::BenchArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     if let Err(message) = result {
         eprintln!("error: {message}");

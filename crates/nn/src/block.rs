@@ -73,14 +73,28 @@ impl AttentionBlock {
         config: BlockConfig,
         rng: &mut R,
     ) -> Self {
-        let BlockConfig { dim, heads, ffn, activation, kernel, cross } = config;
+        let BlockConfig {
+            dim,
+            heads,
+            ffn,
+            activation,
+            kernel,
+            cross,
+        } = config;
         Self {
             ln1: LayerNorm::new(store, &format!("{name}.ln1"), dim),
             attn: MultiHeadAttention::new(store, &format!("{name}.attn"), dim, heads, kernel, rng),
             cross: cross.then(|| {
                 (
                     LayerNorm::new(store, &format!("{name}.lnc"), dim),
-                    MultiHeadAttention::new(store, &format!("{name}.cattn"), dim, heads, kernel, rng),
+                    MultiHeadAttention::new(
+                        store,
+                        &format!("{name}.cattn"),
+                        dim,
+                        heads,
+                        kernel,
+                        rng,
+                    ),
                 )
             }),
             ln2: LayerNorm::new(store, &format!("{name}.ln2"), dim),
@@ -104,10 +118,20 @@ impl AttentionBlock {
     /// # Panics
     /// If `axis` is the feature axis or out of range, or a bias or mask does not fit.
     #[track_caller]
-    pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>, axis: isize, args: BlockArgs<'_, T>) -> BlockOutput<T> {
+    pub fn forward<T: Float>(
+        &self,
+        p: &Binding<T>,
+        x: &Var<T>,
+        axis: isize,
+        args: BlockArgs<'_, T>,
+    ) -> BlockOutput<T> {
         let rank = x.rank();
         let axis = autograd::shape::normalize_axis("AttentionBlock", axis, rank);
-        assert!(axis + 1 < rank, "AttentionBlock: axis {axis} of {:?} is the feature axis", x.shape());
+        assert!(
+            axis + 1 < rank,
+            "AttentionBlock: axis {axis} of {:?} is the feature axis",
+            x.shape()
+        );
         let mut perm: Vec<usize> = (0..rank - 1).filter(|&a| a != axis).collect();
         perm.extend([axis, rank - 1]);
         let moved = x.permute(&perm);

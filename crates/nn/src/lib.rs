@@ -8,17 +8,23 @@
 //! - Attention: the fused kernel and its composed reference ([`attention`]),
 //!   [`MultiHeadAttention`] with per-head additive bias and key padding, and the pre-LayerNorm
 //!   [`AttentionBlock`] over any axis.
+//! - Training: [`optim::AdamW`], [`optim::clip_grad_norm`], [`optim::LrSchedule`]; weights on
+//!   disk as safetensors ([`weights`]), written atomically ([`fs::atomic_write`]).
 
 pub mod attention;
+pub mod bench;
 mod block;
 mod dropout;
 mod embedding;
+pub mod fs;
 mod init;
 mod linear;
 mod mha;
 mod mlp;
 mod norm;
+pub mod optim;
 mod params;
+pub mod weights;
 
 pub use attention::{AttentionKernel, AttentionOutput};
 pub use block::{AttentionBlock, BlockArgs, BlockConfig, BlockOutput};

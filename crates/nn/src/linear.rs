@@ -28,8 +28,13 @@ impl Linear {
         init: Init,
         rng: &mut R,
     ) -> Self {
-        let weight = store.add(format!("{name}.weight"), init.sample(&[outputs, inputs], rng), true);
-        let bias = bias.then(|| store.add(format!("{name}.bias"), Tensor::zeros(&[outputs]), false));
+        let weight = store.add(
+            format!("{name}.weight"),
+            init.sample(&[outputs, inputs], rng),
+            true,
+        );
+        let bias =
+            bias.then(|| store.add(format!("{name}.bias"), Tensor::zeros(&[outputs]), false));
         Self {
             weight,
             bias,

@@ -78,17 +78,30 @@ impl MultiHeadAttention {
     /// # Panics
     /// If `x` or the memory is not `[N, L, d]`, or the bias or padding mask does not fit.
     #[track_caller]
-    pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>, args: AttentionArgs<'_, T>) -> AttentionOutput<T> {
+    pub fn forward<T: Float>(
+        &self,
+        p: &Binding<T>,
+        x: &Var<T>,
+        args: AttentionArgs<'_, T>,
+    ) -> AttentionOutput<T> {
         let memory = args.memory.unwrap_or(x);
         let (xs, ms) = (x.shape(), memory.shape());
         assert!(
-            xs.len() == 3 && ms.len() == 3 && xs[0] == ms[0] && xs[2] == self.dim && ms[2] == self.dim,
+            xs.len() == 3
+                && ms.len() == 3
+                && xs[0] == ms[0]
+                && xs[2] == self.dim
+                && ms[2] == self.dim,
             "MultiHeadAttention: queries {xs:?} and memory {ms:?} must be [N, L, {}] with equal N",
             self.dim
         );
         let (n, lq, lk) = (xs[0], xs[1], ms[1]);
         let (h, dh) = (self.heads, self.dim / self.heads);
-        let q = self.q.forward(p, x).reshape(&[n, lq, h, dh]).permute(&[0, 2, 1, 3]);
+        let q = self
+            .q
+            .forward(p, x)
+            .reshape(&[n, lq, h, dh])
+            .permute(&[0, 2, 1, 3]);
         let kv = self
             .kv
             .forward(p, memory)
@@ -105,7 +118,15 @@ impl MultiHeadAttention {
             );
             m.reshape(&[n, 1, 1, lk])
         });
-        let core = attention(self.kernel, &q, &k, &v, args.bias, mask.as_ref(), args.return_weights);
+        let core = attention(
+            self.kernel,
+            &q,
+            &k,
+            &v,
+            args.bias,
+            mask.as_ref(),
+            args.return_weights,
+        );
         let merged = core.out.permute(&[0, 2, 1, 3]).reshape(&[n, lq, self.dim]);
         AttentionOutput {
             out: self.o.forward(p, &merged),

@@ -53,7 +53,10 @@ impl Mlp {
         activation: Activation,
         rng: &mut R,
     ) -> Self {
-        assert!(dims.len() >= 2, "Mlp: needs at least input and output widths, got {dims:?}");
+        assert!(
+            dims.len() >= 2,
+            "Mlp: needs at least input and output widths, got {dims:?}"
+        );
         let init = match activation {
             Activation::Relu | Activation::Gelu => Init::KaimingUniform,
             Activation::Tanh => Init::XavierUniform { gain: 1.0 },
@@ -64,8 +67,20 @@ impl Mlp {
             .enumerate()
             .map(|(i, w)| {
                 // The output layer is initialised for a linear output.
-                let init = if i == last { Init::XavierUniform { gain: 1.0 } } else { init };
-                Linear::new(store, &format!("{name}.{}", 2 * i), w[0], w[1], true, init, rng)
+                let init = if i == last {
+                    Init::XavierUniform { gain: 1.0 }
+                } else {
+                    init
+                };
+                Linear::new(
+                    store,
+                    &format!("{name}.{}", 2 * i),
+                    w[0],
+                    w[1],
+                    true,
+                    init,
+                    rng,
+                )
             })
             .collect();
         Self { layers, activation }

@@ -108,7 +108,11 @@ impl<T: Float> ParamStore<T> {
 
     /// Puts every parameter on `tape` as a leaf, for one forward (and backward) pass.
     pub fn bind(&self, tape: &Tape<T>, mode: Mode) -> Binding<T> {
-        let vars = self.params.iter().map(|p| tape.leaf(p.value.clone())).collect();
+        let vars = self
+            .params
+            .iter()
+            .map(|p| tape.leaf(p.value.clone()))
+            .collect();
         Binding::from_vars(tape, vars, mode)
     }
 }

@@ -78,37 +78,80 @@ struct Problem<'a, T> {
     scale: T,
 }
 
-impl<T: Float> Problem<'_, T> {
-    /// Fills `s` with the masked, biased, scaled scores of query row `i` of pair `bh` and
-    /// returns the row maximum (`-inf` when every key is masked).
-    #[inline]
-    fn scores(&self, bh: usize, i: usize, s: &mut [T]) -> T {
-        let [_, heads, lq, lk, dh] = self.dims;
-        let (b, h) = (bh / heads, bh % heads);
-        let qi = &self.q[(bh * lq + i) * dh..][..dh];
-        let keys = &self.k[bh * lk * dh..][..lk * dh];
-        let mut max = T::NEG_INFINITY;
-        for (j, (sj, kj)) in s.iter_mut().zip(keys.chunks_exact(dh)).enumerate() {
-            let masked = self
-                .mask
-                .is_some_and(|(m, at)| m[at.row(b, h, i) + j * at.col()]);
-            *sj = if masked {
-                T::NEG_INFINITY
-            } else {
-                let bias = self
-                    .bias
-                    .map_or(T::ZERO, |(bv, at)| bv[at.row(b, h, i) + j * at.col()]);
-                self.scale * dot(qi, kj) + bias
-            };
-            max = max.max(*sj);
+/// Per-thread scratch: the pair's keys and values transposed to `[d_head, Lk]`, so a score
+/// row is `d_head` contiguous multiply-adds over `Lk`, and two rows of length `Lk`.
+struct Scratch<T> {
+    kt: Vec<T>,
+    vt: Vec<T>,
+    row: Vec<T>,
+    row2: Vec<T>,
+}
+
+impl<T: Float> Scratch<T> {
+    fn new(lk: usize, dh: usize) -> Self {
+        Self {
+            kt: vec![T::ZERO; lk * dh],
+            vt: vec![T::ZERO; lk * dh],
+            row: vec![T::ZERO; lk],
+            row2: vec![T::ZERO; lk],
         }
-        max
     }
 }
 
-/// Per-thread scratch row.
-fn scratch<T: Float>(lk: usize) -> Vec<T> {
-    vec![T::ZERO; lk]
+/// `dst[c·rows + r] = src[r·cols + c]`.
+#[inline]
+fn transpose_into<T: Float>(src: &[T], rows: usize, cols: usize, dst: &mut [T]) {
+    for (r, line) in src.chunks_exact(cols).enumerate() {
+        for (c, &x) in line.iter().enumerate() {
+            dst[c * rows + r] = x;
+        }
+    }
+}
+
+impl<T: Float> Problem<'_, T> {
+    /// The pair's query, key and value blocks.
+    #[inline]
+    fn blocks(&self, bh: usize) -> (&[T], &[T], &[T]) {
+        let [_, _, lq, lk, dh] = self.dims;
+        (
+            &self.q[bh * lq * dh..][..lq * dh],
+            &self.k[bh * lk * dh..][..lk * dh],
+            &self.v[bh * lk * dh..][..lk * dh],
+        )
+    }
+
+    /// Fills `s` with the scaled, biased, masked scores of query row `i` of pair `bh` (keys
+    /// transposed in `kt`) and returns the row maximum (`-inf` when every key is masked).
+    #[inline]
+    fn scores(&self, bh: usize, i: usize, qi: &[T], kt: &[T], s: &mut [T]) -> T {
+        let [_, heads, _, lk, _] = self.dims;
+        let (b, h) = (bh / heads, bh % heads);
+        s.fill(T::ZERO);
+        for (d, &qd) in qi.iter().enumerate() {
+            axpy(s, qd * self.scale, &kt[d * lk..][..lk]);
+        }
+        if let Some((bias, at)) = self.bias {
+            let (base, step) = (at.row(b, h, i), at.col());
+            if step == 1 {
+                s.iter_mut()
+                    .zip(&bias[base..base + lk])
+                    .for_each(|(x, &b)| *x += b);
+            } else {
+                s.iter_mut()
+                    .enumerate()
+                    .for_each(|(j, x)| *x += bias[base + j * step]);
+            }
+        }
+        if let Some((mask, at)) = self.mask {
+            let (base, step) = (at.row(b, h, i), at.col());
+            for (j, x) in s.iter_mut().enumerate() {
+                if mask[base + j * step] {
+                    *x = T::NEG_INFINITY;
+                }
+            }
+        }
+        s.iter().copied().fold(T::NEG_INFINITY, T::max)
+    }
 }
 
 /// What backward needs.
@@ -137,8 +180,14 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
             q: self.q.data(),
             k: self.k.data(),
             v: self.v.data(),
-            bias: self.bias.as_ref().map(|b| (b.data(), bias_at.as_ref().unwrap())),
-            mask: self.mask.as_ref().map(|m| (m.data(), mask_at.as_ref().unwrap())),
+            bias: self
+                .bias
+                .as_ref()
+                .map(|b| (b.data(), bias_at.as_ref().unwrap())),
+            mask: self
+                .mask
+                .as_ref()
+                .map(|m| (m.data(), mask_at.as_ref().unwrap())),
             dims: self.dims,
             scale: T::ONE / T::from_usize(dh).sqrt(),
         };
@@ -149,34 +198,48 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
         let mut dv = vec![T::ZERO; pairs * lk * dh];
         let mut ds_full = vec![T::ZERO; if want_bias { pairs * lq * lk } else { 0 }];
         let (go, out, lse) = (g.data(), self.out.data(), &self.lse);
-        let pair = |p: &mut Vec<T>, bh: usize, dq: &mut [T], dk: &mut [T], dv: &mut [T], ds: &mut [T]| {
-            let qs = &problem.q[bh * lq * dh..][..lq * dh];
-            let ks = &problem.k[bh * lk * dh..][..lk * dh];
-            let vs = &problem.v[bh * lk * dh..][..lk * dh];
+        let pair = |sc: &mut Scratch<T>,
+                    bh: usize,
+                    dq: &mut [T],
+                    dk: &mut [T],
+                    dv: &mut [T],
+                    ds: &mut [T]| {
+            let (qs, ks, vs) = problem.blocks(bh);
+            transpose_into(ks, lk, dh, &mut sc.kt);
+            transpose_into(vs, lk, dh, &mut sc.vt);
             for i in 0..lq {
                 let l = lse[bh * lq + i];
                 if l == T::NEG_INFINITY {
                     continue;
                 }
-                problem.scores(bh, i, p);
+                let qi = &qs[i * dh..][..dh];
+                let p = &mut sc.row;
+                problem.scores(bh, i, qi, &sc.kt, p);
                 p.iter_mut().for_each(|s| *s -= l);
                 T::exp_slice(p);
                 let doi = &go[(bh * lq + i) * dh..][..dh];
                 let d_i = dot(doi, &out[(bh * lq + i) * dh..][..dh]);
-                let qi = &qs[i * dh..][..dh];
+                // dP = dO_i · V_jᵀ for every j, then dS = P ⊙ (dP − D_i), kept in row2.
+                let dsr = &mut sc.row2;
+                dsr.fill(T::ZERO);
+                for (d, &g) in doi.iter().enumerate() {
+                    axpy(dsr, g, &sc.vt[d * lk..][..lk]);
+                }
+                dsr.iter_mut()
+                    .zip(p.iter())
+                    .for_each(|(x, &pj)| *x = pj * (*x - d_i));
+                let dqi = &mut dq[i * dh..][..dh];
                 for j in 0..lk {
-                    let pj = p[j];
+                    let (pj, dsj) = (p[j], dsr[j]);
                     if pj == T::ZERO {
                         continue;
                     }
-                    let vj = &vs[j * dh..][..dh];
-                    let dsj = pj * (dot(doi, vj) - d_i);
-                    axpy(&mut dv[j * dh..][..dh], pj, doi);
-                    axpy(&mut dq[i * dh..][..dh], problem.scale * dsj, &ks[j * dh..][..dh]);
+                    axpy(dqi, problem.scale * dsj, &ks[j * dh..][..dh]);
                     axpy(&mut dk[j * dh..][..dh], problem.scale * dsj, qi);
-                    if !ds.is_empty() {
-                        ds[i * lk + j] = dsj;
-                    }
+                    axpy(&mut dv[j * dh..][..dh], pj, doi);
+                }
+                if !ds.is_empty() {
+                    ds[i * lk..][..lk].copy_from_slice(dsr);
                 }
             }
         };
@@ -191,8 +254,8 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
             .zip(ds_chunks.into_par_iter())
             .enumerate()
             .for_each_init(
-                || scratch::<T>(lk),
-                |p, (bh, (((dq, dk), dv), ds))| pair(p, bh, dq, dk, dv, ds),
+                || Scratch::new(lk, dh),
+                |sc, (bh, (((dq, dk), dv), ds))| pair(sc, bh, dq, dk, dv, ds),
             );
         let shape_q = self.q.shape();
         let shape_kv = self.k.shape();
@@ -202,7 +265,9 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
             needs[2].then(|| Tensor::from_vec(dv, shape_kv)),
         ];
         if let Some(b) = &self.bias {
-            grads.push(want_bias.then(|| sum_to_shape(&Tensor::from_vec(ds_full, &full), b.shape())));
+            grads.push(
+                want_bias.then(|| sum_to_shape(&Tensor::from_vec(ds_full, &full), b.shape())),
+            );
         }
         grads
     }
@@ -240,10 +305,12 @@ pub fn attention<T: Float>(
     let mut lse = vec![T::ZERO; pairs * lq];
     let mut weights = vec![T::ZERO; if return_weights { pairs * lq * lk } else { 0 }];
     let weight_chunk = if return_weights { lq * lk } else { 0 };
-    let pair = |s: &mut Vec<T>, bh: usize, out: &mut [T], lse: &mut [T], w: &mut [T]| {
-        let vs = &problem.v[bh * lk * dh..][..lk * dh];
+    let pair = |sc: &mut Scratch<T>, bh: usize, out: &mut [T], lse: &mut [T], w: &mut [T]| {
+        let (qs, ks, vs) = problem.blocks(bh);
+        transpose_into(ks, lk, dh, &mut sc.kt);
         for i in 0..lq {
-            let max = problem.scores(bh, i, s);
+            let s = &mut sc.row;
+            let max = problem.scores(bh, i, &qs[i * dh..][..dh], &sc.kt, s);
             if max == T::NEG_INFINITY {
                 lse[i] = T::NEG_INFINITY;
                 continue;
@@ -276,8 +343,8 @@ pub fn attention<T: Float>(
         .zip(weight_chunks.into_par_iter())
         .enumerate()
         .for_each_init(
-            || scratch::<T>(lk),
-            |s, (bh, ((out, lse), w))| pair(s, bh, out, lse, w),
+            || Scratch::new(lk, dh),
+            |sc, (bh, ((out, lse), w))| pair(sc, bh, out, lse, w),
         );
     let out = Tensor::from_vec(out, &[batch, heads, lq, dh]);
     let op = FusedAttention {

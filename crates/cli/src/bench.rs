@@ -1,0 +1,112 @@
+//! `rankformer bench ...`: benchmarks users can run on their own machine.
+
+use clap::{Args, Subcommand, ValueEnum};
+use nn::AttentionKernel;
+use nn::bench::{ATTENTION_SHAPES, MachineFloors, Pass, bench_attention};
+
+/// Options of `rankformer bench`.
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    target: BenchTarget,
+}
+
+#[derive(Subcommand)]
+enum BenchTarget {
+    /// The attention core (no projections) at the model's shapes, forward and
+    /// forward+backward, f32, on the rayon pool (`RAYON_NUM_THREADS`).
+    Attention(AttentionArgs),
+}
+
+/// Output format.
+#[derive(Clone, Copy, ValueEnum)]
+enum Format {
+    Table,
+    Json,
+}
+
+#[derive(Args)]
+struct AttentionArgs {
+    /// Output format: a table for people, JSON (one record per shape and pass) for machines.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    format: Format,
+    /// Timed repetitions per measurement (the median is reported).
+    #[arg(long, default_value_t = 50)]
+    reps: usize,
+    /// Attention implementation.
+    #[arg(long, value_enum, default_value_t = KernelArg::Fused)]
+    kernel: KernelArg,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum KernelArg {
+    Fused,
+    Composed,
+}
+
+/// Runs the chosen benchmark and prints its report.
+pub fn run(args: &BenchArgs) -> Result<(), String> {
+    match &args.target {
+        BenchTarget::Attention(a) => attention(a),
+    }
+}
+
+fn attention(args: &AttentionArgs) -> Result<(), String> {
+    if args.reps == 0 {
+        return Err("--reps must be positive".into());
+    }
+    let kernel = match args.kernel {
+        KernelArg::Fused => AttentionKernel::Fused,
+        KernelArg::Composed => AttentionKernel::Composed,
+    };
+    let floors = MachineFloors::measure();
+    let mut records = Vec::new();
+    for shape in &ATTENTION_SHAPES {
+        for pass in [Pass::Forward, Pass::ForwardBackward] {
+            records.push(bench_attention(shape, pass, kernel, args.reps, &floors));
+        }
+    }
+    match args.format {
+        Format::Json => {
+            let text = serde_json::to_string_pretty(&records).map_err(|e| e.to_string())?;
+            println!("{text}");
+        }
+        Format::Table => {
+            println!(
+                "threads {}, measured bandwidth {:.1} GB/s, GEMM {:.1} GFLOP/s",
+                rayon_threads(),
+                floors.bandwidth_gbs,
+                floors.gemm_gflops
+            );
+            println!(
+                "{:<9} {:<17} {:>11} {:>8} {:>12} {:>13} {:>9}",
+                "shape", "pass", "median µs", "GFLOP/s", "mem floor µs", "flop floor µs", "× floor"
+            );
+            for r in &records {
+                let floor = r.memory_floor_us.max(r.compute_floor_us);
+                println!(
+                    "{:<9} {:<17} {:>11.1} {:>8.2} {:>12.1} {:>13.1} {:>9.1}",
+                    r.shape,
+                    r.pass,
+                    r.median_us,
+                    r.gflops,
+                    r.memory_floor_us,
+                    r.compute_floor_us,
+                    r.median_us / floor
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(
+            std::env::var("RAYON_NUM_THREADS")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(usize::MAX),
+        )
+}

@@ -1,0 +1,223 @@
+//! Parameters on disk as safetensors (`safetensors.torch.load_file` opens them), with the
+//! model's configuration in the file's metadata.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use autograd::Tensor;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::fs::atomic_write;
+use crate::params::ParamStore;
+
+/// Why weights could not be saved or loaded.
+#[derive(Debug)]
+pub enum WeightsError {
+    /// Reading or writing the file failed.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not valid safetensors, or holds a tensor that is not f32.
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The file's tensors do not match the model's parameters.
+    Mismatch {
+        /// The file.
+        path: PathBuf,
+        /// Parameters of the model absent from the file.
+        missing: Vec<String>,
+        /// Tensors in the file the model does not have.
+        unexpected: Vec<String>,
+        /// `(name, model shape, file shape)` for tensors whose shapes differ.
+        misshaped: Vec<(String, Vec<usize>, Vec<usize>)>,
+    },
+}
+
+impl fmt::Display for WeightsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            Self::Format { path, message } => {
+                write!(f, "{}: not a valid weights file: {message}", path.display())
+            }
+            Self::Mismatch {
+                path,
+                missing,
+                unexpected,
+                misshaped,
+            } => {
+                write!(f, "{}: weights do not match the model", path.display())?;
+                if !missing.is_empty() {
+                    write!(f, "; missing: {}", missing.join(", "))?;
+                }
+                if !unexpected.is_empty() {
+                    write!(f, "; unexpected: {}", unexpected.join(", "))?;
+                }
+                if !misshaped.is_empty() {
+                    let list: Vec<String> = misshaped
+                        .iter()
+                        .map(|(n, want, got)| format!("{n} (model {want:?}, file {got:?})"))
+                        .collect();
+                    write!(f, "; mis-shaped: {}", list.join(", "))?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl std::error::Error for WeightsError {}
+
+/// Saves every parameter under its name, with `metadata` (e.g. the model config as JSON)
+/// in the header. The write is atomic.
+///
+/// # Errors
+/// [`WeightsError::Io`] if the file cannot be written.
+pub fn save_safetensors(
+    store: &ParamStore<f32>,
+    path: &Path,
+    metadata: &BTreeMap<String, String>,
+) -> Result<(), WeightsError> {
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = store
+        .iter()
+        .map(|p| {
+            let raw = p
+                .value
+                .data()
+                .iter()
+                .flat_map(|x| x.to_le_bytes())
+                .collect();
+            (p.name.clone(), raw, p.value.shape().to_vec())
+        })
+        .collect();
+    let views: Vec<(String, TensorView<'_>)> = bytes
+        .iter()
+        .map(|(name, raw, shape)| {
+            let view = TensorView::new(Dtype::F32, shape.clone(), raw)
+                .expect("sizes agree by construction");
+            (name.clone(), view)
+        })
+        .collect();
+    let meta: HashMap<String, String> = metadata.clone().into_iter().collect();
+    let buffer = safetensors::serialize(views, Some(meta)).map_err(|e| WeightsError::Format {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    atomic_write(path, &buffer).map_err(|source| WeightsError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The metadata of a safetensors file.
+///
+/// # Errors
+/// [`WeightsError::Io`] or [`WeightsError::Format`].
+pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>, WeightsError> {
+    let bytes = read(path)?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format_error(path, e))?;
+    Ok(meta
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect())
+}
+
+/// Loads the file into `store`, replacing every parameter, and returns the file's metadata.
+/// Nothing is changed unless the file matches the model exactly.
+///
+/// # Errors
+/// [`WeightsError::Mismatch`] listing every missing, unexpected and mis-shaped name;
+/// [`WeightsError::Io`] or [`WeightsError::Format`] for unreadable files.
+pub fn load_safetensors(
+    store: &mut ParamStore<f32>,
+    path: &Path,
+) -> Result<BTreeMap<String, String>, WeightsError> {
+    let bytes = read(path)?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| format_error(path, e))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format_error(path, e))?;
+    let in_file: BTreeMap<String, TensorView<'_>> = file.tensors().into_iter().collect();
+    let mut missing = Vec::new();
+    let mut misshaped = Vec::new();
+    for p in store.iter() {
+        match in_file.get(&p.name) {
+            None => missing.push(p.name.clone()),
+            Some(view) if view.shape() != p.value.shape() => misshaped.push((
+                p.name.clone(),
+                p.value.shape().to_vec(),
+                view.shape().to_vec(),
+            )),
+            Some(_) => {}
+        }
+    }
+    let unexpected: Vec<String> = in_file
+        .keys()
+        .filter(|n| store.id(n).is_none())
+        .cloned()
+        .collect();
+    if !(missing.is_empty() && unexpected.is_empty() && misshaped.is_empty()) {
+        return Err(WeightsError::Mismatch {
+            path: path.to_path_buf(),
+            missing,
+            unexpected,
+            misshaped,
+        });
+    }
+    let mut loaded = Vec::with_capacity(store.len());
+    for p in store.iter() {
+        let view = &in_file[&p.name];
+        if view.dtype() != Dtype::F32 {
+            return Err(WeightsError::Format {
+                path: path.to_path_buf(),
+                message: format!("tensor `{}` is {:?}, expected F32", p.name, view.dtype()),
+            });
+        }
+        let values: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
+            return Err(WeightsError::Format {
+                path: path.to_path_buf(),
+                message: format!(
+                    "tensor `{}` holds a non-finite value at flat index {bad}",
+                    p.name
+                ),
+            });
+        }
+        loaded.push(Tensor::from_vec(values, view.shape()));
+    }
+    for (p, value) in store.iter_mut().zip(loaded) {
+        p.value = value;
+    }
+    Ok(meta
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect())
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, WeightsError> {
+    std::fs::read(path).map_err(|source| WeightsError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn format_error(path: &Path, e: safetensors::SafeTensorError) -> WeightsError {
+    WeightsError::Format {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
