@@ -243,6 +243,82 @@ mod gradcheck {
         }
     }
 
+    /// A pair large enough (Lq·Lk·d ≥ 16k) for the fused kernel's GEMM path, with a
+    /// per-head bias broadcast over the batch, a key-padding mask and one fully masked row.
+    fn gemm_sized_case() -> (Vec<Tensor<f64>>, Tensor<bool>) {
+        let mut r = rng(7);
+        let (b, h, lq, lk, dh) = (2, 2, 33, 40, 16);
+        let inputs = vec![
+            Tensor::randn(&[b, h, lq, dh], 1.0, &mut r),
+            Tensor::randn(&[b, h, lk, dh], 1.0, &mut r),
+            Tensor::randn(&[b, h, lk, dh], 1.0, &mut r),
+            Tensor::randn(&[1, h, lq, lk], 1.0, &mut r),
+        ];
+        let mask = Tensor::from_fn(&[b, 1, lq, lk], |i| {
+            let (bi, qi, kj) = (i / (lq * lk), i / lk % lq, i % lk);
+            (bi == 1 && qi == 5) || kj % 7 == 3
+        });
+        (inputs, mask)
+    }
+
+    #[test]
+    fn fused_attention_gemm_path() {
+        let (inputs, mask) = gemm_sized_case();
+        let config = autograd::gradcheck::GradCheckConfig {
+            max_elements_per_input: Some(40),
+            ..Default::default()
+        };
+        gradcheck_with(
+            |v| fused::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out,
+            &inputs,
+            &config,
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn fused_gemm_path_matches_composed_in_f32() {
+        let (inputs, mask) = gemm_sized_case();
+        let f32s: Vec<Tensor<f32>> = inputs
+            .iter()
+            .map(|t| Tensor::from_vec(t.data().iter().map(|&x| x as f32).collect(), t.shape()))
+            .collect();
+        let run = |kernel: AttentionKernel| {
+            let tape = Tape::<f32>::new();
+            let v: Vec<Var<f32>> = f32s.iter().map(|t| tape.leaf(t.clone())).collect();
+            let r = nn::attention::attention(
+                kernel,
+                &v[0],
+                &v[1],
+                &v[2],
+                Some(&v[3]),
+                Some(&mask),
+                true,
+            );
+            let w = Tensor::from_fn(r.out.shape(), |i| ((i * 7) % 5) as f32 - 2.0);
+            let grads = tape.backward(&r.out.mul(&tape.constant(w)).sum_all());
+            let mut all = vec![r.out.value().clone(), r.weights.unwrap()];
+            all.extend(v.iter().map(|x| grads.get_or_zeros(x)));
+            all
+        };
+        let (a, b) = (run(AttentionKernel::Fused), run(AttentionKernel::Composed));
+        for (x, y) in a.iter().zip(&b) {
+            let scale = y.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+            let diff = x.max_abs_diff(y) as f32;
+            assert!(
+                diff <= 1e-5 * scale,
+                "fused and composed differ by {diff} (scale {scale})"
+            );
+        }
+        // The fully masked query row (batch 1, row 5) is zero in every head.
+        let out = &a[0];
+        for h in 0..2 {
+            for d in 0..16 {
+                assert_eq!(out.at(&[1, h, 5, d]), 0.0);
+            }
+        }
+    }
+
     #[test]
     fn fully_masked_query_gives_zeros_and_no_gradient() {
         for kernel in [AttentionKernel::Fused, AttentionKernel::Composed] {

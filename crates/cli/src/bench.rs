@@ -33,6 +33,9 @@ struct AttentionArgs {
     /// Timed repetitions per measurement (the median is reported).
     #[arg(long, default_value_t = 50)]
     reps: usize,
+    /// Only these shapes (default: all of temporal, decoder, spatial, long).
+    #[arg(long, value_delimiter = ',')]
+    shape: Vec<String>,
     /// Attention implementation.
     #[arg(long, value_enum, default_value_t = KernelArg::Fused)]
     kernel: KernelArg,
@@ -59,9 +62,21 @@ fn attention(args: &AttentionArgs) -> Result<(), String> {
         KernelArg::Fused => AttentionKernel::Fused,
         KernelArg::Composed => AttentionKernel::Composed,
     };
+    if let Some(bad) = args
+        .shape
+        .iter()
+        .find(|s| !ATTENTION_SHAPES.iter().any(|a| a.name == s.as_str()))
+    {
+        return Err(format!(
+            "unknown shape `{bad}` (known: temporal, decoder, spatial, long)"
+        ));
+    }
     let floors = MachineFloors::measure();
     let mut records = Vec::new();
-    for shape in &ATTENTION_SHAPES {
+    let wanted = ATTENTION_SHAPES
+        .iter()
+        .filter(|s| args.shape.is_empty() || args.shape.iter().any(|w| w == s.name));
+    for shape in wanted {
         for pass in [Pass::Forward, Pass::ForwardBackward] {
             records.push(bench_attention(shape, pass, kernel, args.reps, &floors));
         }

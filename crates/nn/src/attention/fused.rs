@@ -1,18 +1,22 @@
 //! The fused attention kernel and its hand-written backward.
 //!
-//! Forward, per (batch, head) pair and query row: scores `s_j = scale·q·k_j + b_j` with the
-//! mask applied and the row maximum taken in the same pass, a vectorised `exp` and sum in a
-//! reused scratch row, then `o = Σ_j p_j v_j`. Only the output and the log-sum-exp of each
-//! row are saved. Backward recomputes each probability row from the saved log-sum-exp
-//! (`p_j = exp(s_j − lse)`) instead of storing the `[Lq, Lk]` probability matrices, then
-//! forms `dV += p dO`, `dS = p ⊙ (dO·V − dO·O)`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`, and
-//! `dB = dS` summed over the axes the bias was broadcast along. (batch, head) pairs are
-//! spread over the rayon pool; each pair writes only its own slices, so results do not depend
-//! on the thread count.
+//! Forward, per (batch, head) pair: `S = scale·Q Kᵀ` by one faer GEMM into a per-thread
+//! scratch block, then row by row in that block the bias, the mask and the running maximum
+//! in one pass, a vectorised `exp` and row sum, normalisation; then `O = P V` by a second
+//! GEMM. Only the output and the log-sum-exp of each row are saved. Backward recomputes
+//! `P = exp(S − lse)` from the saved log-sum-exp instead of storing every probability
+//! matrix, then `dP = dO Vᵀ`, `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`,
+//! `dQ = scale·dS K`, `dK = scale·dSᵀ Q` (four more GEMMs) and `dB = dS`, summed over the
+//! axes the bias was broadcast along. (batch, head) pairs are spread over the rayon pool with
+//! one scratch per thread; each pair writes only its own slices, so results do not depend on
+//! the thread count. (A row-at-a-time loop kernel was measured 2–3× slower than faer's small
+//! GEMMs at every benchmark shape and was removed; docs/benchmarks.md.)
 
 use autograd::kernels::reduce::{sum_slice, sum_to_shape};
 use autograd::shape::broadcast_strides;
 use autograd::{CustomOp, Float, Tensor, Var};
+use faer::linalg::matmul::matmul as faer_matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use super::{AttentionOutput, check_shapes};
@@ -33,14 +37,6 @@ fn dot<T: Float>(a: &[T], b: &[T]) -> T {
         tail += x * y;
     }
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
-}
-
-/// `y += a·x`.
-#[inline]
-fn axpy<T: Float>(y: &mut [T], a: T, x: &[T]) {
-    for (y, &x) in y.iter_mut().zip(x) {
-        *y += a * x;
-    }
 }
 
 /// Where the bias and the mask of pair `(b, h)`, row `i`, column `j` live.
@@ -78,33 +74,44 @@ struct Problem<'a, T> {
     scale: T,
 }
 
-/// Per-thread scratch: the pair's keys and values transposed to `[d_head, Lk]`, so a score
-/// row is `d_head` contiguous multiply-adds over `Lk`, and two rows of length `Lk`.
+/// Per-thread scratch: two `[Lq, Lk]` blocks (scores/probabilities and their gradient).
 struct Scratch<T> {
-    kt: Vec<T>,
-    vt: Vec<T>,
-    row: Vec<T>,
-    row2: Vec<T>,
+    block: Vec<T>,
+    block2: Vec<T>,
 }
 
 impl<T: Float> Scratch<T> {
-    fn new(lk: usize, dh: usize) -> Self {
+    fn new(dims: [usize; 5]) -> Self {
+        let [_, _, lq, lk, _] = dims;
         Self {
-            kt: vec![T::ZERO; lk * dh],
-            vt: vec![T::ZERO; lk * dh],
-            row: vec![T::ZERO; lk],
-            row2: vec![T::ZERO; lk],
+            block: vec![T::ZERO; lq * lk],
+            block2: vec![T::ZERO; lq * lk],
         }
     }
 }
 
-/// `dst[c·rows + r] = src[r·cols + c]`.
-#[inline]
-fn transpose_into<T: Float>(src: &[T], rows: usize, cols: usize, dst: &mut [T]) {
-    for (r, line) in src.chunks_exact(cols).enumerate() {
-        for (c, &x) in line.iter().enumerate() {
-            dst[c * rows + r] = x;
+/// One scratch per rayon thread, allocated once per call (not once per work item: rayon
+/// splits work into many more items than threads, and fresh buffers cost page faults).
+struct ScratchPool<T> {
+    slots: Vec<std::sync::Mutex<Scratch<T>>>,
+}
+
+impl<T: Float> ScratchPool<T> {
+    fn new(dims: [usize; 5]) -> Self {
+        let threads = rayon::current_num_threads().max(1);
+        Self {
+            slots: (0..threads)
+                .map(|_| std::sync::Mutex::new(Scratch::new(dims)))
+                .collect(),
         }
+    }
+
+    /// The calling thread's scratch (uncontended: one slot per pool thread).
+    fn get(&self) -> std::sync::MutexGuard<'_, Scratch<T>> {
+        let slot = rayon::current_thread_index().unwrap_or(0) % self.slots.len();
+        self.slots[slot]
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 }
 
@@ -120,16 +127,12 @@ impl<T: Float> Problem<'_, T> {
         )
     }
 
-    /// Fills `s` with the scaled, biased, masked scores of query row `i` of pair `bh` (keys
-    /// transposed in `kt`) and returns the row maximum (`-inf` when every key is masked).
+    /// Adds the bias to a row of scaled scores, sets masked entries to `-inf` and returns the
+    /// row maximum.
     #[inline]
-    fn scores(&self, bh: usize, i: usize, qi: &[T], kt: &[T], s: &mut [T]) -> T {
+    fn adjust_row(&self, bh: usize, i: usize, s: &mut [T]) -> T {
         let [_, heads, _, lk, _] = self.dims;
         let (b, h) = (bh / heads, bh % heads);
-        s.fill(T::ZERO);
-        for (d, &qd) in qi.iter().enumerate() {
-            axpy(s, qd * self.scale, &kt[d * lk..][..lk]);
-        }
         if let Some((bias, at)) = self.bias {
             let (base, step) = (at.row(b, h, i), at.col());
             if step == 1 {
@@ -152,6 +155,47 @@ impl<T: Float> Problem<'_, T> {
         }
         s.iter().copied().fold(T::NEG_INFINITY, T::max)
     }
+
+    /// `S = scale · Q Kᵀ` for pair `bh` into `s` (`[Lq, Lk]`), through faer.
+    fn gemm_scores(&self, bh: usize, s: &mut [T]) {
+        let [_, _, lq, lk, dh] = self.dims;
+        let (qs, ks, _) = self.blocks(bh);
+        gemm(
+            s,
+            lq,
+            lk,
+            mat(qs, lq, dh),
+            mat(ks, lk, dh).transpose(),
+            self.scale,
+            false,
+        );
+    }
+}
+
+/// A row-major view.
+#[inline]
+fn mat<T: Float>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice(data, rows, cols)
+}
+
+/// `dst (rows × cols) = alpha · lhs · rhs`, or `+=` when `accumulate`, on one thread.
+#[inline]
+fn gemm<T: Float>(
+    dst: &mut [T],
+    rows: usize,
+    cols: usize,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    alpha: T,
+    accumulate: bool,
+) {
+    let dst = MatMut::from_row_major_slice_mut(dst, rows, cols);
+    let accum = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    faer_matmul(dst, accum, lhs, rhs, alpha, Par::Seq);
 }
 
 /// What backward needs.
@@ -198,51 +242,7 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
         let mut dv = vec![T::ZERO; pairs * lk * dh];
         let mut ds_full = vec![T::ZERO; if want_bias { pairs * lq * lk } else { 0 }];
         let (go, out, lse) = (g.data(), self.out.data(), &self.lse);
-        let pair = |sc: &mut Scratch<T>,
-                    bh: usize,
-                    dq: &mut [T],
-                    dk: &mut [T],
-                    dv: &mut [T],
-                    ds: &mut [T]| {
-            let (qs, ks, vs) = problem.blocks(bh);
-            transpose_into(ks, lk, dh, &mut sc.kt);
-            transpose_into(vs, lk, dh, &mut sc.vt);
-            for i in 0..lq {
-                let l = lse[bh * lq + i];
-                if l == T::NEG_INFINITY {
-                    continue;
-                }
-                let qi = &qs[i * dh..][..dh];
-                let p = &mut sc.row;
-                problem.scores(bh, i, qi, &sc.kt, p);
-                p.iter_mut().for_each(|s| *s -= l);
-                T::exp_slice(p);
-                let doi = &go[(bh * lq + i) * dh..][..dh];
-                let d_i = dot(doi, &out[(bh * lq + i) * dh..][..dh]);
-                // dP = dO_i · V_jᵀ for every j, then dS = P ⊙ (dP − D_i), kept in row2.
-                let dsr = &mut sc.row2;
-                dsr.fill(T::ZERO);
-                for (d, &g) in doi.iter().enumerate() {
-                    axpy(dsr, g, &sc.vt[d * lk..][..lk]);
-                }
-                dsr.iter_mut()
-                    .zip(p.iter())
-                    .for_each(|(x, &pj)| *x = pj * (*x - d_i));
-                let dqi = &mut dq[i * dh..][..dh];
-                for j in 0..lk {
-                    let (pj, dsj) = (p[j], dsr[j]);
-                    if pj == T::ZERO {
-                        continue;
-                    }
-                    axpy(dqi, problem.scale * dsj, &ks[j * dh..][..dh]);
-                    axpy(&mut dk[j * dh..][..dh], problem.scale * dsj, qi);
-                    axpy(&mut dv[j * dh..][..dh], pj, doi);
-                }
-                if !ds.is_empty() {
-                    ds[i * lk..][..lk].copy_from_slice(dsr);
-                }
-            }
-        };
+        let pool = ScratchPool::new(self.dims);
         let ds_chunks: Vec<&mut [T]> = if want_bias && lq * lk > 0 {
             ds_full.chunks_mut(lq * lk).collect()
         } else {
@@ -253,10 +253,10 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
             .zip(dv.par_chunks_mut((lk * dh).max(1)))
             .zip(ds_chunks.into_par_iter())
             .enumerate()
-            .for_each_init(
-                || Scratch::new(lk, dh),
-                |sc, (bh, (((dq, dk), dv), ds))| pair(sc, bh, dq, dk, dv, ds),
-            );
+            .for_each(|(bh, (((dq, dk), dv), ds))| {
+                let mut sc = pool.get();
+                backward_pair(&problem, &mut sc, bh, go, out, lse, dq, dk, dv, ds)
+            });
         let shape_q = self.q.shape();
         let shape_kv = self.k.shape();
         let mut grads = vec![
@@ -305,34 +305,7 @@ pub fn attention<T: Float>(
     let mut lse = vec![T::ZERO; pairs * lq];
     let mut weights = vec![T::ZERO; if return_weights { pairs * lq * lk } else { 0 }];
     let weight_chunk = if return_weights { lq * lk } else { 0 };
-    let pair = |sc: &mut Scratch<T>, bh: usize, out: &mut [T], lse: &mut [T], w: &mut [T]| {
-        let (qs, ks, vs) = problem.blocks(bh);
-        transpose_into(ks, lk, dh, &mut sc.kt);
-        for i in 0..lq {
-            let s = &mut sc.row;
-            let max = problem.scores(bh, i, &qs[i * dh..][..dh], &sc.kt, s);
-            if max == T::NEG_INFINITY {
-                lse[i] = T::NEG_INFINITY;
-                continue;
-            }
-            s.iter_mut().for_each(|x| *x -= max);
-            T::exp_slice(s);
-            let sum = sum_slice(s);
-            let inv = T::ONE / sum;
-            let oi = &mut out[i * dh..][..dh];
-            for (j, &pj) in s.iter().enumerate() {
-                if pj != T::ZERO {
-                    axpy(oi, pj * inv, &vs[j * dh..][..dh]);
-                }
-            }
-            lse[i] = max + sum.ln();
-            if !w.is_empty() {
-                for (wj, &pj) in w[i * lk..][..lk].iter_mut().zip(s.iter()) {
-                    *wj = pj * inv;
-                }
-            }
-        }
-    };
+    let pool = ScratchPool::new(dims);
     let weight_chunks: Vec<&mut [T]> = if return_weights && weight_chunk > 0 {
         weights.chunks_mut(weight_chunk).collect()
     } else {
@@ -342,10 +315,10 @@ pub fn attention<T: Float>(
         .zip(lse.par_chunks_mut(lq.max(1)))
         .zip(weight_chunks.into_par_iter())
         .enumerate()
-        .for_each_init(
-            || Scratch::new(lk, dh),
-            |sc, (bh, ((out, lse), w))| pair(sc, bh, out, lse, w),
-        );
+        .for_each(|(bh, ((out, lse), w))| {
+            let mut sc = pool.get();
+            forward_pair(&problem, &mut sc, bh, out, lse, w)
+        });
     let out = Tensor::from_vec(out, &[batch, heads, lq, dh]);
     let op = FusedAttention {
         q: q.value().clone(),
@@ -363,5 +336,118 @@ pub fn attention<T: Float>(
     AttentionOutput {
         out,
         weights: return_weights.then(|| Tensor::from_vec(weights, &full)),
+    }
+}
+
+/// Forward of one (batch, head) pair: `S = scale·QKᵀ` by faer, bias, mask and softmax row by row
+/// in place, then `O = P V` by faer.
+fn forward_pair<T: Float>(
+    problem: &Problem<'_, T>,
+    sc: &mut Scratch<T>,
+    bh: usize,
+    out: &mut [T],
+    lse: &mut [T],
+    w: &mut [T],
+) {
+    let [_, _, lq, lk, dh] = problem.dims;
+    let (_, _, vs) = problem.blocks(bh);
+    let p = &mut sc.block;
+    problem.gemm_scores(bh, p);
+    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+        let max = problem.adjust_row(bh, i, row);
+        if max == T::NEG_INFINITY {
+            row.fill(T::ZERO);
+            lse[i] = T::NEG_INFINITY;
+            continue;
+        }
+        row.iter_mut().for_each(|x| *x -= max);
+        T::exp_slice(row);
+        let sum = sum_slice(row);
+        let inv = T::ONE / sum;
+        row.iter_mut().for_each(|x| *x *= inv);
+        lse[i] = max + sum.ln();
+    }
+    gemm(out, lq, dh, mat(p, lq, lk), mat(vs, lk, dh), T::ONE, false);
+    if !w.is_empty() {
+        w.copy_from_slice(p);
+    }
+}
+
+/// Backward of one (batch, head) pair: recompute `P = exp(S − lse)`, then by faer
+/// `dP = dO Vᵀ`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q` with
+/// `dS = P ⊙ (dP − rowsum(dO ⊙ O))`.
+#[allow(clippy::too_many_arguments)]
+fn backward_pair<T: Float>(
+    problem: &Problem<'_, T>,
+    sc: &mut Scratch<T>,
+    bh: usize,
+    go: &[T],
+    out: &[T],
+    lse: &[T],
+    dq: &mut [T],
+    dk: &mut [T],
+    dv: &mut [T],
+    ds: &mut [T],
+) {
+    let [_, _, lq, lk, dh] = problem.dims;
+    let (qs, ks, vs) = problem.blocks(bh);
+    let dos = &go[bh * lq * dh..][..lq * dh];
+    let os = &out[bh * lq * dh..][..lq * dh];
+    let (p, dsb) = (&mut sc.block, &mut sc.block2);
+    problem.gemm_scores(bh, p);
+    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+        let l = lse[bh * lq + i];
+        if l == T::NEG_INFINITY {
+            row.fill(T::ZERO);
+            continue;
+        }
+        problem.adjust_row(bh, i, row);
+        row.iter_mut().for_each(|x| *x -= l);
+        T::exp_slice(row);
+    }
+    gemm(
+        dsb,
+        lq,
+        lk,
+        mat(dos, lq, dh),
+        mat(vs, lk, dh).transpose(),
+        T::ONE,
+        false,
+    );
+    for (i, (dsr, pr)) in dsb.chunks_exact_mut(lk).zip(p.chunks_exact(lk)).enumerate() {
+        let d_i = dot(&dos[i * dh..][..dh], &os[i * dh..][..dh]);
+        dsr.iter_mut()
+            .zip(pr)
+            .for_each(|(x, &pj)| *x = pj * (*x - d_i));
+    }
+    gemm(
+        dv,
+        lk,
+        dh,
+        mat(p, lq, lk).transpose(),
+        mat(dos, lq, dh),
+        T::ONE,
+        false,
+    );
+    gemm(
+        dq,
+        lq,
+        dh,
+        mat(dsb, lq, lk),
+        mat(ks, lk, dh),
+        problem.scale,
+        false,
+    );
+    gemm(
+        dk,
+        lk,
+        dh,
+        mat(dsb, lq, lk).transpose(),
+        mat(qs, lq, dh),
+        problem.scale,
+        false,
+    );
+    if !ds.is_empty() {
+        ds.copy_from_slice(dsb);
     }
 }
