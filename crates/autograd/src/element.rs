@@ -83,7 +83,7 @@ pub trait Float:
 
 macro_rules! impl_float {
     ($t:ty, $erf:path, $exp_slice:path) => {
-        impl_float!(@impl $t, $erf, fn exp_slice(xs: &mut [Self]) { $exp_slice(xs) });
+        impl_float!(@impl $t, $erf, #[inline] fn exp_slice(xs: &mut [Self]) { $exp_slice(xs) });
     };
     ($t:ty, $erf:path) => {
         impl_float!(@impl $t, $erf,);
@@ -150,6 +150,7 @@ impl_float!(f64, libm::erf);
 /// Vectorisable `expf` (Cephes): `e^x = 2^n · e^r` with `n = round(x·log2 e)`, `|r| ≤ ln2/2`,
 /// `e^r` by a degree-5 minimax polynomial, `2^n` built in the exponent bits. Inputs below
 /// `-87.3` (including `-inf`) give 0; above `88.7` give `+inf`; NaN stays NaN.
+#[inline]
 fn exp_slice_f32(xs: &mut [f32]) {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
