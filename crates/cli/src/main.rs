@@ -1,6 +1,7 @@
 //! `rankformer`: train, evaluate and inspect RankFormer trajectory predictors.
 
 mod bench;
+mod data;
 mod demo;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +27,10 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Benchmarks on this machine (`rankformer bench attention`).
     Bench(bench::BenchArgs),
+    /// Inspect datasets (`rankformer data stats`).
+    Data(data::DataCommand),
+    /// Evaluate on a split's test part (`--baseline cv|linear` until the model lands).
+    Eval(data::EvalArgs),
 }
 
 fn main() {
@@ -33,6 +38,8 @@ fn main() {
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Data(args) => data::run(&args),
+        Command::Eval(args) => data::eval(&args),
     };
     if let Err(message) = result {
         eprintln!("error: {message}");

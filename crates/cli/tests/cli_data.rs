@@ -1,0 +1,130 @@
+//! The CLI's dataset commands on small files this test writes itself.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
+    c.env_remove("RANKFORMER_DATA");
+    c
+}
+
+/// A split `toy` whose test part holds `text` in `scene.txt`.
+fn toy_root(tag: &str, text: &str) -> PathBuf {
+    let root = std::env::temp_dir().join(format!("rankformer-cli-{tag}-{}", std::process::id()));
+    for part in ["train", "val", "test"] {
+        std::fs::create_dir_all(root.join("toy").join(part)).unwrap();
+        std::fs::write(root.join("toy").join(part).join("scene.txt"), text).unwrap();
+    }
+    root
+}
+
+/// Two agents walking straight lines for 25 frames (step 10): 6 windows of 2 targets.
+fn straight_walk() -> String {
+    let mut s = String::new();
+    for f in 0..25 {
+        for a in 1..=2 {
+            s.push_str(&format!(
+                "{}.0\t{a}.0\t{}\t{}\n",
+                f * 10,
+                0.4 * f as f64,
+                a as f64
+            ));
+        }
+    }
+    s
+}
+
+fn run(cmd: &mut Command) -> (i32, String, String) {
+    let out = cmd.output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn data(root: &Path) -> [String; 2] {
+    ["--data".into(), root.display().to_string()]
+}
+
+#[test]
+fn stats_json_has_windows_and_targets() {
+    let root = toy_root("stats", &straight_walk());
+    let (code, out, err) = run(bin()
+        .args([
+            "data", "stats", "--split", "toy", "--part", "test", "--format", "json",
+        ])
+        .args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["windows"], 6);
+    assert_eq!(v["targets"], 12);
+    assert_eq!(v["per_file"][0]["frame_step"], 10);
+}
+
+#[test]
+fn baselines_are_exact_on_straight_lines() {
+    let root = toy_root("eval", &straight_walk());
+    for b in ["cv", "linear"] {
+        let (code, out, err) = run(bin()
+            .args([
+                "eval",
+                "--baseline",
+                b,
+                "--split",
+                "toy",
+                "--format",
+                "json",
+            ])
+            .args(data(&root)));
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        for key in [
+            "split", "protocol", "windows", "targets", "k", "top1_ade", "top1_fde", "min_ade",
+            "min_fde",
+        ] {
+            assert!(v.get(key).is_some(), "missing {key} in {out}");
+        }
+        assert!(v["top1_ade"].as_f64().unwrap() < 1e-9, "{b}: {out}");
+        assert_eq!(v["k"], 1);
+    }
+}
+
+#[test]
+fn malformed_file_exits_2_naming_file_and_line() {
+    let mut text = straight_walk();
+    text.push_str("250.0\t1.0\tNaN\t1.0\n");
+    let root = toy_root("bad", &text);
+    let (code, _, err) = run(bin()
+        .args(["eval", "--baseline", "cv", "--split", "toy"])
+        .args(data(&root)));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("scene.txt:51: x `NaN` is NaN or infinite"),
+        "{err}"
+    );
+}
+
+#[test]
+fn missing_split_and_missing_data_are_clear_errors() {
+    let root = toy_root("missing", &straight_walk());
+    let (code, _, err) = run(bin()
+        .args(["data", "stats", "--split", "nope"])
+        .args(data(&root)));
+    assert_eq!(code, 2);
+    assert!(err.contains("no split `nope`"), "{err}");
+    let (code, _, err) = run(bin().args(["eval", "--baseline", "cv", "--split", "zara1"]));
+    assert_eq!(code, 2);
+    assert!(err.contains("RANKFORMER_DATA"), "{err}");
+}
+
+#[test]
+fn too_short_recordings_are_a_clear_error() {
+    let root = toy_root("short", "0\t1\t0\t0\n10\t1\t1\t1\n");
+    let (code, _, err) = run(bin()
+        .args(["eval", "--baseline", "cv", "--split", "toy"])
+        .args(data(&root)));
+    assert_eq!(code, 2);
+    assert!(err.contains("no file has 20 frames"), "{err}");
+}

@@ -1,0 +1,246 @@
+//! ETH/UCY in the Social-GAN leave-one-out layout: `<root>/<split>/{train,val,test}/*.txt`,
+//! whitespace-separated `frame_id ped_id x y` with ids written as floats.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use crate::error::DataError;
+use crate::track::{Recording, Row};
+
+/// The five leave-one-out splits.
+pub const SPLITS: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
+
+/// A part of a split.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Part {
+    /// Training files.
+    Train,
+    /// Validation files (model selection).
+    Val,
+    /// The held-out scene.
+    Test,
+}
+
+impl Part {
+    /// The directory name.
+    pub fn dir(self) -> &'static str {
+        match self {
+            Part::Train => "train",
+            Part::Val => "val",
+            Part::Test => "test",
+        }
+    }
+}
+
+/// Parses an id written as a float (`"12.0"`); it must be integral.
+fn parse_id(field: &str, what: &str) -> Result<i64, String> {
+    let v: f64 = field
+        .parse()
+        .map_err(|_| format!("{what} `{field}` is not a number"))?;
+    if !v.is_finite() {
+        return Err(format!("{what} `{field}` is not finite"));
+    }
+    if v.fract() != 0.0 || v.abs() > 9.0e15 {
+        return Err(format!("{what} `{field}` is not an integer"));
+    }
+    Ok(v as i64)
+}
+
+/// Parses a coordinate.
+fn parse_coord(field: &str, what: &str) -> Result<f64, String> {
+    let v: f64 = field
+        .parse()
+        .map_err(|_| format!("{what} `{field}` is not a number"))?;
+    if !v.is_finite() {
+        return Err(format!("{what} `{field}` is NaN or infinite"));
+    }
+    Ok(v)
+}
+
+/// Parses the text of one file. Blank lines are skipped; every other line must hold exactly
+/// four numbers. Frames must not decrease; a (frame, agent) pair may appear once.
+///
+/// # Errors
+/// [`DataError::Parse`] naming `path`, the line and the problem.
+pub fn parse(path: &Path, text: &str) -> Result<Recording, DataError> {
+    let err = |line: usize, message: String| DataError::Parse {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let mut rows = Vec::new();
+    let mut seen: HashMap<(i64, i64), usize> = HashMap::new();
+    let mut last_frame = i64::MIN;
+    for (i, raw) in text.lines().enumerate() {
+        let line = i + 1;
+        let fields: Vec<&str> = raw.split_whitespace().collect();
+        if fields.is_empty() {
+            continue;
+        }
+        if fields.len() != 4 {
+            let what = if fields.len() < 4 {
+                "too few"
+            } else {
+                "too many"
+            };
+            return Err(err(
+                line,
+                format!(
+                    "{what} columns: expected 4 (frame_id ped_id x y), found {}",
+                    fields.len()
+                ),
+            ));
+        }
+        let frame = parse_id(fields[0], "frame_id").map_err(|m| err(line, m))?;
+        let agent = parse_id(fields[1], "ped_id").map_err(|m| err(line, m))?;
+        let x = parse_coord(fields[2], "x").map_err(|m| err(line, m))?;
+        let y = parse_coord(fields[3], "y").map_err(|m| err(line, m))?;
+        if frame < last_frame {
+            return Err(err(
+                line,
+                format!("frame {frame} comes after frame {last_frame}: time goes backwards"),
+            ));
+        }
+        if let Some(first) = seen.insert((frame, agent), line) {
+            return Err(err(
+                line,
+                format!("agent {agent} appears twice in frame {frame} (first on line {first})"),
+            ));
+        }
+        last_frame = frame;
+        rows.push(Row { frame, agent, x, y });
+    }
+    rows.sort_by_key(|r| (r.frame, r.agent));
+    Ok(Recording {
+        path: path.to_path_buf(),
+        rows,
+    })
+}
+
+/// Reads one file.
+///
+/// # Errors
+/// [`DataError::Io`] or [`DataError::Parse`].
+pub fn read_file(path: &Path) -> Result<Recording, DataError> {
+    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let text = String::from_utf8(bytes).map_err(|e| DataError::Parse {
+        path: path.to_path_buf(),
+        line: 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count(),
+        message: "not UTF-8 text".into(),
+    })?;
+    parse(path, &text)
+}
+
+/// The `*.txt` files of `<root>/<split>/<part>`, sorted by name.
+///
+/// # Errors
+/// [`DataError::Io`] if the directory is missing, [`DataError::Empty`] if it holds no file.
+pub fn part_files(root: &Path, split: &str, part: Part) -> Result<Vec<PathBuf>, DataError> {
+    let dir = root.join(split).join(part.dir());
+    let entries = std::fs::read_dir(&dir).map_err(|source| {
+        let hint = if root.join(split).is_dir() {
+            String::new()
+        } else {
+            format!(
+                " (no split `{split}` under {}; the splits are {})",
+                root.display(),
+                SPLITS.join(", ")
+            )
+        };
+        DataError::Io {
+            path: dir.clone(),
+            source: std::io::Error::new(source.kind(), format!("{source}{hint}")),
+        }
+    })?;
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "txt"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(DataError::Empty {
+            message: format!("{}: no .txt files", dir.display()),
+        });
+    }
+    Ok(files)
+}
+
+/// Reads every file of a part of a split.
+///
+/// # Errors
+/// As [`part_files`] and [`read_file`]; [`DataError::Empty`] if no file holds a row.
+pub fn read_part(root: &Path, split: &str, part: Part) -> Result<Vec<Recording>, DataError> {
+    let recordings: Vec<Recording> = part_files(root, split, part)?
+        .iter()
+        .map(|p| read_file(p))
+        .collect::<Result<_, _>>()?;
+    if recordings.iter().all(|r| r.rows.is_empty()) {
+        return Err(DataError::Empty {
+            message: format!(
+                "{}: every file is empty",
+                root.join(split).join(part.dir()).display()
+            ),
+        });
+    }
+    Ok(recordings)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p() -> PathBuf {
+        PathBuf::from("scene.txt")
+    }
+
+    #[test]
+    fn parses_float_ids_and_skips_blank_lines() {
+        let r = parse(
+            &p(),
+            "0.0\t1.0\t1.5\t2.5\n\n10.0\t1.0\t1.6\t2.4\n10\t2\t3\t4\n",
+        )
+        .unwrap();
+        assert_eq!(r.rows.len(), 3);
+        assert_eq!(
+            r.rows[2],
+            Row {
+                frame: 10,
+                agent: 2,
+                x: 3.0,
+                y: 4.0
+            }
+        );
+        assert_eq!(r.frames(), vec![0, 10]);
+    }
+
+    #[test]
+    fn every_malformed_line_names_file_line_and_problem() {
+        let cases = [
+            ("0 1 2\n", "scene.txt:1: too few columns"),
+            ("0 1 2 3 4\n", "scene.txt:1: too many columns"),
+            ("0 1 2 3\n0 1 x 3\n", "scene.txt:2: x `x` is not a number"),
+            ("0 1 NaN 3\n", "scene.txt:1: x `NaN` is NaN or infinite"),
+            ("0 1 2 inf\n", "scene.txt:1: y `inf` is NaN or infinite"),
+            ("0 1.5 2 3\n", "scene.txt:1: ped_id `1.5` is not an integer"),
+            (
+                "10 1 2 3\n0 1 2 3\n",
+                "scene.txt:2: frame 0 comes after frame 10",
+            ),
+            (
+                "0 1 2 3\n0 2 2 3\n0 1 5 5\n",
+                "scene.txt:3: agent 1 appears twice in frame 0 (first on line 1)",
+            ),
+        ];
+        for (text, want) in cases {
+            let e = parse(&p(), text).unwrap_err().to_string();
+            assert!(e.starts_with(want), "{text:?}: got `{e}`, want `{want}`");
+        }
+    }
+}

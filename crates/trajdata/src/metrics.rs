@@ -1,0 +1,183 @@
+//! Displacement metrics, the one implementation shared by baselines and models.
+//!
+//! Per target agent with `K` predicted modes: `ADE_k` is the mean over the predicted steps of
+//! the L2 error of mode `k`, `FDE_k` the L2 error at the last step. Reported, averaged over
+//! agents (not windows):
+//! - top-1: the errors of the mode with the highest probability (first on ties);
+//! - min over K, per agent (Social-STGCNN, AgentFormer): `min_k ADE_k`, `min_k FDE_k`,
+//!   each minimised on its own;
+//! - min over K, joint (Social-GAN): one mode index per window, the one minimising the sum
+//!   over the window's agents (separately for ADE and FDE).
+
+use serde::Serialize;
+
+/// Predictions for one target agent: `modes[k][t]` positions and `probs[k]`.
+#[derive(Clone, Debug)]
+pub struct AgentPrediction {
+    /// `K` trajectories of `T_pred` positions.
+    pub modes: Vec<Vec<[f64; 2]>>,
+    /// Mode probabilities (any positive scores; only their order matters).
+    pub probs: Vec<f64>,
+}
+
+/// Running sums of the metrics over windows.
+#[derive(Clone, Debug, Default)]
+pub struct MetricsAccumulator {
+    windows: usize,
+    targets: usize,
+    k: usize,
+    top1_ade: f64,
+    top1_fde: f64,
+    min_ade: f64,
+    min_fde: f64,
+    joint_ade: f64,
+    joint_fde: f64,
+}
+
+/// Final metrics.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Windows evaluated.
+    pub windows: usize,
+    /// Target agents evaluated.
+    pub targets: usize,
+    /// Modes per agent.
+    pub k: usize,
+    /// Top-1 ADE.
+    pub top1_ade: f64,
+    /// Top-1 FDE.
+    pub top1_fde: f64,
+    /// Per-agent min-over-K ADE.
+    pub min_ade: f64,
+    /// Per-agent min-over-K FDE.
+    pub min_fde: f64,
+    /// Joint (per-window) min-over-K ADE.
+    pub joint_min_ade: f64,
+    /// Joint (per-window) min-over-K FDE.
+    pub joint_min_fde: f64,
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// `(ADE, FDE)` of one trajectory against the truth.
+///
+/// # Panics
+/// If the lengths differ or are zero.
+#[track_caller]
+pub fn ade_fde(pred: &[[f64; 2]], truth: &[[f64; 2]]) -> (f64, f64) {
+    assert!(
+        !truth.is_empty() && pred.len() == truth.len(),
+        "ade_fde: {} predicted steps for {} true ones",
+        pred.len(),
+        truth.len()
+    );
+    let ade = pred
+        .iter()
+        .zip(truth)
+        .map(|(&p, &t)| dist(p, t))
+        .sum::<f64>()
+        / truth.len() as f64;
+    (ade, dist(pred[pred.len() - 1], truth[truth.len() - 1]))
+}
+
+impl MetricsAccumulator {
+    /// An empty accumulator.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one window: `preds[i]` and `truths[i]` for each of its target agents.
+    ///
+    /// # Panics
+    /// If the lists disagree in length or an agent's mode count differs from the window's
+    /// first agent's.
+    #[track_caller]
+    pub fn add_window(&mut self, preds: &[AgentPrediction], truths: &[Vec<[f64; 2]>]) {
+        assert_eq!(
+            preds.len(),
+            truths.len(),
+            "add_window: {} predictions for {} targets",
+            preds.len(),
+            truths.len()
+        );
+        if preds.is_empty() {
+            return;
+        }
+        let k = preds[0].modes.len();
+        assert!(k > 0, "add_window: an agent has no predicted mode");
+        if self.k == 0 {
+            self.k = k;
+        }
+        let mut joint_ade = vec![0.0; k];
+        let mut joint_fde = vec![0.0; k];
+        for (p, truth) in preds.iter().zip(truths) {
+            assert!(
+                p.modes.len() == k && p.probs.len() == k,
+                "add_window: agents disagree on the number of modes"
+            );
+            let errors: Vec<(f64, f64)> = p.modes.iter().map(|m| ade_fde(m, truth)).collect();
+            let best = p
+                .probs
+                .iter()
+                .enumerate()
+                .fold(0, |b, (i, &v)| if v > p.probs[b] { i } else { b });
+            self.top1_ade += errors[best].0;
+            self.top1_fde += errors[best].1;
+            self.min_ade += errors.iter().map(|e| e.0).fold(f64::INFINITY, f64::min);
+            self.min_fde += errors.iter().map(|e| e.1).fold(f64::INFINITY, f64::min);
+            for (j, e) in errors.iter().enumerate() {
+                joint_ade[j] += e.0;
+                joint_fde[j] += e.1;
+            }
+        }
+        self.joint_ade += joint_ade.iter().copied().fold(f64::INFINITY, f64::min);
+        self.joint_fde += joint_fde.iter().copied().fold(f64::INFINITY, f64::min);
+        self.targets += preds.len();
+        self.windows += 1;
+    }
+
+    /// The averages so far (zeros when nothing was added).
+    pub fn finish(&self) -> Metrics {
+        let n = self.targets.max(1) as f64;
+        Metrics {
+            windows: self.windows,
+            targets: self.targets,
+            k: self.k,
+            top1_ade: self.top1_ade / n,
+            top1_fde: self.top1_fde / n,
+            min_ade: self.min_ade / n,
+            min_fde: self.min_fde / n,
+            joint_min_ade: self.joint_ade / n,
+            joint_min_fde: self.joint_fde / n,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn top1_min_and_joint_differ_as_defined() {
+        let truth = vec![vec![[1.0, 0.0], [2.0, 0.0]], vec![[0.0, 1.0], [0.0, 2.0]]];
+        // Agent 0: mode 0 exact, mode 1 off by 1; agent 1: mode 0 off by 2, mode 1 exact.
+        let a0 = AgentPrediction {
+            modes: vec![truth[0].clone(), vec![[1.0, 1.0], [2.0, 1.0]]],
+            probs: vec![0.2, 0.8],
+        };
+        let a1 = AgentPrediction {
+            modes: vec![vec![[0.0, 3.0], [0.0, 4.0]], truth[1].clone()],
+            probs: vec![0.9, 0.1],
+        };
+        let mut acc = MetricsAccumulator::new();
+        acc.add_window(&[a0, a1], &truth);
+        let m = acc.finish();
+        assert_eq!((m.windows, m.targets, m.k), (1, 2, 2));
+        assert!((m.top1_ade - 1.5).abs() < 1e-12); // agent 0 picks mode 1 (1.0), agent 1 mode 0 (2.0)
+        assert!((m.min_ade - 0.0).abs() < 1e-12);
+        assert!((m.joint_min_ade - 0.5).abs() < 1e-12); // mode 1: 1 + 0 = 1 over 2 agents
+        assert!((m.top1_fde - 1.5).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,108 @@
+//! Tests on the real ETH/UCY files. They look under `$RANKFORMER_DATA/eth_ucy` (`.ci/run` sets
+//! it to `../shared/data`): with the variable set the data must be there, without it the tests
+//! say that they skip.
+
+use std::collections::{BTreeSet, HashMap, HashSet};
+use std::path::PathBuf;
+
+use trajdata::baseline::{Baseline, evaluate};
+use trajdata::eth_ucy::{Part, SPLITS, part_files, read_part};
+use trajdata::stats::part_stats;
+use trajdata::window::{WindowConfig, windows};
+
+/// The ETH/UCY root, or `None` (with a message) when the variable is unset.
+fn eth_ucy_root() -> Option<PathBuf> {
+    match std::env::var_os(trajdata::DATA_ENV) {
+        None => {
+            eprintln!(
+                "skipping: {} is not set, so the real ETH/UCY files are not available",
+                trajdata::DATA_ENV
+            );
+            None
+        }
+        Some(root) => {
+            let root = PathBuf::from(root).join("eth_ucy");
+            assert!(
+                root.is_dir(),
+                "{} is set but {} does not exist",
+                trajdata::DATA_ENV,
+                root.display()
+            );
+            Some(root)
+        }
+    }
+}
+
+/// Windows and targets of one file counted the plainest way: parse every line as four
+/// floats, list the distinct frames, and for every run of 20 consecutive entries count the
+/// agents seen in all 20 of them; a run counts with at least two such agents.
+fn naive_count(path: &PathBuf) -> (usize, usize) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut agents_at: HashMap<i64, HashSet<i64>> = HashMap::new();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|f| f.parse().unwrap())
+            .collect();
+        agents_at
+            .entry(v[0] as i64)
+            .or_default()
+            .insert(v[1] as i64);
+    }
+    let frames: Vec<i64> = agents_at
+        .keys()
+        .copied()
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let (mut windows, mut targets) = (0, 0);
+    for start in 0..frames.len().saturating_sub(19) {
+        let mut common = agents_at[&frames[start]].clone();
+        for f in &frames[start + 1..start + 20] {
+            common.retain(|a| agents_at[f].contains(a));
+        }
+        if common.len() >= 2 {
+            windows += 1;
+            targets += common.len();
+        }
+    }
+    (windows, targets)
+}
+
+#[test]
+fn window_and_target_counts_match_an_independent_count_on_every_split() {
+    let Some(root) = eth_ucy_root() else { return };
+    let config = WindowConfig::default();
+    for split in SPLITS {
+        for part in [Part::Train, Part::Val, Part::Test] {
+            let recordings = read_part(&root, split, part).unwrap();
+            let stats = part_stats(&recordings, &config);
+            let (mut w, mut t) = (0, 0);
+            for f in part_files(&root, split, part).unwrap() {
+                let (fw, ft) = naive_count(&f);
+                w += fw;
+                t += ft;
+            }
+            assert_eq!(
+                (stats.windows, stats.targets),
+                (w, t),
+                "{split}/{}",
+                part.dir()
+            );
+            assert!(w > 0, "{split}/{} has no window", part.dir());
+        }
+    }
+}
+
+#[test]
+fn constant_velocity_on_zara1_is_the_published_figure() {
+    let Some(root) = eth_ucy_root() else { return };
+    let recordings = read_part(&root, "zara1", Part::Test).unwrap();
+    let w = windows(&recordings, &WindowConfig::default()).unwrap();
+    let cv = evaluate(Baseline::Cv, &w, 8);
+    // 0.43 is the constant-velocity ADE the model issue quotes for zara1.
+    assert!((cv.top1_ade - 0.43).abs() < 0.005, "cv ADE {}", cv.top1_ade);
+    assert_eq!((cv.windows, cv.targets), (602, 2253));
+    let linear = evaluate(Baseline::Linear, &w, 8);
+    assert!(linear.top1_ade.is_finite() && linear.top1_ade > 0.0);
+}
