@@ -106,3 +106,44 @@ fn constant_velocity_on_zara1_is_the_published_figure() {
     let linear = evaluate(Baseline::Linear, &w, 8);
     assert!(linear.top1_ade.is_finite() && linear.top1_ade > 0.0);
 }
+
+#[test]
+fn every_zara1_scene_has_finite_states_and_batches() {
+    use trajdata::batch::batch;
+    use trajdata::scene::{SceneConfig, scene};
+    let Some(root) = eth_ucy_root() else { return };
+    let recordings = read_part(&root, "zara1", Part::Train).unwrap();
+    let w = windows(&recordings, &WindowConfig::default()).unwrap();
+    let scenes: Vec<_> = w
+        .iter()
+        .map(|w| scene(w, &SceneConfig::default(), 0.0))
+        .collect();
+    assert!(scenes.iter().all(|s| {
+        s.world
+            .iter()
+            .chain(&s.local)
+            .chain(&s.future)
+            .all(|v| v.is_finite())
+    }));
+    // Targets are observed at the last observed frame, so their local position there is 0.
+    for s in &scenes {
+        for (a, &t) in s.target.iter().enumerate() {
+            if t {
+                assert_eq!(s.last_obs[a], 7);
+                assert_eq!(&s.local[(a * 8 + 7) * 7..][..2], &[0.0, 0.0]);
+            }
+        }
+    }
+    let refs: Vec<_> = scenes.iter().take(8).collect();
+    let b = batch(&refs, Some(32));
+    assert_eq!(b.scenes, 8);
+    assert!(
+        b.agents
+            <= 32.max(
+                refs.iter()
+                    .map(|s| s.target.iter().filter(|&&t| t).count())
+                    .max()
+                    .unwrap()
+            )
+    );
+}

@@ -7,15 +7,21 @@
 //!   target agents (present in every frame) and context agents (seen in some observed frame).
 //! - [`metrics`]: top-1, per-agent and joint min-over-K ADE/FDE, the one implementation;
 //!   [`baseline`]: constant velocity and least-squares linear.
+//! - [`scene`]: motion states `(x, y, vx, vy, ax, ay, heading)` from observed frames only
+//!   (backward differences), agent- or scene-centric; [`batch`]: padded
+//!   `[scenes, agents, frames, features]` arrays with masks, an agent cap that drops context
+//!   and never targets, seeded shuffles and rotation angles.
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
-//! Still to come (issue "trajdata"): UTE and generic CSV readers, the merge-zone simulator,
-//! motion-state features, batching and the scene cache.
+//! Still to come (issue "trajdata"): UTE and generic CSV readers, the merge-zone simulator
+//! and the scene cache.
 
 pub mod baseline;
+pub mod batch;
 mod error;
 pub mod eth_ucy;
 pub mod metrics;
+pub mod scene;
 pub mod stats;
 mod track;
 pub mod window;
