@@ -147,3 +147,28 @@ fn every_zara1_scene_has_finite_states_and_batches() {
             )
     );
 }
+
+#[test]
+fn vtp_tl_drone_sample_loads_through_the_generic_csv_reader() {
+    use trajdata::csv_reader::{CsvConfig, read_csv};
+    let Some(eth_ucy) = eth_ucy_root() else {
+        return;
+    };
+    let path = eth_ucy
+        .parent()
+        .unwrap()
+        .join("vtp_tl/train/DJI_0590_0.txt");
+    let rec = read_csv(&path, &CsvConfig::frame_agent_x_y_tsv()).unwrap();
+    // SOURCE.md: 45130 rows, 85 vehicles, frames 0..6452 in steps of 1, pixel units.
+    assert_eq!(rec.rows.len(), 45130);
+    assert_eq!(rec.agents().len(), 85);
+    assert_eq!(rec.frame_step(), Some(1));
+    assert_eq!((rec.frames()[0], *rec.frames().last().unwrap()), (0, 6452));
+    assert!(
+        rec.rows
+            .iter()
+            .all(|r| (0.0..1920.0).contains(&r.x) && (0.0..1080.0).contains(&r.y))
+    );
+    let w = trajdata::window::windows_of(&rec, &WindowConfig::default());
+    assert!(!w.is_empty());
+}

@@ -34,7 +34,7 @@ impl Part {
 }
 
 /// Parses an id written as a float (`"12.0"`); it must be integral.
-fn parse_id(field: &str, what: &str) -> Result<i64, String> {
+pub(crate) fn parse_id(field: &str, what: &str) -> Result<i64, String> {
     let v: f64 = field
         .parse()
         .map_err(|_| format!("{what} `{field}` is not a number"))?;
@@ -48,7 +48,7 @@ fn parse_id(field: &str, what: &str) -> Result<i64, String> {
 }
 
 /// Parses a coordinate.
-fn parse_coord(field: &str, what: &str) -> Result<f64, String> {
+pub(crate) fn parse_coord(field: &str, what: &str) -> Result<f64, String> {
     let v: f64 = field
         .parse()
         .map_err(|_| format!("{what} `{field}` is not a number"))?;
@@ -69,9 +69,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Recording, DataError> {
         line,
         message,
     };
-    let mut rows = Vec::new();
-    let mut seen: HashMap<(i64, i64), usize> = HashMap::new();
-    let mut last_frame = i64::MIN;
+    let mut rows = RowCollector::new(path);
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let fields: Vec<&str> = raw.split_whitespace().collect();
@@ -96,26 +94,62 @@ pub fn parse(path: &Path, text: &str) -> Result<Recording, DataError> {
         let agent = parse_id(fields[1], "ped_id").map_err(|m| err(line, m))?;
         let x = parse_coord(fields[2], "x").map_err(|m| err(line, m))?;
         let y = parse_coord(fields[3], "y").map_err(|m| err(line, m))?;
-        if frame < last_frame {
-            return Err(err(
-                line,
-                format!("frame {frame} comes after frame {last_frame}: time goes backwards"),
-            ));
-        }
-        if let Some(first) = seen.insert((frame, agent), line) {
-            return Err(err(
-                line,
-                format!("agent {agent} appears twice in frame {frame} (first on line {first})"),
-            ));
-        }
-        last_frame = frame;
-        rows.push(Row { frame, agent, x, y });
+        rows.push(line, Row { frame, agent, x, y })?;
     }
-    rows.sort_by_key(|r| (r.frame, r.agent));
-    Ok(Recording {
-        path: path.to_path_buf(),
-        rows,
-    })
+    Ok(rows.finish())
+}
+
+/// Collects rows in file order, rejecting time going backwards and repeated (frame, agent)
+/// pairs; shared by every reader.
+pub(crate) struct RowCollector {
+    path: PathBuf,
+    rows: Vec<Row>,
+    seen: HashMap<(i64, i64), usize>,
+    last_frame: i64,
+}
+
+impl RowCollector {
+    pub(crate) fn new(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            rows: Vec::new(),
+            seen: HashMap::new(),
+            last_frame: i64::MIN,
+        }
+    }
+
+    /// Adds the row read on `line`.
+    pub(crate) fn push(&mut self, line: usize, row: Row) -> Result<(), DataError> {
+        let err = |message: String| DataError::Parse {
+            path: self.path.clone(),
+            line,
+            message,
+        };
+        if row.frame < self.last_frame {
+            return Err(err(format!(
+                "frame {} comes after frame {}: time goes backwards",
+                row.frame, self.last_frame
+            )));
+        }
+        if let Some(first) = self.seen.insert((row.frame, row.agent), line) {
+            return Err(err(format!(
+                "agent {} appears twice in frame {} (first on line {first})",
+                row.agent, row.frame
+            )));
+        }
+        self.last_frame = row.frame;
+        self.rows.push(row);
+        Ok(())
+    }
+
+    /// The recording, rows ordered by frame then agent.
+    pub(crate) fn finish(mut self) -> Recording {
+        self.rows.sort_by_key(|r| (r.frame, r.agent));
+        Recording {
+            path: self.path,
+            rows: self.rows,
+        }
+    }
 }
 
 /// Reads one file.

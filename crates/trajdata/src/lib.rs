@@ -18,6 +18,7 @@
 
 pub mod baseline;
 pub mod batch;
+pub mod csv_reader;
 mod error;
 pub mod eth_ucy;
 pub mod metrics;
