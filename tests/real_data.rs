@@ -1,6 +1,7 @@
-//! Tests on the real ETH/UCY files. They look under `$RANKFORMER_DATA/eth_ucy` (`.ci/run` sets
-//! it to `../shared/data`): with the variable set the data must be there, without it the tests
-//! say that they skip.
+//! Tests on the real datasets. They look under `$RANKFORMER_DATA` (`.ci/run` sets it to
+//! `../shared/data`): with the variable set the data must be there, without it every test says
+//! that it skips. A small harness of its own (`harness = false`) so the skip is printed even
+//! though libtest would capture it.
 
 use std::collections::{BTreeSet, HashMap, HashSet};
 use std::path::PathBuf;
@@ -69,7 +70,6 @@ fn naive_count(path: &PathBuf) -> (usize, usize) {
     (windows, targets)
 }
 
-#[test]
 fn window_and_target_counts_match_an_independent_count_on_every_split() {
     let Some(root) = eth_ucy_root() else { return };
     let config = WindowConfig::default();
@@ -94,7 +94,6 @@ fn window_and_target_counts_match_an_independent_count_on_every_split() {
     }
 }
 
-#[test]
 fn constant_velocity_on_zara1_is_the_published_figure() {
     let Some(root) = eth_ucy_root() else { return };
     let recordings = read_part(&root, "zara1", Part::Test).unwrap();
@@ -107,7 +106,6 @@ fn constant_velocity_on_zara1_is_the_published_figure() {
     assert!(linear.top1_ade.is_finite() && linear.top1_ade > 0.0);
 }
 
-#[test]
 fn every_zara1_scene_has_finite_states_and_batches() {
     use trajdata::batch::batch;
     use trajdata::scene::{SceneConfig, scene};
@@ -148,7 +146,6 @@ fn every_zara1_scene_has_finite_states_and_batches() {
     );
 }
 
-#[test]
 fn vtp_tl_drone_sample_loads_through_the_generic_csv_reader() {
     use trajdata::csv_reader::{CsvConfig, read_csv};
     let Some(eth_ucy) = eth_ucy_root() else {
@@ -171,4 +168,60 @@ fn vtp_tl_drone_sample_loads_through_the_generic_csv_reader() {
     );
     let w = trajdata::window::windows_of(&rec, &WindowConfig::default());
     assert!(!w.is_empty());
+}
+
+fn main() {
+    let tests: [(&str, fn()); 4] = [
+        (
+            "window_and_target_counts_match_an_independent_count_on_every_split",
+            window_and_target_counts_match_an_independent_count_on_every_split,
+        ),
+        (
+            "constant_velocity_on_zara1_is_the_published_figure",
+            constant_velocity_on_zara1_is_the_published_figure,
+        ),
+        (
+            "every_zara1_scene_has_finite_states_and_batches",
+            every_zara1_scene_has_finite_states_and_batches,
+        ),
+        (
+            "vtp_tl_drone_sample_loads_through_the_generic_csv_reader",
+            vtp_tl_drone_sample_loads_through_the_generic_csv_reader,
+        ),
+    ];
+    let filter: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let selected: Vec<_> = tests
+        .iter()
+        .filter(|(n, _)| filter.is_empty() || filter.iter().any(|f| n.contains(f.as_str())))
+        .collect();
+    if std::env::var_os(trajdata::DATA_ENV).is_none() {
+        for (name, _) in &selected {
+            println!(
+                "test {name} ... skipped: {} is not set (no real data on this machine)",
+                trajdata::DATA_ENV
+            );
+        }
+        println!("real_data: 0 passed, 0 failed, {} skipped", selected.len());
+        return;
+    }
+    let (mut passed, mut failed) = (0, 0);
+    for (name, test) in &selected {
+        match std::panic::catch_unwind(test) {
+            Ok(()) => {
+                println!("test {name} ... ok");
+                passed += 1;
+            }
+            Err(_) => {
+                println!("test {name} ... FAILED");
+                failed += 1;
+            }
+        }
+    }
+    println!("real_data: {passed} passed, {failed} failed");
+    if failed > 0 {
+        std::process::exit(1);
+    }
 }
