@@ -170,8 +170,34 @@ fn vtp_tl_drone_sample_loads_through_the_generic_csv_reader() {
     assert!(!w.is_empty());
 }
 
+fn ute_pixel_fixture_loads_with_a_scale() {
+    use trajdata::ute::read_ute_pixels;
+    let Some(eth_ucy) = eth_ucy_root() else {
+        return;
+    };
+    let dir = eth_ucy.parent().unwrap().join("ute/format_fixture");
+    // SOURCE.md: test1.csv 1099 rows, frames 0..15, 69 vehicles; test2.csv 551 rows, frames 0..7.
+    for (file, rows, last_frame) in [("test1.csv", 1099, 15), ("test2.csv", 551, 7)] {
+        let rec = read_ute_pixels(&dir.join(file), 0.1).unwrap();
+        assert_eq!(rec.rows.len(), rows, "{file}");
+        assert_eq!(rec.agents().len(), 69, "{file}");
+        assert_eq!(*rec.frames().last().unwrap(), last_frame, "{file}");
+        // Box centres in metres: left 500..5020 px plus half a width, times 0.1 m/px.
+        assert!(
+            rec.rows
+                .iter()
+                .all(|r| (50.0..510.0).contains(&r.x) && (53.0..81.0).contains(&r.y)),
+            "{file}"
+        );
+    }
+}
+
 fn main() {
-    let tests: [(&str, fn()); 4] = [
+    let tests: [(&str, fn()); 5] = [
+        (
+            "ute_pixel_fixture_loads_with_a_scale",
+            ute_pixel_fixture_loads_with_a_scale,
+        ),
         (
             "window_and_target_counts_match_an_independent_count_on_every_split",
             window_and_target_counts_match_an_independent_count_on_every_split,

@@ -1,8 +1,12 @@
 //! Trajectory datasets turned into prediction windows, plus the baselines and metrics every
 //! table carries.
 //!
-//! - Readers: ETH/UCY in the Social-GAN leave-one-out layout ([`eth_ucy`]). Every malformed
-//!   line is a [`DataError`] naming the file and line.
+//! - Readers: ETH/UCY in the Social-GAN leave-one-out layout ([`eth_ucy`]), any CSV/TSV
+//!   through a column map ([`csv_reader`]), UTE processed tracks by header name with
+//!   resampling and UTE raw pixel boxes ([`ute`]). Every malformed line is a [`DataError`]
+//!   naming the file and line.
+//! - [`simulator`]: a seeded highway merge zone (IDM car-following, MOBIL lane changes, an
+//!   on-ramp that ends) writing the UTE CSV layout.
 //! - Windows by protocol ([`window`]): Social-GAN's `sgan` cut and the `strict` variant;
 //!   target agents (present in every frame) and context agents (seen in some observed frame).
 //! - [`metrics`]: top-1, per-agent and joint min-over-K ADE/FDE, the one implementation;
@@ -13,8 +17,8 @@
 //!   and never targets, seeded shuffles and rotation angles.
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
-//! Still to come (issue "trajdata"): UTE and generic CSV readers, the merge-zone simulator
-//! and the scene cache.
+//! Still to come (issue "trajdata"): named SQM file sets, the scene cache, and the CLI's
+//! `--dataset csv|ute|synthetic` options.
 
 pub mod baseline;
 pub mod batch;
@@ -23,8 +27,10 @@ mod error;
 pub mod eth_ucy;
 pub mod metrics;
 pub mod scene;
+pub mod simulator;
 pub mod stats;
 mod track;
+pub mod ute;
 pub mod window;
 
 pub use error::DataError;

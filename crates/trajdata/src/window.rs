@@ -40,6 +40,9 @@ pub struct WindowConfig {
     pub protocol: Protocol,
     /// A window counts only with at least this many target agents (2 in the sgan protocol).
     pub min_targets: usize,
+    /// Entries between window starts: 1 for ETH/UCY, `obs + pred` for the paper's
+    /// non-overlapping vehicle chunks.
+    pub stride: usize,
 }
 
 impl Default for WindowConfig {
@@ -49,11 +52,28 @@ impl Default for WindowConfig {
             pred: 12,
             protocol: Protocol::Sgan,
             min_targets: 2,
+            stride: 1,
         }
     }
 }
 
 impl WindowConfig {
+    /// The paper's vehicle chunks: `seconds_obs` observed and `seconds_pred` predicted at
+    /// `step` seconds a frame, non-overlapping, over consecutive frames, every vehicle present
+    /// throughout scored and the others (entering or leaving inside the chunk) kept as masked
+    /// context.
+    pub fn vehicle_chunks(seconds_obs: f64, seconds_pred: f64, step: f64) -> Self {
+        let obs = (seconds_obs / step).round() as usize;
+        let pred = (seconds_pred / step).round() as usize;
+        Self {
+            obs,
+            pred,
+            protocol: Protocol::Strict,
+            min_targets: 1,
+            stride: obs + pred,
+        }
+    }
+
     /// Frames per window.
     pub fn len(&self) -> usize {
         self.obs + self.pred
@@ -120,7 +140,7 @@ pub fn windows_of(recording: &Recording, config: &WindowConfig) -> Vec<Window> {
     starts.push(recording.rows.len());
     let name = recording.name();
     let mut out = Vec::new();
-    for k in 0..=frames.len() - len {
+    for k in (0..=frames.len() - len).step_by(config.stride.max(1)) {
         let span = &frames[k..k + len];
         if config.protocol == Protocol::Strict && span[len - 1] - span[0] != (len as i64 - 1) * step
         {
@@ -239,6 +259,7 @@ mod tests {
             pred: 3,
             protocol: Protocol::Sgan,
             min_targets: 2,
+            stride: 1,
         };
         let w = windows_of(&rec(&rows), &cfg);
         assert_eq!(w.len(), 1);
@@ -263,6 +284,7 @@ mod tests {
             pred: 1,
             protocol: Protocol::Sgan,
             min_targets: 2,
+            stride: 1,
         };
         let strict = WindowConfig {
             protocol: Protocol::Strict,

@@ -1,0 +1,212 @@
+//! UTE vehicle tracks (the paper's SQM sites): the processed CSV with columns found by header
+//! name through a configurable column map, resampled to a chosen step; and the raw pixel
+//! layout `frame,car_id,left,top,width,height` with a metres-per-pixel scale.
+//!
+//! What is known of the format is in `../shared/data/ute/SOURCE.md`: `VehicleID`, `Time(s)`,
+//! `LaneID`, `x-axis position(m)`, `Speed(m/s)`, ...; the lateral column's name is unknown, so
+//! every name is a setting.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::error::DataError;
+use crate::eth_ucy::{RowCollector, parse_coord, parse_id};
+use crate::track::{Recording, Row};
+
+/// Header names of the processed UTE CSV.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UteColumns {
+    /// Track id column.
+    pub vehicle: String,
+    /// Time in seconds.
+    pub time: String,
+    /// Longitudinal position in metres.
+    pub x: String,
+    /// Lateral position in metres (name not confirmed by any real file).
+    pub y: String,
+}
+
+impl Default for UteColumns {
+    fn default() -> Self {
+        Self {
+            vehicle: "VehicleID".into(),
+            time: "Time(s)".into(),
+            x: "x-axis position(m)".into(),
+            y: "y-axis position(m)".into(),
+        }
+    }
+}
+
+/// Reads a processed UTE CSV and resamples every vehicle to `step` seconds by linear
+/// interpolation inside its own observed time span (never extrapolated), so frame `f` is
+/// time `f·step`.
+///
+/// # Errors
+/// [`DataError::Parse`] naming the file and line for a missing header column, a non-number,
+/// NaN or infinity, a vehicle's time going backwards or repeating; [`DataError::Invalid`] for
+/// a non-positive step.
+pub fn read_ute(path: &Path, columns: &UteColumns, step: f64) -> Result<Recording, DataError> {
+    if !(step.is_finite() && step > 0.0) {
+        return Err(DataError::Invalid {
+            message: format!("resampling step {step} s must be positive"),
+        });
+    }
+    let err = |line: usize, message: String| DataError::Parse {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| DataError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
+    let find = |name: &str| {
+        headers.iter().position(|h| h == name).ok_or_else(|| {
+            err(
+                1,
+                format!(
+                    "missing header column `{name}` (header has: {})",
+                    headers.iter().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })
+    };
+    let cols = [
+        find(&columns.vehicle)?,
+        find(&columns.time)?,
+        find(&columns.x)?,
+        find(&columns.y)?,
+    ];
+    let needed = cols.iter().max().unwrap() + 1;
+    let mut tracks: BTreeMap<i64, Vec<(f64, f64, f64, usize)>> = BTreeMap::new();
+    for record in reader.records() {
+        let record = record
+            .map_err(|e| err(e.position().map_or(0, |p| p.line() as usize), e.to_string()))?;
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        if record.iter().all(str::is_empty) {
+            continue;
+        }
+        if record.len() < needed {
+            return Err(err(
+                line,
+                format!("too few columns: need {needed}, found {}", record.len()),
+            ));
+        }
+        let id = parse_id(&record[cols[0]], &columns.vehicle).map_err(|m| err(line, m))?;
+        let t = parse_coord(&record[cols[1]], &columns.time).map_err(|m| err(line, m))?;
+        let x = parse_coord(&record[cols[2]], &columns.x).map_err(|m| err(line, m))?;
+        let y = parse_coord(&record[cols[3]], &columns.y).map_err(|m| err(line, m))?;
+        let track = tracks.entry(id).or_default();
+        if let Some(&(last, _, _, prev_line)) = track.last()
+            && t <= last
+        {
+            return Err(err(
+                line,
+                format!("vehicle {id}: time {t} s does not come after {last} s (line {prev_line})"),
+            ));
+        }
+        track.push((t, x, y, line));
+    }
+    let mut rows = Vec::new();
+    for (&id, track) in &tracks {
+        // Times are decimal text: 0.7 s / 0.1 s is 6.999…; snap within a millionth of a frame.
+        const SNAP: f64 = 1e-6;
+        let first = (track[0].0 / step - SNAP).ceil() as i64;
+        let last = (track[track.len() - 1].0 / step + SNAP).floor() as i64;
+        let mut k = 0;
+        for frame in first..=last {
+            let t = frame as f64 * step;
+            while k + 1 < track.len() && track[k + 1].0 <= t + SNAP * step {
+                k += 1;
+            }
+            let (t0, x0, y0, _) = track[k];
+            let (x, y) = if k + 1 < track.len() && t > t0 + SNAP * step {
+                let (t1, x1, y1, _) = track[k + 1];
+                let w = (t - t0) / (t1 - t0);
+                (x0 + w * (x1 - x0), y0 + w * (y1 - y0))
+            } else {
+                (x0, y0)
+            };
+            rows.push(Row {
+                frame,
+                agent: id,
+                x,
+                y,
+            });
+        }
+    }
+    rows.sort_by_key(|r| (r.frame, r.agent));
+    Ok(Recording {
+        path: path.to_path_buf(),
+        rows,
+    })
+}
+
+/// Reads raw pixel tracks `frame,car_id,left,top,width,height` (header required): positions
+/// are box centres times `metres_per_pixel`.
+///
+/// # Errors
+/// As [`read_ute`], plus a repeated (frame, car) pair or frames going backwards.
+pub fn read_ute_pixels(path: &Path, metres_per_pixel: f64) -> Result<Recording, DataError> {
+    if !(metres_per_pixel.is_finite() && metres_per_pixel > 0.0) {
+        return Err(DataError::Invalid {
+            message: format!("scale {metres_per_pixel} m/px must be positive"),
+        });
+    }
+    let err = |line: usize, message: String| DataError::Parse {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| DataError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
+    let mut cols = [0usize; 6];
+    for (slot, name) in cols
+        .iter_mut()
+        .zip(["frame", "car_id", "left", "top", "width", "height"])
+    {
+        *slot = headers
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| err(1, format!("missing header column `{name}`")))?;
+    }
+    let mut rows = RowCollector::new(path);
+    for record in reader.records() {
+        let record = record
+            .map_err(|e| err(e.position().map_or(0, |p| p.line() as usize), e.to_string()))?;
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        let num =
+            |i: usize, what: &str| parse_coord(&record[cols[i]], what).map_err(|m| err(line, m));
+        let frame = parse_id(&record[cols[0]], "frame").map_err(|m| err(line, m))?;
+        let agent = parse_id(&record[cols[1]], "car_id").map_err(|m| err(line, m))?;
+        let (left, top, w, h) = (
+            num(2, "left")?,
+            num(3, "top")?,
+            num(4, "width")?,
+            num(5, "height")?,
+        );
+        rows.push(
+            line,
+            Row {
+                frame,
+                agent,
+                x: (left + w / 2.0) * metres_per_pixel,
+                y: (top + h / 2.0) * metres_per_pixel,
+            },
+        )?;
+    }
+    Ok(rows.finish())
+}
