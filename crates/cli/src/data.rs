@@ -5,10 +5,13 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 use trajdata::baseline::{Baseline, evaluate};
+use trajdata::csv_reader::{Column, CsvConfig, read_csv};
 use trajdata::eth_ucy::{Part, read_part};
+use trajdata::simulator::{MergeConfig, simulate, to_recording};
 use trajdata::stats::part_stats;
+use trajdata::ute::{UteColumns, paper_file_sets, read_ute};
 use trajdata::window::{Protocol, WindowConfig, windows};
-use trajdata::{DATA_ENV, DataError};
+use trajdata::{DATA_ENV, DataError, Recording};
 
 /// Output format.
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -22,24 +25,63 @@ pub enum Format {
 /// Where the data is and how to cut it.
 #[derive(Args, Clone)]
 pub struct DataArgs {
-    /// ETH/UCY root (`<root>/<split>/{train,val,test}/*.txt`), or a folder holding `eth_ucy/`.
-    /// Defaults to `$RANKFORMER_DATA/eth_ucy`.
+    /// Dataset root. eth-ucy: `<root>/<split>/{train,val,test}/*.txt` (or a folder holding
+    /// `eth_ucy/`; default `$RANKFORMER_DATA/eth_ucy`); csv: `<root>/[<split>/]<part>/*`;
+    /// ute: a folder with the SQM site CSVs.
     #[arg(long)]
     data: Option<PathBuf>,
-    /// Leave-one-out split: eth, hotel, univ, zara1 or zara2.
+    /// eth-ucy leave-one-out split (eth, hotel, univ, zara1, zara2); optional sub-folder for csv.
     #[arg(long)]
-    split: String,
-    /// Dataset reader (only eth-ucy so far).
+    split: Option<String>,
+    /// Dataset reader.
     #[arg(long, value_enum, default_value_t = DatasetArg::EthUcy)]
     dataset: DatasetArg,
-    /// Window protocol: Social-GAN's `sgan`, or `strict` (consecutive frames only).
+    /// Window protocol for pedestrian data: Social-GAN's `sgan`, or `strict` (consecutive
+    /// frames only). Vehicle data (ute, synthetic) always cuts strict chunks.
     #[arg(long, value_enum, default_value_t = ProtocolArg::Sgan)]
     protocol: ProtocolArg,
+    /// csv: columns of frame (or time), agent id, x, y — 0-based indices or header names.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3")]
+    columns: Vec<String>,
+    /// csv: field delimiter (`tab`, `comma`, `semicolon`, or one character).
+    #[arg(long, default_value = "tab")]
+    delimiter: String,
+    /// csv: the first line is a header.
+    #[arg(long)]
+    header: bool,
+    /// csv: multiply coordinates by this (e.g. metres per pixel).
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
+    /// csv: the frame column holds seconds; frames are `round(time / time-step)`.
+    #[arg(long)]
+    time_step: Option<f64>,
+    /// Observed frames (default 8 for pedestrians; 5 s of steps for vehicles).
+    #[arg(long)]
+    obs: Option<usize>,
+    /// Predicted frames (default 12 for pedestrians; 5 s of steps for vehicles).
+    #[arg(long)]
+    pred: Option<usize>,
+    /// ute, synthetic: seconds per frame after resampling.
+    #[arg(long, default_value_t = 0.5)]
+    step: f64,
+    /// synthetic: simulation seed (val and test use seed + 1 and seed + 2).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// synthetic: simulated minutes per part.
+    #[arg(long, default_value_t = 10.0)]
+    sim_minutes: f64,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
 enum DatasetArg {
+    /// ETH/UCY, Social-GAN leave-one-out layout.
     EthUcy,
+    /// Any CSV/TSV through `--columns`, `--delimiter`, `--header`, `--scale`.
+    Csv,
+    /// UTE processed CSVs, the paper's SQM file sets.
+    Ute,
+    /// The built-in merge-zone simulator.
+    Synthetic,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -57,29 +99,183 @@ enum PartArg {
 
 impl DataArgs {
     fn root(&self) -> Result<PathBuf, String> {
-        let root = match &self.data {
-            Some(p) => p.clone(),
-            None => match std::env::var_os(DATA_ENV) {
-                Some(p) => PathBuf::from(p),
-                None => return Err(format!("no dataset: pass --data <root> or set {DATA_ENV}")),
+        match (&self.data, self.dataset) {
+            (Some(p), DatasetArg::EthUcy) => {
+                let nested = p.join("eth_ucy");
+                let split = self.split.as_deref().unwrap_or("");
+                Ok(if nested.is_dir() && !p.join(split).is_dir() {
+                    nested
+                } else {
+                    p.clone()
+                })
+            }
+            (Some(p), _) => Ok(p.clone()),
+            (None, DatasetArg::EthUcy) => match std::env::var_os(DATA_ENV) {
+                Some(p) => Ok(PathBuf::from(p).join("eth_ucy")),
+                None => Err(format!("no dataset: pass --data <root> or set {DATA_ENV}")),
             },
+            (None, _) => Err("no dataset: pass --data <root>".into()),
+        }
+    }
+
+    /// What reports call the data.
+    fn label(&self) -> String {
+        match self.dataset {
+            DatasetArg::EthUcy => self.split.clone().unwrap_or_default(),
+            DatasetArg::Csv => self.split.clone().unwrap_or_else(|| "csv".into()),
+            DatasetArg::Ute => "ute".into(),
+            DatasetArg::Synthetic => "synthetic".into(),
+        }
+    }
+
+    fn config(&self) -> Result<WindowConfig, String> {
+        let mut config = match self.dataset {
+            DatasetArg::EthUcy | DatasetArg::Csv => {
+                let protocol = match self.protocol {
+                    ProtocolArg::Sgan => Protocol::Sgan,
+                    ProtocolArg::Strict => Protocol::Strict,
+                };
+                WindowConfig {
+                    protocol,
+                    ..WindowConfig::default()
+                }
+            }
+            DatasetArg::Ute | DatasetArg::Synthetic => {
+                if !(self.step.is_finite() && self.step > 0.0) {
+                    return Err(format!("--step {} must be positive", self.step));
+                }
+                WindowConfig::vehicle_chunks(5.0, 5.0, self.step)
+            }
         };
-        let nested = root.join("eth_ucy");
-        Ok(if nested.is_dir() && !root.join(&self.split).is_dir() {
-            nested
-        } else {
-            root
+        config.obs = self.obs.unwrap_or(config.obs);
+        config.pred = self.pred.unwrap_or(config.pred);
+        if matches!(self.dataset, DatasetArg::Ute | DatasetArg::Synthetic) {
+            config.stride = config.obs + config.pred;
+        }
+        Ok(config)
+    }
+
+    fn csv_config(&self) -> Result<CsvConfig, String> {
+        let delimiter = match self.delimiter.as_str() {
+            "tab" | "\\t" => b'\t',
+            "comma" => b',',
+            "semicolon" => b';',
+            d if d.len() == 1 => d.as_bytes()[0],
+            d => {
+                return Err(format!(
+                    "--delimiter `{d}`: use tab, comma, semicolon or one character"
+                ));
+            }
+        };
+        let [frame, agent, x, y]: [Column; 4] = self
+            .columns
+            .iter()
+            .map(|c| {
+                c.parse::<usize>()
+                    .map_or_else(|_| Column::Name(c.clone()), Column::Index)
+            })
+            .collect::<Vec<_>>()
+            .try_into()
+            .map_err(|_| {
+                format!(
+                    "--columns needs 4 entries (frame,agent,x,y), got {}",
+                    self.columns.len()
+                )
+            })?;
+        Ok(CsvConfig {
+            delimiter,
+            has_header: self.header,
+            frame,
+            agent,
+            x,
+            y,
+            scale: self.scale,
+            time_step: self.time_step,
         })
     }
 
-    fn config(&self) -> WindowConfig {
-        let protocol = match self.protocol {
-            ProtocolArg::Sgan => Protocol::Sgan,
-            ProtocolArg::Strict => Protocol::Strict,
-        };
-        WindowConfig {
-            protocol,
-            ..WindowConfig::default()
+    /// The recordings of one part.
+    fn load(&self, part: Part) -> Result<Vec<Recording>, String> {
+        match self.dataset {
+            DatasetArg::EthUcy => {
+                let Some(split) = &self.split else {
+                    return Err(
+                        "--split is required for eth-ucy (eth, hotel, univ, zara1, zara2)".into(),
+                    );
+                };
+                read_part(&self.root()?, split, part).map_err(text)
+            }
+            DatasetArg::Csv => {
+                let root = self.root()?;
+                let dir = match &self.split {
+                    Some(s) => root.join(s).join(part.dir()),
+                    None => root.join(part.dir()),
+                };
+                let config = self.csv_config()?;
+                let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+                    .map_err(|e| format!("{}: {e}", dir.display()))?
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.is_file())
+                    .collect();
+                files.sort();
+                if files.is_empty() {
+                    return Err(format!("{}: no files", dir.display()));
+                }
+                files
+                    .iter()
+                    .map(|f| read_csv(f, &config).map_err(text))
+                    .collect()
+            }
+            DatasetArg::Ute => {
+                let sets = paper_file_sets(&self.root()?).map_err(text)?;
+                let files =
+                    match part {
+                        Part::Train => sets.train,
+                        Part::Test => sets.test,
+                        Part::Val => return Err(
+                            "the paper's UTE setup has no validation files (train and test only)"
+                                .into(),
+                        ),
+                    };
+                files
+                    .iter()
+                    .map(|f| read_ute(f, &UteColumns::default(), self.step).map_err(text))
+                    .collect()
+            }
+            DatasetArg::Synthetic => {
+                if !(self.sim_minutes.is_finite() && self.sim_minutes > 0.0) {
+                    return Err(format!(
+                        "--sim-minutes {} must be positive",
+                        self.sim_minutes
+                    ));
+                }
+                let offset = match part {
+                    Part::Train => 0,
+                    Part::Val => 1,
+                    Part::Test => 2,
+                };
+                let sim = MergeConfig {
+                    seed: self.seed + offset,
+                    duration: self.sim_minutes * 60.0,
+                    ..MergeConfig::default()
+                };
+                let ratio = self.step / sim.dt;
+                if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+                    return Err(format!(
+                        "--step {} must be a multiple of the simulator's {} s",
+                        self.step, sim.dt
+                    ));
+                }
+                let name = format!("merge-seed{}-{}.csv", sim.seed, part.dir());
+                Ok(vec![to_recording(&simulate(&sim), self.step, &name)])
+            }
+        }
+    }
+
+    fn parts(&self) -> Vec<Part> {
+        match self.dataset {
+            DatasetArg::Ute => vec![Part::Train, Part::Test],
+            _ => vec![Part::Train, Part::Val, Part::Test],
         }
     }
 }
@@ -137,17 +333,16 @@ struct PartRecord {
 }
 
 fn stats(args: &StatsArgs) -> Result<(), String> {
-    let root = args.data.root()?;
-    let config = args.data.config();
+    let config = args.data.config()?;
     let parts: Vec<Part> = match args.part {
         Some(p) => vec![part(p)],
-        None => vec![Part::Train, Part::Val, Part::Test],
+        None => args.data.parts(),
     };
     let mut records = Vec::new();
     for p in parts {
-        let recordings = read_part(&root, &args.data.split, p).map_err(text)?;
+        let recordings = args.data.load(p)?;
         records.push(PartRecord {
-            split: args.data.split.clone(),
+            split: args.data.label(),
             part: p,
             stats: part_stats(&recordings, &config),
         });
@@ -233,9 +428,8 @@ struct EvalRecord {
 
 /// Runs `rankformer eval --baseline ...`.
 pub fn eval(args: &EvalArgs) -> Result<(), String> {
-    let root = args.data.root()?;
-    let config = args.data.config();
-    let recordings = read_part(&root, &args.data.split, Part::Test).map_err(text)?;
+    let config = args.data.config()?;
+    let recordings = args.data.load(Part::Test)?;
     let windows = windows(&recordings, &config).map_err(text)?;
     let baseline = match args.baseline {
         BaselineArg::Cv => Baseline::Cv,
@@ -243,7 +437,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), String> {
     };
     let m = evaluate(baseline, &windows, config.obs);
     let record = EvalRecord {
-        split: args.data.split.clone(),
+        split: args.data.label(),
         protocol: config.protocol.name().to_string(),
         model: baseline.name().to_string(),
         windows: m.windows,

@@ -128,3 +128,75 @@ fn too_short_recordings_are_a_clear_error() {
     assert_eq!(code, 2);
     assert!(err.contains("no file has 20 frames"), "{err}");
 }
+
+#[test]
+fn synthetic_dataset_needs_no_files_and_is_seeded() {
+    let args = [
+        "eval",
+        "--dataset",
+        "synthetic",
+        "--baseline",
+        "cv",
+        "--sim-minutes",
+        "3",
+        "--format",
+        "json",
+    ];
+    let (code, a, err) = run(bin().args(args));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    assert_eq!(v["split"], "synthetic");
+    assert_eq!(v["protocol"], "strict");
+    assert!(
+        v["windows"].as_u64().unwrap() >= 15 && v["top1_ade"].as_f64().unwrap() > 0.0,
+        "{a}"
+    );
+    let (_, b, _) = run(bin().args(args));
+    assert_eq!(a, b, "same seed, same numbers");
+    let (_, c, _) = run(bin().args(args).args(["--seed", "5"]));
+    assert_ne!(a, c);
+}
+
+#[test]
+fn csv_dataset_with_header_names_and_scale() {
+    let root = std::env::temp_dir().join(format!("rankformer-cli-csv-{}", std::process::id()));
+    std::fs::create_dir_all(root.join("test")).unwrap();
+    let mut text = String::from("t;car;px;py\n");
+    for f in 0..25 {
+        for a in 1..=2 {
+            text.push_str(&format!(
+                "{:.1};{a};{};{}\n",
+                f as f64 * 0.5,
+                10 * f,
+                10 * a
+            ));
+        }
+    }
+    std::fs::write(root.join("test").join("cars.csv"), text).unwrap();
+    let (code, out, err) = run(bin()
+        .args([
+            "eval",
+            "--dataset",
+            "csv",
+            "--baseline",
+            "cv",
+            "--format",
+            "json",
+            "--header",
+            "--delimiter",
+            "semicolon",
+        ])
+        .args([
+            "--columns",
+            "t,car,px,py",
+            "--time-step",
+            "0.5",
+            "--scale",
+            "0.1",
+        ])
+        .args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["windows"], 6);
+    assert!(v["top1_ade"].as_f64().unwrap() < 1e-9, "{out}");
+}

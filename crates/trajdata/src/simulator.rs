@@ -320,3 +320,25 @@ pub fn to_ute_csv(rows: &[SimRow]) -> String {
     }
     out
 }
+
+/// The simulation sampled every `step` seconds (a multiple of the integration step) as a
+/// recording named `name`, frame `f` at time `f·step`.
+pub fn to_recording(rows: &[SimRow], step: f64, name: &str) -> crate::track::Recording {
+    let mut out: Vec<crate::track::Row> = rows
+        .iter()
+        .filter_map(|r| {
+            let f = r.time / step;
+            ((f - f.round()).abs() < 1e-6).then(|| crate::track::Row {
+                frame: f.round() as i64,
+                agent: r.vehicle,
+                x: r.x,
+                y: r.y,
+            })
+        })
+        .collect();
+    out.sort_by_key(|r| (r.frame, r.agent));
+    crate::track::Recording {
+        path: std::path::PathBuf::from(name),
+        rows: out,
+    }
+}

@@ -210,3 +210,103 @@ pub fn read_ute_pixels(path: &Path, metres_per_pixel: f64) -> Result<Recording, 
     }
     Ok(rows.finish())
 }
+
+/// The paper's UTE setup: train on SQM-W and SQM-N_up, test on SQM-N_down. Which files are
+/// which is decided by name (case-insensitive): `sqm-w…` or `sqm-n…up…` train, `sqm-n…down…`
+/// test, so the real files drop in under their site names.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UteFileSets {
+    /// Training files.
+    pub train: Vec<std::path::PathBuf>,
+    /// Test files.
+    pub test: Vec<std::path::PathBuf>,
+}
+
+/// Finds the paper's file sets among the `*.csv` files of `root`.
+///
+/// # Errors
+/// [`DataError::Io`] if `root` is unreadable; [`DataError::Empty`] naming what was found when
+/// either set is empty.
+pub fn paper_file_sets(root: &Path) -> Result<UteFileSets, DataError> {
+    let entries = std::fs::read_dir(root).map_err(|source| DataError::Io {
+        path: root.to_path_buf(),
+        source,
+    })?;
+    let mut files: Vec<std::path::PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")))
+        .collect();
+    files.sort();
+    let name = |p: &std::path::PathBuf| {
+        p.file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().to_lowercase())
+    };
+    let train: Vec<_> = files
+        .iter()
+        .filter(|p| {
+            let n = name(p);
+            n.starts_with("sqm-w") || (n.starts_with("sqm-n") && n.contains("up"))
+        })
+        .cloned()
+        .collect();
+    let test: Vec<_> = files
+        .iter()
+        .filter(|p| {
+            let n = name(p);
+            n.starts_with("sqm-n") && n.contains("down")
+        })
+        .cloned()
+        .collect();
+    if train.is_empty() || test.is_empty() {
+        let found: Vec<String> = files.iter().map(name).collect();
+        return Err(DataError::Empty {
+            message: format!(
+                "{}: the paper's UTE setup needs SQM-W* and SQM-N*up* files to train and SQM-N*down* to test; found: {}",
+                root.display(),
+                if found.is_empty() {
+                    "no .csv files".to_string()
+                } else {
+                    found.join(", ")
+                }
+            ),
+        });
+    }
+    Ok(UteFileSets { train, test })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_sets_follow_the_site_names() {
+        let dir = std::env::temp_dir().join(format!("trajdata-ute-sets-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in [
+            "SQM-W-1.csv",
+            "SQM-W-2.csv",
+            "SQM-N-4_up.csv",
+            "SQM-N-4_down.csv",
+            "notes.txt",
+        ] {
+            std::fs::write(dir.join(f), "").unwrap();
+        }
+        let sets = paper_file_sets(&dir).unwrap();
+        let names = |v: &[std::path::PathBuf]| {
+            v.iter()
+                .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(
+            names(&sets.train),
+            ["SQM-N-4_up.csv", "SQM-W-1.csv", "SQM-W-2.csv"]
+        );
+        assert_eq!(names(&sets.test), ["SQM-N-4_down.csv"]);
+        std::fs::remove_file(dir.join("SQM-N-4_down.csv")).unwrap();
+        let e = paper_file_sets(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains("SQM-N*down*") && e.contains("sqm-w-1.csv"),
+            "{e}"
+        );
+    }
+}
