@@ -5,12 +5,13 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 use trajdata::baseline::{Baseline, evaluate};
+use trajdata::cache::cached_windows;
 use trajdata::csv_reader::{Column, CsvConfig, read_csv};
-use trajdata::eth_ucy::{Part, read_part};
+use trajdata::eth_ucy::{Part, part_files, read_file};
 use trajdata::simulator::{MergeConfig, simulate, to_recording};
 use trajdata::stats::part_stats;
 use trajdata::ute::{UteColumns, paper_file_sets, read_ute};
-use trajdata::window::{Protocol, WindowConfig, windows};
+use trajdata::window::{Protocol, Window, WindowConfig, windows};
 use trajdata::{DATA_ENV, DataError, Recording};
 
 /// Output format.
@@ -70,6 +71,10 @@ pub struct DataArgs {
     /// synthetic: simulated minutes per part.
     #[arg(long, default_value_t = 10.0)]
     sim_minutes: f64,
+    /// Cache the cut windows in this file (bincode); reused only while every input file and
+    /// setting is unchanged.
+    #[arg(long)]
+    cache: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -194,8 +199,8 @@ impl DataArgs {
         })
     }
 
-    /// The recordings of one part.
-    fn load(&self, part: Part) -> Result<Vec<Recording>, String> {
+    /// The input files of one part (none for the simulator).
+    fn files(&self, part: Part) -> Result<Vec<PathBuf>, String> {
         match self.dataset {
             DatasetArg::EthUcy => {
                 let Some(split) = &self.split else {
@@ -203,7 +208,7 @@ impl DataArgs {
                         "--split is required for eth-ucy (eth, hotel, univ, zara1, zara2)".into(),
                     );
                 };
-                read_part(&self.root()?, split, part).map_err(text)
+                part_files(&self.root()?, split, part).map_err(text)
             }
             DatasetArg::Csv => {
                 let root = self.root()?;
@@ -211,7 +216,6 @@ impl DataArgs {
                     Some(s) => root.join(s).join(part.dir()),
                     None => root.join(part.dir()),
                 };
-                let config = self.csv_config()?;
                 let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
                     .map_err(|e| format!("{}: {e}", dir.display()))?
                     .filter_map(|e| e.ok().map(|e| e.path()))
@@ -221,27 +225,48 @@ impl DataArgs {
                 if files.is_empty() {
                     return Err(format!("{}: no files", dir.display()));
                 }
+                Ok(files)
+            }
+            DatasetArg::Ute => {
+                let sets = paper_file_sets(&self.root()?).map_err(text)?;
+                match part {
+                    Part::Train => Ok(sets.train),
+                    Part::Test => Ok(sets.test),
+                    Part::Val => Err(
+                        "the paper's UTE setup has no validation files (train and test only)"
+                            .into(),
+                    ),
+                }
+            }
+            DatasetArg::Synthetic => Ok(Vec::new()),
+        }
+    }
+
+    /// The recordings of one part.
+    fn load(&self, part: Part) -> Result<Vec<Recording>, String> {
+        let files = self.files(part)?;
+        match self.dataset {
+            DatasetArg::EthUcy => {
+                let recordings: Vec<Recording> = files
+                    .iter()
+                    .map(|f| read_file(f).map_err(text))
+                    .collect::<Result<_, _>>()?;
+                if recordings.iter().all(|r| r.rows.is_empty()) {
+                    return Err(format!("{}: every file is empty", self.root()?.display()));
+                }
+                Ok(recordings)
+            }
+            DatasetArg::Csv => {
+                let config = self.csv_config()?;
                 files
                     .iter()
                     .map(|f| read_csv(f, &config).map_err(text))
                     .collect()
             }
-            DatasetArg::Ute => {
-                let sets = paper_file_sets(&self.root()?).map_err(text)?;
-                let files =
-                    match part {
-                        Part::Train => sets.train,
-                        Part::Test => sets.test,
-                        Part::Val => return Err(
-                            "the paper's UTE setup has no validation files (train and test only)"
-                                .into(),
-                        ),
-                    };
-                files
-                    .iter()
-                    .map(|f| read_ute(f, &UteColumns::default(), self.step).map_err(text))
-                    .collect()
-            }
+            DatasetArg::Ute => files
+                .iter()
+                .map(|f| read_ute(f, &UteColumns::default(), self.step).map_err(text))
+                .collect(),
             DatasetArg::Synthetic => {
                 if !(self.sim_minutes.is_finite() && self.sim_minutes > 0.0) {
                     return Err(format!(
@@ -269,6 +294,46 @@ impl DataArgs {
                 let name = format!("merge-seed{}-{}.csv", sim.seed, part.dir());
                 Ok(vec![to_recording(&simulate(&sim), self.step, &name)])
             }
+        }
+    }
+
+    /// The windows of one part, through the cache when one is given.
+    fn windows(&self, part: Part) -> Result<Vec<Window>, String> {
+        let config = self.config()?;
+        let compute =
+            || -> Result<Vec<Window>, String> { windows(&self.load(part)?, &config).map_err(text) };
+        let Some(cache) = &self.cache else {
+            return compute();
+        };
+        let files = self.files(part)?;
+        let settings = format!(
+            "{:?} {:?} part={} config={config:?} csv={:?} {:?} header={} scale={} time_step={:?} step={} seed={} minutes={}",
+            self.dataset_name(),
+            self.split,
+            part.dir(),
+            self.columns,
+            self.delimiter,
+            self.header,
+            self.scale,
+            self.time_step,
+            self.step,
+            self.seed,
+            self.sim_minutes
+        );
+        // `compute` reports in text; carried through the cache as a message-only error.
+        cached_windows(cache, &files, &settings, || {
+            compute().map_err(|message| DataError::Invalid { message })
+        })
+        .map(|(w, _)| w)
+        .map_err(text)
+    }
+
+    fn dataset_name(&self) -> &'static str {
+        match self.dataset {
+            DatasetArg::EthUcy => "eth-ucy",
+            DatasetArg::Csv => "csv",
+            DatasetArg::Ute => "ute",
+            DatasetArg::Synthetic => "synthetic",
         }
     }
 
@@ -429,8 +494,7 @@ struct EvalRecord {
 /// Runs `rankformer eval --baseline ...`.
 pub fn eval(args: &EvalArgs) -> Result<(), String> {
     let config = args.data.config()?;
-    let recordings = args.data.load(Part::Test)?;
-    let windows = windows(&recordings, &config).map_err(text)?;
+    let windows = args.data.windows(Part::Test)?;
     let baseline = match args.baseline {
         BaselineArg::Cv => Baseline::Cv,
         BaselineArg::Linear => Baseline::Linear,

@@ -200,3 +200,30 @@ fn csv_dataset_with_header_names_and_scale() {
     assert_eq!(v["windows"], 6);
     assert!(v["top1_ade"].as_f64().unwrap() < 1e-9, "{out}");
 }
+
+#[test]
+fn cache_gives_the_same_numbers_and_follows_file_changes() {
+    let root = toy_root("cache", &straight_walk());
+    let cache = root.join("windows.cache");
+    let args = [
+        "eval",
+        "--baseline",
+        "cv",
+        "--split",
+        "toy",
+        "--format",
+        "json",
+        "--cache",
+    ];
+    let (code, first, err) = run(bin().args(args).arg(&cache).args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    assert!(cache.is_file());
+    let (_, second, _) = run(bin().args(args).arg(&cache).args(data(&root)));
+    assert_eq!(first, second);
+    // Bend one agent's last step: the cache must not hide the change.
+    let mut text = straight_walk();
+    text = text.replace("240.0\t1.0\t9.600000000000001\t1", "240.0\t1.0\t12\t1");
+    std::fs::write(root.join("toy/test/scene.txt"), &text).unwrap();
+    let (_, third, _) = run(bin().args(args).arg(&cache).args(data(&root)));
+    assert_ne!(first, third, "stale cache used");
+}

@@ -17,11 +17,11 @@
 //!   and never targets, seeded shuffles and rotation angles.
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
-//! Still to come (issue "trajdata"): named SQM file sets, the scene cache, and the CLI's
-//! `--dataset csv|ute|synthetic` options.
+//! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
 
 pub mod baseline;
 pub mod batch;
+pub mod cache;
 pub mod csv_reader;
 mod error;
 pub mod eth_ucy;

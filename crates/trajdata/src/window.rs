@@ -86,7 +86,7 @@ impl WindowConfig {
 }
 
 /// One agent of a window.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WindowAgent {
     /// Agent id in its file.
     pub id: i64,
@@ -98,7 +98,7 @@ pub struct WindowAgent {
 
 /// One prediction window: frames `frames` of file `file`, with its target agents and the
 /// context agents seen in at least one observed frame.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     /// File name of the recording.
     pub file: String,
