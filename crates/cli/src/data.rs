@@ -475,20 +475,15 @@ enum BaselineArg {
     Linear,
 }
 
+/// The `eval` record: what was evaluated, then the metrics (`windows`, `targets`, `k`,
+/// `top1_ade`, `top1_fde`, `min_ade`, `min_fde`, `joint_min_ade`, `joint_min_fde`).
 #[derive(Serialize)]
 struct EvalRecord {
     split: String,
     protocol: String,
     model: String,
-    windows: usize,
-    targets: usize,
-    k: usize,
-    top1_ade: f64,
-    top1_fde: f64,
-    min_ade: f64,
-    min_fde: f64,
-    joint_min_ade: f64,
-    joint_min_fde: f64,
+    #[serde(flatten)]
+    metrics: trajdata::metrics::Metrics,
 }
 
 /// Runs `rankformer eval --baseline ...`.
@@ -499,20 +494,11 @@ pub fn eval(args: &EvalArgs) -> Result<(), String> {
         BaselineArg::Cv => Baseline::Cv,
         BaselineArg::Linear => Baseline::Linear,
     };
-    let m = evaluate(baseline, &windows, config.obs);
     let record = EvalRecord {
         split: args.data.label(),
         protocol: config.protocol.name().to_string(),
         model: baseline.name().to_string(),
-        windows: m.windows,
-        targets: m.targets,
-        k: m.k,
-        top1_ade: m.top1_ade,
-        top1_fde: m.top1_fde,
-        min_ade: m.min_ade,
-        min_fde: m.min_fde,
-        joint_min_ade: m.joint_min_ade,
-        joint_min_fde: m.joint_min_fde,
+        metrics: evaluate(baseline, &windows, config.obs),
     };
     match args.format {
         Format::Json => println!(
@@ -525,13 +511,13 @@ pub fn eval(args: &EvalArgs) -> Result<(), String> {
                 record.model,
                 record.split,
                 record.protocol,
-                record.windows,
-                record.targets,
-                record.k
+                record.metrics.windows,
+                record.metrics.targets,
+                record.metrics.k
             );
             println!(
                 "  top-1 ADE {:.3}  FDE {:.3}",
-                record.top1_ade, record.top1_fde
+                record.metrics.top1_ade, record.metrics.top1_fde
             );
         }
     }

@@ -1,7 +1,7 @@
 //! Any CSV or TSV of trajectories: a column map (frame or time, agent id, x, y), delimiter,
 //! header or not, a unit scale and a time step.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::error::DataError;
 use crate::eth_ucy::{RowCollector, parse_coord, parse_id};
@@ -54,6 +54,101 @@ impl CsvConfig {
     }
 }
 
+/// An open delimited file with what every reader here needs: header lookup that names the
+/// file and the missing column, and records numbered by line, blank ones skipped.
+pub(crate) struct Delimited {
+    path: PathBuf,
+    reader: csv::Reader<std::fs::File>,
+    headers: Option<csv::StringRecord>,
+}
+
+impl Delimited {
+    /// Opens `path`; with `has_header` the first record is read as the header.
+    pub(crate) fn open(path: &Path, delimiter: u8, has_header: bool) -> Result<Self, DataError> {
+        let mut reader = csv::ReaderBuilder::new()
+            .delimiter(delimiter)
+            .has_headers(has_header)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_path(path)
+            .map_err(|e| DataError::Io {
+                path: path.to_path_buf(),
+                source: std::io::Error::other(e.to_string()),
+            })?;
+        let headers = if has_header {
+            let h = reader.headers().map_err(|e| DataError::Parse {
+                path: path.to_path_buf(),
+                line: 1,
+                message: e.to_string(),
+            })?;
+            Some(h.clone())
+        } else {
+            None
+        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            reader,
+            headers,
+        })
+    }
+
+    /// A parse error at `line` of this file.
+    pub(crate) fn error(&self, line: usize, message: String) -> DataError {
+        DataError::Parse {
+            path: self.path.clone(),
+            line,
+            message,
+        }
+    }
+
+    /// The index of header column `name` (used for `what`).
+    pub(crate) fn column(&self, name: &str, what: &str) -> Result<usize, DataError> {
+        let Some(h) = &self.headers else {
+            return Err(DataError::Invalid {
+                message: format!(
+                    "column `{name}` named for {what}, but the file is read without a header"
+                ),
+            });
+        };
+        h.iter().position(|f| f == name).ok_or_else(|| {
+            self.error(
+                1,
+                format!(
+                    "missing header column `{name}` for {what} (header has: {})",
+                    h.iter().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })
+    }
+
+    /// Every non-blank record with its line number, each checked to hold `needed` fields.
+    pub(crate) fn records(
+        &mut self,
+        needed: usize,
+    ) -> Result<Vec<(usize, csv::StringRecord)>, DataError> {
+        let mut out = Vec::new();
+        for record in self.reader.records() {
+            let record = record.map_err(|e| DataError::Parse {
+                path: self.path.clone(),
+                line: e.position().map_or(0, |p| p.line() as usize),
+                message: e.to_string(),
+            })?;
+            let line = record.position().map_or(0, |p| p.line() as usize);
+            if record.iter().all(str::is_empty) {
+                continue;
+            }
+            if record.len() < needed {
+                return Err(self.error(
+                    line,
+                    format!("too few columns: need {needed}, found {}", record.len()),
+                ));
+            }
+            out.push((line, record));
+        }
+        Ok(out)
+    }
+}
+
 /// Reads one file with `config`.
 ///
 /// # Errors
@@ -70,44 +165,10 @@ pub fn read_csv(path: &Path, config: &CsvConfig) -> Result<Recording, DataError>
             message: "scale and time step must be positive and finite".into(),
         });
     }
-    let err = |line: usize, message: String| DataError::Parse {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
-    let mut reader = csv::ReaderBuilder::new()
-        .delimiter(config.delimiter)
-        .has_headers(config.has_header)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| DataError::Io {
-            path: path.to_path_buf(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-    let headers = if config.has_header {
-        Some(reader.headers().map_err(|e| err(1, e.to_string()))?.clone())
-    } else {
-        None
-    };
-    let resolve = |c: &Column, what: &str| -> Result<usize, DataError> {
-        match (c, &headers) {
-            (Column::Index(i), _) => Ok(*i),
-            (Column::Name(n), Some(h)) => h.iter().position(|f| f == n).ok_or_else(|| {
-                err(
-                    1,
-                    format!(
-                        "missing header column `{n}` for {what} (header has: {})",
-                        h.iter().collect::<Vec<_>>().join(", ")
-                    ),
-                )
-            }),
-            (Column::Name(n), None) => Err(DataError::Invalid {
-                message: format!(
-                    "column `{n}` named for {what}, but the file is read without a header"
-                ),
-            }),
-        }
+    let mut file = Delimited::open(path, config.delimiter, config.has_header)?;
+    let resolve = |c: &Column, what: &str| match c {
+        Column::Index(i) => Ok(*i),
+        Column::Name(n) => file.column(n, what),
     };
     let cols = [
         resolve(&config.frame, "frame")?,
@@ -117,31 +178,18 @@ pub fn read_csv(path: &Path, config: &CsvConfig) -> Result<Recording, DataError>
     ];
     let needed = cols.iter().max().unwrap() + 1;
     let mut rows = RowCollector::new(path);
-    for record in reader.records() {
-        let record = record.map_err(|e| {
-            let line = e.position().map_or(0, |p| p.line() as usize);
-            err(line, e.to_string())
-        })?;
-        let line = record.position().map_or(0, |p| p.line() as usize);
-        if record.iter().all(str::is_empty) {
-            continue;
-        }
-        if record.len() < needed {
-            return Err(err(
-                line,
-                format!("too few columns: need {needed}, found {}", record.len()),
-            ));
-        }
+    for (line, record) in file.records(needed)? {
+        let err = |m: String| file.error(line, m);
         let frame = match config.time_step {
-            None => parse_id(&record[cols[0]], "frame").map_err(|m| err(line, m))?,
+            None => parse_id(&record[cols[0]], "frame").map_err(err)?,
             Some(step) => {
-                let t = parse_coord(&record[cols[0]], "time").map_err(|m| err(line, m))?;
+                let t = parse_coord(&record[cols[0]], "time").map_err(err)?;
                 (t / step).round() as i64
             }
         };
-        let agent = parse_id(&record[cols[1]], "agent id").map_err(|m| err(line, m))?;
-        let x = parse_coord(&record[cols[2]], "x").map_err(|m| err(line, m))? * config.scale;
-        let y = parse_coord(&record[cols[3]], "y").map_err(|m| err(line, m))? * config.scale;
+        let agent = parse_id(&record[cols[1]], "agent id").map_err(err)?;
+        let x = parse_coord(&record[cols[2]], "x").map_err(err)? * config.scale;
+        let y = parse_coord(&record[cols[3]], "y").map_err(err)? * config.scale;
         rows.push(line, Row { frame, agent, x, y })?;
     }
     Ok(rows.finish())

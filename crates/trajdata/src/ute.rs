@@ -9,6 +9,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use crate::csv_reader::Delimited;
 use crate::error::DataError;
 use crate::eth_ucy::{RowCollector, parse_coord, parse_id};
 use crate::track::{Recording, Row};
@@ -51,65 +52,28 @@ pub fn read_ute(path: &Path, columns: &UteColumns, step: f64) -> Result<Recordin
             message: format!("resampling step {step} s must be positive"),
         });
     }
-    let err = |line: usize, message: String| DataError::Parse {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| DataError::Io {
-            path: path.to_path_buf(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-    let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
-    let find = |name: &str| {
-        headers.iter().position(|h| h == name).ok_or_else(|| {
-            err(
-                1,
-                format!(
-                    "missing header column `{name}` (header has: {})",
-                    headers.iter().collect::<Vec<_>>().join(", ")
-                ),
-            )
-        })
-    };
+    let mut file = Delimited::open(path, b',', true)?;
     let cols = [
-        find(&columns.vehicle)?,
-        find(&columns.time)?,
-        find(&columns.x)?,
-        find(&columns.y)?,
+        file.column(&columns.vehicle, "the vehicle id")?,
+        file.column(&columns.time, "the time")?,
+        file.column(&columns.x, "x")?,
+        file.column(&columns.y, "y")?,
     ];
     let needed = cols.iter().max().unwrap() + 1;
     let mut tracks: BTreeMap<i64, Vec<(f64, f64, f64, usize)>> = BTreeMap::new();
-    for record in reader.records() {
-        let record = record
-            .map_err(|e| err(e.position().map_or(0, |p| p.line() as usize), e.to_string()))?;
-        let line = record.position().map_or(0, |p| p.line() as usize);
-        if record.iter().all(str::is_empty) {
-            continue;
-        }
-        if record.len() < needed {
-            return Err(err(
-                line,
-                format!("too few columns: need {needed}, found {}", record.len()),
-            ));
-        }
-        let id = parse_id(&record[cols[0]], &columns.vehicle).map_err(|m| err(line, m))?;
-        let t = parse_coord(&record[cols[1]], &columns.time).map_err(|m| err(line, m))?;
-        let x = parse_coord(&record[cols[2]], &columns.x).map_err(|m| err(line, m))?;
-        let y = parse_coord(&record[cols[3]], &columns.y).map_err(|m| err(line, m))?;
+    for (line, record) in file.records(needed)? {
+        let err = |m: String| file.error(line, m);
+        let id = parse_id(&record[cols[0]], &columns.vehicle).map_err(err)?;
+        let t = parse_coord(&record[cols[1]], &columns.time).map_err(err)?;
+        let x = parse_coord(&record[cols[2]], &columns.x).map_err(err)?;
+        let y = parse_coord(&record[cols[3]], &columns.y).map_err(err)?;
         let track = tracks.entry(id).or_default();
         if let Some(&(last, _, _, prev_line)) = track.last()
             && t <= last
         {
-            return Err(err(
-                line,
-                format!("vehicle {id}: time {t} s does not come after {last} s (line {prev_line})"),
-            ));
+            return Err(err(format!(
+                "vehicle {id}: time {t} s does not come after {last} s (line {prev_line})"
+            )));
         }
         track.push((t, x, y, line));
     }
@@ -159,39 +123,21 @@ pub fn read_ute_pixels(path: &Path, metres_per_pixel: f64) -> Result<Recording, 
             message: format!("scale {metres_per_pixel} m/px must be positive"),
         });
     }
-    let err = |line: usize, message: String| DataError::Parse {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| DataError::Io {
-            path: path.to_path_buf(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-    let headers = reader.headers().map_err(|e| err(1, e.to_string()))?.clone();
+    let mut file = Delimited::open(path, b',', true)?;
     let mut cols = [0usize; 6];
     for (slot, name) in cols
         .iter_mut()
         .zip(["frame", "car_id", "left", "top", "width", "height"])
     {
-        *slot = headers
-            .iter()
-            .position(|h| h == name)
-            .ok_or_else(|| err(1, format!("missing header column `{name}`")))?;
+        *slot = file.column(name, "the pixel layout")?;
     }
+    let needed = cols.iter().max().unwrap() + 1;
     let mut rows = RowCollector::new(path);
-    for record in reader.records() {
-        let record = record
-            .map_err(|e| err(e.position().map_or(0, |p| p.line() as usize), e.to_string()))?;
-        let line = record.position().map_or(0, |p| p.line() as usize);
-        let num =
-            |i: usize, what: &str| parse_coord(&record[cols[i]], what).map_err(|m| err(line, m));
-        let frame = parse_id(&record[cols[0]], "frame").map_err(|m| err(line, m))?;
-        let agent = parse_id(&record[cols[1]], "car_id").map_err(|m| err(line, m))?;
+    for (line, record) in file.records(needed)? {
+        let err = |m: String| file.error(line, m);
+        let num = |i: usize, what: &str| parse_coord(&record[cols[i]], what).map_err(err);
+        let frame = parse_id(&record[cols[0]], "frame").map_err(err)?;
+        let agent = parse_id(&record[cols[1]], "car_id").map_err(err)?;
         let (left, top, w, h) = (
             num(2, "left")?,
             num(3, "top")?,
