@@ -55,6 +55,16 @@ pub trait Float:
     fn exp_slice(xs: &mut [Self]) {
         xs.iter_mut().for_each(|x| *x = x.exp());
     }
+    /// `x ← e^(x − shift)` for every element, returning the sum of the results (one pass: the
+    /// softmax numerator and denominator together). `-inf` gives 0. Vectorised for `f32`.
+    fn exp_shift_sum(xs: &mut [Self], shift: Self) -> Self {
+        let mut sum = Self::ZERO;
+        for x in xs.iter_mut() {
+            *x = (*x - shift).exp();
+            sum += *x;
+        }
+        sum
+    }
     /// Natural logarithm.
     fn ln(self) -> Self;
     /// Square root.
@@ -83,7 +93,9 @@ pub trait Float:
 
 macro_rules! impl_float {
     ($t:ty, $erf:path, $exp_slice:path) => {
-        impl_float!(@impl $t, $erf, #[inline] fn exp_slice(xs: &mut [Self]) { $exp_slice(xs) });
+        impl_float!(@impl $t, $erf,
+            #[inline] fn exp_slice(xs: &mut [Self]) { $exp_slice(xs) }
+            #[inline] fn exp_shift_sum(xs: &mut [Self], shift: Self) -> Self { exp_shift_sum_f32(xs, shift) });
     };
     ($t:ty, $erf:path) => {
         impl_float!(@impl $t, $erf,);
@@ -150,35 +162,87 @@ impl_float!(f64, libm::erf);
 /// Vectorisable `expf` (Cephes): `e^x = 2^n · e^r` with `n = round(x·log2 e)`, `|r| ≤ ln2/2`,
 /// `e^r` by a degree-5 minimax polynomial, `2^n` built in the exponent bits. Inputs below
 /// `-87.3` (including `-inf`) give 0; above `88.7` give `+inf`; NaN stays NaN.
-#[inline]
-fn exp_slice_f32(xs: &mut [f32]) {
+#[inline(always)]
+fn exp_f32(v: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
     const LO: f32 = -87.336_55;
     const HI: f32 = 88.722_83;
-    for x in xs.iter_mut() {
-        let v = *x;
-        let c = v.clamp(LO, HI);
-        // Round to nearest by the 1.5·2²³ trick: `round` would be a libm call that blocks
-        // vectorisation.
-        const SHIFTER: f32 = 12_582_912.0;
-        let n = (c * LOG2E + SHIFTER) - SHIFTER;
-        let r = c - n * LN2_HI - n * LN2_LO;
-        let r2 = r * r;
-        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
-            * r
-            + 1.666_666_5e-1)
-            * r
-            + 0.5;
-        let e = p * r2 + r + 1.0;
-        let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
-        let y = e * scale;
-        // Independent selects (no else-if chain) so the loop stays vectorised.
-        let y = if v < LO { 0.0 } else { y };
-        let y = if v > HI { f32::INFINITY } else { y };
-        *x = if v.is_nan() { v } else { y };
+    // Round to nearest by the 1.5·2²³ trick: `round` would be a libm call that blocks
+    // vectorisation.
+    const SHIFTER: f32 = 12_582_912.0;
+    let c = v.clamp(LO, HI);
+    let k = c * LOG2E + SHIFTER;
+    let n = k - SHIFTER;
+    let r = c - n * LN2_HI - n * LN2_LO;
+    let r2 = r * r;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let e = p * r2 + r + 1.0;
+    // 2^n from the integer sitting in k's low mantissa bits (k = 1.5·2²³ + n), in integer
+    // lanes: an `as i32` cast would be a saturating scalar conversion per lane.
+    let scale = f32::from_bits(k.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127) << 23);
+    let y = e * scale;
+    // Independent selects (no else-if chain) so loops stay vectorised.
+    let y = if v < LO { 0.0 } else { y };
+    let y = if v > HI { f32::INFINITY } else { y };
+    if v.is_nan() { v } else { y }
+}
+
+/// Vectorisable `expf` (Cephes) over a slice: `e^x = 2^n · e^r` with `n = round(x·log2 e)`,
+/// `|r| ≤ ln2/2`, `e^r` by a degree-5 minimax polynomial, `2^n` built in the exponent bits.
+/// Inputs below `-87.3` (including `-inf`) give 0; above `88.7` give `+inf`; NaN stays NaN.
+#[inline]
+fn exp_slice_f32(xs: &mut [f32]) {
+    let mut chunks = xs.chunks_exact_mut(16);
+    for c in &mut chunks {
+        for x in c.iter_mut() {
+            *x = exp_f32(*x);
+        }
     }
+    let rest = chunks.into_remainder();
+    if !rest.is_empty() {
+        let mut pad = [0.0f32; 16];
+        pad[..rest.len()].copy_from_slice(rest);
+        for x in pad.iter_mut() {
+            *x = exp_f32(*x);
+        }
+        rest.copy_from_slice(&pad[..rest.len()]);
+    }
+}
+
+/// `x ← e^(x − shift)` and the sum, sixteen lanes at a time (fixed order, so deterministic).
+#[inline]
+fn exp_shift_sum_f32(xs: &mut [f32], shift: f32) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let mut chunks = xs.chunks_exact_mut(16);
+    for c in &mut chunks {
+        for l in 0..16 {
+            c[l] = exp_f32(c[l] - shift);
+            acc[l] += c[l];
+        }
+    }
+    // The tail goes through the same sixteen lanes, padded with -inf (which gives 0), so short
+    // rows (the model's 8 and 12 keys) are vectorised too.
+    let rest = chunks.into_remainder();
+    let mut pad = [f32::NEG_INFINITY; 16];
+    pad[..rest.len()].copy_from_slice(rest);
+    for l in 0..16 {
+        pad[l] = exp_f32(pad[l] - shift);
+        acc[l] += pad[l];
+    }
+    rest.copy_from_slice(&pad[..rest.len()]);
+    let mut width = 8;
+    while width > 0 {
+        for l in 0..width {
+            acc[l] += acc[l + width];
+        }
+        width /= 2;
+    }
+    acc[0]
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@
 //! the thread count. (A row-at-a-time loop kernel was measured 2–3× slower than faer's small
 //! GEMMs at every benchmark shape and was removed; docs/benchmarks.md.)
 
-use autograd::kernels::reduce::{sum_slice, sum_to_shape};
+use autograd::kernels::reduce::sum_to_shape;
 use autograd::shape::broadcast_strides;
 use autograd::{CustomOp, Float, Tensor, Var};
 use faer::linalg::matmul::matmul as faer_matmul;
@@ -37,6 +37,30 @@ fn dot<T: Float>(a: &[T], b: &[T]) -> T {
         tail += x * y;
     }
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// Maximum of a row with eight independent lanes (vectorises); `-inf` if empty.
+#[inline]
+fn row_max<T: Float>(s: &[T]) -> T {
+    let mut acc = [T::NEG_INFINITY; 8];
+    let mut chunks = s.chunks_exact(8);
+    for c in &mut chunks {
+        for l in 0..8 {
+            acc[l] = acc[l].max(c[l]);
+        }
+    }
+    let tail = chunks
+        .remainder()
+        .iter()
+        .copied()
+        .fold(T::NEG_INFINITY, T::max);
+    let a = [
+        acc[0].max(acc[4]),
+        acc[1].max(acc[5]),
+        acc[2].max(acc[6]),
+        acc[3].max(acc[7]),
+    ];
+    a[0].max(a[2]).max(a[1].max(a[3])).max(tail)
 }
 
 /// Where the bias and the mask of pair `(b, h)`, row `i`, column `j` live.
@@ -78,6 +102,7 @@ struct Problem<'a, T> {
 struct Scratch<T> {
     block: Vec<T>,
     block2: Vec<T>,
+    row_scale: Vec<T>,
 }
 
 impl<T: Float> Scratch<T> {
@@ -86,6 +111,7 @@ impl<T: Float> Scratch<T> {
         Self {
             block: vec![T::ZERO; lq * lk],
             block2: vec![T::ZERO; lq * lk],
+            row_scale: vec![T::ZERO; lq],
         }
     }
 }
@@ -153,7 +179,7 @@ impl<T: Float> Problem<'_, T> {
                 }
             }
         }
-        s.iter().copied().fold(T::NEG_INFINITY, T::max)
+        row_max(s)
     }
 
     /// `S = scale · Q Kᵀ` for pair `bh` into `s` (`[Lq, Lk]`), through faer.
@@ -353,23 +379,33 @@ fn forward_pair<T: Float>(
     let (_, _, vs) = problem.blocks(bh);
     let p = &mut sc.block;
     problem.gemm_scores(bh, p);
+    let inv = &mut sc.row_scale;
     for (i, row) in p.chunks_exact_mut(lk).enumerate() {
         let max = problem.adjust_row(bh, i, row);
         if max == T::NEG_INFINITY {
             row.fill(T::ZERO);
             lse[i] = T::NEG_INFINITY;
+            inv[i] = T::ZERO;
             continue;
         }
-        row.iter_mut().for_each(|x| *x -= max);
-        T::exp_slice(row);
-        let sum = sum_slice(row);
-        let inv = T::ONE / sum;
-        row.iter_mut().for_each(|x| *x *= inv);
+        // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
+        // (narrower) output rows after the GEMM instead of to every probability.
+        let sum = T::exp_shift_sum(row, max);
+        inv[i] = T::ONE / sum;
         lse[i] = max + sum.ln();
     }
     gemm(out, lq, dh, mat(p, lq, lk), mat(vs, lk, dh), T::ONE, false);
+    for (o, &s) in out.chunks_exact_mut(dh).zip(inv.iter()) {
+        o.iter_mut().for_each(|x| *x *= s);
+    }
     if !w.is_empty() {
-        w.copy_from_slice(p);
+        for ((wr, pr), &s) in w
+            .chunks_exact_mut(lk)
+            .zip(p.chunks_exact(lk))
+            .zip(inv.iter())
+        {
+            wr.iter_mut().zip(pr).for_each(|(w, &p)| *w = p * s);
+        }
     }
 }
 
@@ -402,8 +438,7 @@ fn backward_pair<T: Float>(
             continue;
         }
         problem.adjust_row(bh, i, row);
-        row.iter_mut().for_each(|x| *x -= l);
-        T::exp_slice(row);
+        T::exp_shift_sum(row, l);
     }
     gemm(
         dsb,
