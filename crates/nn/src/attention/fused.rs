@@ -12,7 +12,7 @@
 //! the thread count. (A row-at-a-time loop kernel was measured 2–3× slower than faer's small
 //! GEMMs at every benchmark shape and was removed; docs/benchmarks.md.)
 
-use autograd::kernels::reduce::sum_to_shape;
+use autograd::kernels::reduce::{sum_slice, sum_to_shape};
 use autograd::shape::broadcast_strides;
 use autograd::{CustomOp, Float, Tensor, Var};
 use faer::linalg::matmul::matmul as faer_matmul;
@@ -198,6 +198,9 @@ impl<T: Float> Problem<'_, T> {
     }
 }
 
+/// Rows shorter than this take the whole-block exp path in forward.
+const SHORT_ROW: usize = 32;
+
 /// A row-major view.
 #[inline]
 fn mat<T: Float>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
@@ -380,19 +383,43 @@ fn forward_pair<T: Float>(
     let p = &mut sc.block;
     problem.gemm_scores(bh, p);
     let inv = &mut sc.row_scale;
-    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-        let max = problem.adjust_row(bh, i, row);
-        if max == T::NEG_INFINITY {
-            row.fill(T::ZERO);
-            lse[i] = T::NEG_INFINITY;
-            inv[i] = T::ZERO;
-            continue;
+    if lk < SHORT_ROW {
+        // Short rows: shift every row by its maximum, one exp over the whole block (full
+        // vector lanes instead of a padded tail per row), then the row sums.
+        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+            let max = problem.adjust_row(bh, i, row);
+            lse[i] = max;
+            if max == T::NEG_INFINITY {
+                row.fill(T::NEG_INFINITY);
+            } else {
+                row.iter_mut().for_each(|x| *x -= max);
+            }
         }
-        // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
-        // (narrower) output rows after the GEMM instead of to every probability.
-        let sum = T::exp_shift_sum(row, max);
-        inv[i] = T::ONE / sum;
-        lse[i] = max + sum.ln();
+        T::exp_slice(p);
+        for (i, row) in p.chunks_exact(lk).enumerate() {
+            if lse[i] == T::NEG_INFINITY {
+                inv[i] = T::ZERO;
+                continue;
+            }
+            let sum = sum_slice(row);
+            inv[i] = T::ONE / sum;
+            lse[i] += sum.ln();
+        }
+    } else {
+        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+            let max = problem.adjust_row(bh, i, row);
+            if max == T::NEG_INFINITY {
+                row.fill(T::ZERO);
+                lse[i] = T::NEG_INFINITY;
+                inv[i] = T::ZERO;
+                continue;
+            }
+            // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
+            // (narrower) output rows after the GEMM instead of to every probability.
+            let sum = T::exp_shift_sum(row, max);
+            inv[i] = T::ONE / sum;
+            lse[i] = max + sum.ln();
+        }
     }
     gemm(out, lq, dh, mat(p, lq, lk), mat(vs, lk, dh), T::ONE, false);
     for (o, &s) in out.chunks_exact_mut(dh).zip(inv.iter()) {
@@ -434,12 +461,14 @@ fn backward_pair<T: Float>(
     for (i, row) in p.chunks_exact_mut(lk).enumerate() {
         let l = lse[bh * lq + i];
         if l == T::NEG_INFINITY {
-            row.fill(T::ZERO);
+            row.fill(T::NEG_INFINITY);
             continue;
         }
         problem.adjust_row(bh, i, row);
-        T::exp_shift_sum(row, l);
+        row.iter_mut().for_each(|x| *x -= l);
     }
+    // P = exp(S − lse) over the whole block at once (fully masked rows give 0).
+    T::exp_slice(p);
     gemm(
         dsb,
         lq,
