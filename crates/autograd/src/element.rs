@@ -228,13 +228,15 @@ fn exp_shift_sum_f32(xs: &mut [f32], shift: f32) -> f32 {
     // The tail goes through the same sixteen lanes, padded with -inf (which gives 0), so short
     // rows (the model's 8 and 12 keys) are vectorised too.
     let rest = chunks.into_remainder();
-    let mut pad = [f32::NEG_INFINITY; 16];
-    pad[..rest.len()].copy_from_slice(rest);
-    for l in 0..16 {
-        pad[l] = exp_f32(pad[l] - shift);
-        acc[l] += pad[l];
+    if !rest.is_empty() {
+        let mut pad = [f32::NEG_INFINITY; 16];
+        pad[..rest.len()].copy_from_slice(rest);
+        for l in 0..16 {
+            pad[l] = exp_f32(pad[l] - shift);
+            acc[l] += pad[l];
+        }
+        rest.copy_from_slice(&pad[..rest.len()]);
     }
-    rest.copy_from_slice(&pad[..rest.len()]);
     let mut width = 8;
     while width > 0 {
         for l in 0..width {

@@ -1,16 +1,17 @@
 //! The fused attention kernel and its hand-written backward.
 //!
 //! Forward, per (batch, head) pair: `S = scale·Q Kᵀ` by one faer GEMM into a per-thread
-//! scratch block, then row by row in that block the bias, the mask and the running maximum
-//! in one pass, a vectorised `exp` and row sum, normalisation; then `O = P V` by a second
-//! GEMM. Only the output and the log-sum-exp of each row are saved. Backward recomputes
-//! `P = exp(S − lse)` from the saved log-sum-exp instead of storing every probability
+//! scratch block; per row, bias, mask and maximum in one pass; then the exponentials and row
+//! sums — for short rows (< 32 keys) one vectorised exp over the whole block, for long rows a
+//! fused exp-and-sum per row — and `O = P V` by a second GEMM, each output row scaled by its
+//! `1/sum` afterwards. Only the output and two numbers per row (maximum and `1/sum`) are
+//! saved. Backward recomputes `P = exp(S − max)·inv` instead of storing every probability
 //! matrix, then `dP = dO Vᵀ`, `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`,
 //! `dQ = scale·dS K`, `dK = scale·dSᵀ Q` (four more GEMMs) and `dB = dS`, summed over the
 //! axes the bias was broadcast along. (batch, head) pairs are spread over the rayon pool with
 //! one scratch per thread; each pair writes only its own slices, so results do not depend on
-//! the thread count. (A row-at-a-time loop kernel was measured 2–3× slower than faer's small
-//! GEMMs at every benchmark shape and was removed; docs/benchmarks.md.)
+//! the thread count. (A row-at-a-time loop kernel and a register-tile kernel were measured
+//! slower than faer's small GEMMs and removed; docs/benchmarks.md.)
 
 use autograd::kernels::reduce::{sum_slice, sum_to_shape};
 use autograd::shape::broadcast_strides;
@@ -235,7 +236,10 @@ struct FusedAttention<T: Float> {
     bias: Option<Tensor<T>>,
     mask: Option<Tensor<bool>>,
     out: Tensor<T>,
-    lse: Vec<T>,
+    /// Per query row: the score maximum and `1/Σ exp(s − max)` (`-inf` and 0 for a row with
+    /// every key masked). Saving the pair instead of the log-sum-exp spares a logarithm per
+    /// row in forward; backward recomputes `P = exp(S − max) · inv`.
+    stats: Vec<T>,
     dims: [usize; 5],
 }
 
@@ -270,7 +274,7 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
         let mut dk = vec![T::ZERO; pairs * lk * dh];
         let mut dv = vec![T::ZERO; pairs * lk * dh];
         let mut ds_full = vec![T::ZERO; if want_bias { pairs * lq * lk } else { 0 }];
-        let (go, out, lse) = (g.data(), self.out.data(), &self.lse);
+        let (go, out, stats) = (g.data(), self.out.data(), &self.stats);
         let pool = ScratchPool::new(self.dims);
         let ds_chunks: Vec<&mut [T]> = if want_bias && lq * lk > 0 {
             ds_full.chunks_mut(lq * lk).collect()
@@ -284,7 +288,7 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
             .enumerate()
             .for_each(|(bh, (((dq, dk), dv), ds))| {
                 let mut sc = pool.get();
-                backward_pair(&problem, &mut sc, bh, go, out, lse, dq, dk, dv, ds)
+                backward_pair(&problem, &mut sc, bh, go, out, stats, dq, dk, dv, ds)
             });
         let shape_q = self.q.shape();
         let shape_kv = self.k.shape();
@@ -331,7 +335,7 @@ pub fn attention<T: Float>(
     };
     let pairs = batch * heads;
     let mut out = vec![T::ZERO; pairs * lq * dh];
-    let mut lse = vec![T::ZERO; pairs * lq];
+    let mut stats = vec![T::ZERO; pairs * lq * 2];
     let mut weights = vec![T::ZERO; if return_weights { pairs * lq * lk } else { 0 }];
     let weight_chunk = if return_weights { lq * lk } else { 0 };
     let pool = ScratchPool::new(dims);
@@ -341,12 +345,12 @@ pub fn attention<T: Float>(
         (0..pairs).map(|_| &mut [][..]).collect()
     };
     out.par_chunks_mut((lq * dh).max(1))
-        .zip(lse.par_chunks_mut(lq.max(1)))
+        .zip(stats.par_chunks_mut((2 * lq).max(1)))
         .zip(weight_chunks.into_par_iter())
         .enumerate()
-        .for_each(|(bh, ((out, lse), w))| {
+        .for_each(|(bh, ((out, stats), w))| {
             let mut sc = pool.get();
-            forward_pair(&problem, &mut sc, bh, out, lse, w)
+            forward_pair(&problem, &mut sc, bh, out, stats, w)
         });
     let out = Tensor::from_vec(out, &[batch, heads, lq, dh]);
     let op = FusedAttention {
@@ -356,7 +360,7 @@ pub fn attention<T: Float>(
         bias: bias.map(|b| b.value().clone()),
         mask: mask.cloned(),
         out: out.clone(),
-        lse,
+        stats,
         dims,
     };
     let mut operands = vec![q, k, v];
@@ -375,7 +379,7 @@ fn forward_pair<T: Float>(
     sc: &mut Scratch<T>,
     bh: usize,
     out: &mut [T],
-    lse: &mut [T],
+    stats: &mut [T],
     w: &mut [T],
 ) {
     let [_, _, lq, lk, dh] = problem.dims;
@@ -388,7 +392,7 @@ fn forward_pair<T: Float>(
         // vector lanes instead of a padded tail per row), then the row sums.
         for (i, row) in p.chunks_exact_mut(lk).enumerate() {
             let max = problem.adjust_row(bh, i, row);
-            lse[i] = max;
+            stats[2 * i] = max;
             if max == T::NEG_INFINITY {
                 row.fill(T::NEG_INFINITY);
             } else {
@@ -397,29 +401,28 @@ fn forward_pair<T: Float>(
         }
         T::exp_slice(p);
         for (i, row) in p.chunks_exact(lk).enumerate() {
-            if lse[i] == T::NEG_INFINITY {
-                inv[i] = T::ZERO;
-                continue;
-            }
-            let sum = sum_slice(row);
-            inv[i] = T::ONE / sum;
-            lse[i] += sum.ln();
+            inv[i] = if stats[2 * i] == T::NEG_INFINITY {
+                T::ZERO
+            } else {
+                T::ONE / sum_slice(row)
+            };
         }
     } else {
         for (i, row) in p.chunks_exact_mut(lk).enumerate() {
             let max = problem.adjust_row(bh, i, row);
+            stats[2 * i] = max;
             if max == T::NEG_INFINITY {
                 row.fill(T::ZERO);
-                lse[i] = T::NEG_INFINITY;
                 inv[i] = T::ZERO;
                 continue;
             }
             // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
             // (narrower) output rows after the GEMM instead of to every probability.
-            let sum = T::exp_shift_sum(row, max);
-            inv[i] = T::ONE / sum;
-            lse[i] = max + sum.ln();
+            inv[i] = T::ONE / T::exp_shift_sum(row, max);
         }
+    }
+    for i in 0..lq {
+        stats[2 * i + 1] = inv[i];
     }
     gemm(out, lq, dh, mat(p, lq, lk), mat(vs, lk, dh), T::ONE, false);
     for (o, &s) in out.chunks_exact_mut(dh).zip(inv.iter()) {
@@ -436,7 +439,7 @@ fn forward_pair<T: Float>(
     }
 }
 
-/// Backward of one (batch, head) pair: recompute `P = exp(S − lse)`, then by faer
+/// Backward of one (batch, head) pair: recompute `P = exp(S − max)·inv`, then by faer
 /// `dP = dO Vᵀ`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q` with
 /// `dS = P ⊙ (dP − rowsum(dO ⊙ O))`.
 #[allow(clippy::too_many_arguments)]
@@ -446,7 +449,7 @@ fn backward_pair<T: Float>(
     bh: usize,
     go: &[T],
     out: &[T],
-    lse: &[T],
+    stats: &[T],
     dq: &mut [T],
     dk: &mut [T],
     dv: &mut [T],
@@ -459,16 +462,20 @@ fn backward_pair<T: Float>(
     let (p, dsb) = (&mut sc.block, &mut sc.block2);
     problem.gemm_scores(bh, p);
     for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-        let l = lse[bh * lq + i];
-        if l == T::NEG_INFINITY {
+        let max = stats[2 * (bh * lq + i)];
+        if max == T::NEG_INFINITY {
             row.fill(T::NEG_INFINITY);
             continue;
         }
         problem.adjust_row(bh, i, row);
-        row.iter_mut().for_each(|x| *x -= l);
+        row.iter_mut().for_each(|x| *x -= max);
     }
-    // P = exp(S − lse) over the whole block at once (fully masked rows give 0).
+    // P = exp(S − max) · inv over the whole block at once (fully masked rows give 0).
     T::exp_slice(p);
+    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+        let inv = stats[2 * (bh * lq + i) + 1];
+        row.iter_mut().for_each(|x| *x *= inv);
+    }
     gemm(
         dsb,
         lq,
