@@ -10,7 +10,7 @@ use trajdata::csv_reader::{Column, CsvConfig, read_csv};
 use trajdata::eth_ucy::{Part, part_files, read_file};
 use trajdata::simulator::{MergeConfig, simulate, to_recording};
 use trajdata::stats::part_stats;
-use trajdata::ute::{UteColumns, paper_file_sets, read_ute};
+use trajdata::ute::{UteColumns, paper_file_sets, read_ute, read_ute_pixels};
 use trajdata::window::{Protocol, Window, WindowConfig, windows};
 use trajdata::{DATA_ENV, DataError, Recording};
 
@@ -62,6 +62,16 @@ pub struct DataArgs {
     /// Predicted frames (default 12 for pedestrians; 5 s of steps for vehicles).
     #[arg(long)]
     pred: Option<usize>,
+    /// ute: header names of the vehicle id, time, longitudinal and lateral columns.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "VehicleID,Time(s),x-axis position(m),y-axis position(m)"
+    )]
+    ute_columns: Vec<String>,
+    /// ute-pixels: metres per pixel of the drone image.
+    #[arg(long)]
+    pixel_scale: Option<f64>,
     /// ute, synthetic: seconds per frame after resampling.
     #[arg(long, default_value_t = 0.5)]
     step: f64,
@@ -85,6 +95,8 @@ enum DatasetArg {
     Csv,
     /// UTE processed CSVs, the paper's SQM file sets.
     Ute,
+    /// UTE raw pixel boxes `frame,car_id,left,top,width,height` in `<root>/<part>/*.csv`.
+    UtePixels,
     /// The built-in merge-zone simulator.
     Synthetic,
 }
@@ -129,13 +141,14 @@ impl DataArgs {
             DatasetArg::EthUcy => self.split.clone().unwrap_or_default(),
             DatasetArg::Csv => self.split.clone().unwrap_or_else(|| "csv".into()),
             DatasetArg::Ute => "ute".into(),
+            DatasetArg::UtePixels => "ute-pixels".into(),
             DatasetArg::Synthetic => "synthetic".into(),
         }
     }
 
     fn config(&self) -> Result<WindowConfig, String> {
         let mut config = match self.dataset {
-            DatasetArg::EthUcy | DatasetArg::Csv => {
+            DatasetArg::EthUcy | DatasetArg::Csv | DatasetArg::UtePixels => {
                 let protocol = match self.protocol {
                     ProtocolArg::Sgan => Protocol::Sgan,
                     ProtocolArg::Strict => Protocol::Strict,
@@ -158,6 +171,21 @@ impl DataArgs {
             config.stride = config.obs + config.pred;
         }
         Ok(config)
+    }
+
+    fn ute_columns(&self) -> Result<UteColumns, String> {
+        match self.ute_columns.as_slice() {
+            [vehicle, time, x, y] => Ok(UteColumns {
+                vehicle: vehicle.clone(),
+                time: time.clone(),
+                x: x.clone(),
+                y: y.clone(),
+            }),
+            other => Err(format!(
+                "--ute-columns needs 4 names (vehicle,time,x,y), got {}",
+                other.len()
+            )),
+        }
     }
 
     fn csv_config(&self) -> Result<CsvConfig, String> {
@@ -210,7 +238,7 @@ impl DataArgs {
                 };
                 part_files(&self.root()?, split, part).map_err(text)
             }
-            DatasetArg::Csv => {
+            DatasetArg::Csv | DatasetArg::UtePixels => {
                 let root = self.root()?;
                 let dir = match &self.split {
                     Some(s) => root.join(s).join(part.dir()),
@@ -263,10 +291,24 @@ impl DataArgs {
                     .map(|f| read_csv(f, &config).map_err(text))
                     .collect()
             }
-            DatasetArg::Ute => files
-                .iter()
-                .map(|f| read_ute(f, &UteColumns::default(), self.step).map_err(text))
-                .collect(),
+            DatasetArg::Ute => {
+                let columns = self.ute_columns()?;
+                files
+                    .iter()
+                    .map(|f| read_ute(f, &columns, self.step).map_err(text))
+                    .collect()
+            }
+            DatasetArg::UtePixels => {
+                let Some(scale) = self.pixel_scale else {
+                    return Err(
+                        "--pixel-scale <metres per pixel> is required for ute-pixels".into(),
+                    );
+                };
+                files
+                    .iter()
+                    .map(|f| read_ute_pixels(f, scale).map_err(text))
+                    .collect()
+            }
             DatasetArg::Synthetic => {
                 if !(self.sim_minutes.is_finite() && self.sim_minutes > 0.0) {
                     return Err(format!(
@@ -307,7 +349,7 @@ impl DataArgs {
         };
         let files = self.files(part)?;
         let settings = format!(
-            "{:?} {:?} part={} config={config:?} csv={:?} {:?} header={} scale={} time_step={:?} step={} seed={} minutes={}",
+            "{:?} {:?} part={} config={config:?} csv={:?} {:?} header={} scale={} time_step={:?} step={} seed={} minutes={} ute={:?} px={:?}",
             self.dataset_name(),
             self.split,
             part.dir(),
@@ -318,7 +360,9 @@ impl DataArgs {
             self.time_step,
             self.step,
             self.seed,
-            self.sim_minutes
+            self.sim_minutes,
+            self.ute_columns,
+            self.pixel_scale
         );
         // `compute` reports in text; carried through the cache as a message-only error.
         cached_windows(cache, &files, &settings, || {
@@ -333,6 +377,7 @@ impl DataArgs {
             DatasetArg::EthUcy => "eth-ucy",
             DatasetArg::Csv => "csv",
             DatasetArg::Ute => "ute",
+            DatasetArg::UtePixels => "ute-pixels",
             DatasetArg::Synthetic => "synthetic",
         }
     }

@@ -227,3 +227,48 @@ fn cache_gives_the_same_numbers_and_follows_file_changes() {
     let (_, third, _) = run(bin().args(args).arg(&cache).args(data(&root)));
     assert_ne!(first, third, "stale cache used");
 }
+
+#[test]
+fn ute_sites_by_name_with_a_renamed_lateral_column() {
+    let root = std::env::temp_dir().join(format!("rankformer-cli-ute-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    // Two vehicles at constant speed for 25 s, sampled at 0.1 s.
+    let mut text = String::from("VehicleID,Time(s),x-axis position(m),lat\n");
+    for step in 0..=250 {
+        let t = step as f64 * 0.1;
+        for (id, v, y) in [(1, 20.0, 1.75), (2, 25.0, 5.25)] {
+            text.push_str(&format!("{id},{t:.1},{:.3},{y}\n", v * t));
+        }
+    }
+    for f in ["SQM-W-1.csv", "SQM-N-4_up.csv", "SQM-N-4_down.csv"] {
+        std::fs::write(root.join(f), &text).unwrap();
+    }
+    let base = [
+        "eval",
+        "--dataset",
+        "ute",
+        "--baseline",
+        "cv",
+        "--format",
+        "json",
+    ];
+    let (code, _, err) = run(bin().args(base).args(data(&root)));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("missing header column `y-axis position(m)`"),
+        "{err}"
+    );
+    let (code, out, err) = run(bin()
+        .args(base)
+        .args(["--ute-columns", "VehicleID,Time(s),x-axis position(m),lat"])
+        .args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    // 25 s at 0.5 s steps = 51 frames: two 10 s chunks of 2 vehicles each.
+    assert_eq!(
+        (v["windows"].as_u64(), v["targets"].as_u64()),
+        (Some(2), Some(4)),
+        "{out}"
+    );
+    assert!(v["top1_ade"].as_f64().unwrap() < 1e-6, "{out}");
+}
