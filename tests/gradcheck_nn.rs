@@ -140,27 +140,42 @@ mod gradcheck {
 
         #[test]
         fn fused_matches_composed_in_f32((inputs, mask, _) in attention_case(), use_bias in any::<bool>(), use_mask in any::<bool>()) {
-            let f32s: Vec<Tensor<f32>> = inputs.iter().map(|t| Tensor::from_vec(t.data().iter().map(|&x| x as f32).collect(), t.shape())).collect();
-            let run = |kernel: AttentionKernel| {
-                let tape = Tape::<f32>::new();
-                let v: Vec<Var<f32>> = f32s.iter().map(|t| tape.leaf(t.clone())).collect();
-                let bias = use_bias.then_some(&v[3]);
-                let mask = use_mask.then_some(&mask);
-                let r = nn::attention::attention(kernel, &v[0], &v[1], &v[2], bias, mask, true);
-                let w = Tensor::from_fn(r.out.shape(), |i| ((i * 7) % 5) as f32 - 2.0);
-                let loss = r.out.mul(&tape.constant(w)).sum_all();
-                let grads = tape.backward(&loss);
-                let mut all = vec![r.out.value().clone(), r.weights.unwrap()];
-                all.extend(v.iter().take(if use_bias { 4 } else { 3 }).map(|x| grads.get_or_zeros(x)));
-                all
-            };
-            let (a, b) = (run(AttentionKernel::Fused), run(AttentionKernel::Composed));
-            for (x, y) in a.iter().zip(&b) {
-                let scale = y.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
-                let diff = x.max_abs_diff(y) as f32;
-                prop_assert!(diff <= 1e-5 * scale, "fused and composed differ by {diff} (scale {scale})");
+            let inputs = if use_bias { &inputs[..] } else { &inputs[..3] };
+            fused_vs_composed_f32(inputs, use_mask.then_some(&mask)).map_err(TestCaseError::fail)?;
+        }
+    }
+
+    fn to_f32(t: &Tensor<f64>) -> Tensor<f32> {
+        Tensor::from_vec(t.data().iter().map(|&x| x as f32).collect(), t.shape())
+    }
+
+    /// Runs both kernels in f32 on `[q, k, v]` or `[q, k, v, bias]` and compares outputs,
+    /// weights and every input gradient; `Err` names the largest difference.
+    fn fused_vs_composed_f32(
+        inputs: &[Tensor<f64>],
+        mask: Option<&Tensor<bool>>,
+    ) -> Result<(), String> {
+        let run = |kernel: AttentionKernel| {
+            let tape = Tape::<f32>::new();
+            let v: Vec<Var<f32>> = inputs.iter().map(|t| tape.leaf(to_f32(t))).collect();
+            let r = nn::attention::attention(kernel, &v[0], &v[1], &v[2], v.get(3), mask, true);
+            let w = Tensor::from_fn(r.out.shape(), |i| ((i * 7) % 5) as f32 - 2.0);
+            let grads = tape.backward(&r.out.mul(&tape.constant(w)).sum_all());
+            let mut all = vec![r.out.value().clone(), r.weights.unwrap()];
+            all.extend(v.iter().map(|x| grads.get_or_zeros(x)));
+            all
+        };
+        let (a, b) = (run(AttentionKernel::Fused), run(AttentionKernel::Composed));
+        for (x, y) in a.iter().zip(&b) {
+            let scale = y.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+            let diff = x.max_abs_diff(y) as f32;
+            if diff > 1e-5 * scale {
+                return Err(format!(
+                    "fused and composed differ by {diff} (scale {scale})"
+                ));
             }
         }
+        Ok(())
     }
 
     fn block_config(cross: bool, kernel: AttentionKernel) -> BlockConfig {
@@ -279,37 +294,15 @@ mod gradcheck {
     #[test]
     fn fused_gemm_path_matches_composed_in_f32() {
         let (inputs, mask) = gemm_sized_case();
-        let f32s: Vec<Tensor<f32>> = inputs
-            .iter()
-            .map(|t| Tensor::from_vec(t.data().iter().map(|&x| x as f32).collect(), t.shape()))
-            .collect();
-        let run = |kernel: AttentionKernel| {
-            let tape = Tape::<f32>::new();
-            let v: Vec<Var<f32>> = f32s.iter().map(|t| tape.leaf(t.clone())).collect();
-            let r = nn::attention::attention(
-                kernel,
-                &v[0],
-                &v[1],
-                &v[2],
-                Some(&v[3]),
-                Some(&mask),
-                true,
-            );
-            let w = Tensor::from_fn(r.out.shape(), |i| ((i * 7) % 5) as f32 - 2.0);
-            let grads = tape.backward(&r.out.mul(&tape.constant(w)).sum_all());
-            let mut all = vec![r.out.value().clone(), r.weights.unwrap()];
-            all.extend(v.iter().map(|x| grads.get_or_zeros(x)));
-            all
-        };
-        let (a, b) = (run(AttentionKernel::Fused), run(AttentionKernel::Composed));
-        for (x, y) in a.iter().zip(&b) {
-            let scale = y.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
-            let diff = x.max_abs_diff(y) as f32;
-            assert!(
-                diff <= 1e-5 * scale,
-                "fused and composed differ by {diff} (scale {scale})"
-            );
-        }
+        fused_vs_composed_f32(&inputs, Some(&mask)).unwrap();
+        let tape = Tape::<f32>::no_grad();
+        let v: Vec<Var<f32>> = inputs.iter().map(|t| tape.constant(to_f32(t))).collect();
+        let a = [
+            fused::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false)
+                .out
+                .value()
+                .clone(),
+        ];
         // The fully masked query row (batch 1, row 5) is zero in every head.
         let out = &a[0];
         for h in 0..2 {
