@@ -1,6 +1,20 @@
 //! The RankFormer "propose-then-select" trajectory predictor.
 //!
-//! This crate will hold (issue "RankFormer"): the encoder with temporal and spatial attention
-//! and relative-motion bias, the K-intention trajectory decoder, the path ranker with
-//! inter-modal attention, the winner-takes-all loss with ε-greedy mixing, metrics and the
-//! training loop. None of it exists yet.
+//! - [`ModelConfig`]: sizes and ablation switches (the reference config is the default).
+//! - [`ModelInput`]: a `trajdata` batch as tensors.
+//! - [`RankFormer`]: encoder (temporal and spatial attention with the relative-motion bias
+//!   `b_ij = MLP(Δs_ij)`), trajectory decoder (K learnable intentions), path ranker
+//!   (inter-modal attention with `c_kl = MLP(e_k − e_l)`).
+//! - [`rankformer_loss`]: hard winner-takes-all with ε-greedy mixing.
+//!
+//! Still to come (issue "RankFormer"): training, evaluation, checkpoints, the CLI commands.
+
+mod config;
+mod input;
+mod loss;
+mod model;
+
+pub use config::ModelConfig;
+pub use input::ModelInput;
+pub use loss::{Loss, rankformer_loss};
+pub use model::{ModelOutput, RankFormer};

@@ -1,0 +1,69 @@
+//! Model inputs built from a `trajdata` batch.
+
+use autograd::{Float, Tensor};
+use trajdata::batch::Batch;
+use trajdata::scene::STATE_DIM;
+
+/// A padded batch as tensors: `S` scenes × `N` agent slots × `T` observed frames.
+#[derive(Clone, Debug)]
+pub struct ModelInput<T> {
+    /// Scenes `S`.
+    pub scenes: usize,
+    /// Agent slots `N`.
+    pub agents: usize,
+    /// Observed frames `T`.
+    pub obs: usize,
+    /// `[S, N, T, 7]` states relative to each agent's last observed position.
+    pub local: Tensor<T>,
+    /// `[S, N, T, 7]` world-frame states (for `Δs_ij`).
+    pub world: Tensor<T>,
+    /// `[S, N, T]` presence.
+    pub obs_mask: Vec<bool>,
+    /// Flat slots `s·N + a` of the real agents, in order: the rows of every per-agent output.
+    pub real: Vec<usize>,
+    /// Last observed frame of each real agent.
+    pub last_obs: Vec<usize>,
+    /// Whether each real agent is scored.
+    pub target: Vec<bool>,
+    /// `[M, P, 2]` futures of the real agents in their local frames (zeros where absent).
+    pub future: Tensor<T>,
+}
+
+impl<T: Float> ModelInput<T> {
+    /// Converts a batch.
+    pub fn from_batch(b: &Batch) -> Self {
+        let convert = |v: &[f32], shape: &[usize]| {
+            Tensor::from_vec(v.iter().map(|&x| T::from_f64(x as f64)).collect(), shape)
+        };
+        let real: Vec<usize> = (0..b.scenes * b.agents)
+            .filter(|&i| b.agent_mask[i])
+            .collect();
+        let pred = b.pred;
+        let mut future = Vec::with_capacity(real.len() * pred * 2);
+        for &slot in &real {
+            future.extend(
+                b.future[slot * pred * 2..(slot + 1) * pred * 2]
+                    .iter()
+                    .map(|&x| T::from_f64(x as f64)),
+            );
+        }
+        let shape = [b.scenes, b.agents, b.obs, STATE_DIM];
+        Self {
+            scenes: b.scenes,
+            agents: b.agents,
+            obs: b.obs,
+            local: convert(&b.local, &shape),
+            world: convert(&b.world, &shape),
+            obs_mask: b.obs_mask.clone(),
+            last_obs: real.iter().map(|&s| b.last_obs[s]).collect(),
+            target: real.iter().map(|&s| b.target[s]).collect(),
+            future: Tensor::from_vec(future, &[real.len(), pred, 2]),
+            real,
+        }
+    }
+
+    /// Real agents `M`.
+    pub fn real_agents(&self) -> usize {
+        self.real.len()
+    }
+}

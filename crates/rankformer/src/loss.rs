@@ -1,0 +1,71 @@
+//! Hard winner-takes-all loss with ε-greedy mixing: `L = L_traj + α·L_prob`.
+
+use autograd::{Float, Tensor, Var};
+
+use crate::input::ModelInput;
+use crate::model::ModelOutput;
+
+/// The loss and its parts (the parts detached, for logging).
+pub struct Loss<T: Float> {
+    /// `L_traj + α·L_prob`, differentiable.
+    pub total: Var<T>,
+    /// `L_traj` value.
+    pub traj: T,
+    /// `L_prob` value.
+    pub prob: T,
+}
+
+/// `d_ik = MSE(Ŷ_ik, Y_i)` over the predicted steps and both coordinates for every target
+/// agent `i` and mode `k`; `w_i = argmin_k d_ik` (no gradient); `q = (1 − ε)·onehot(w) + ε/K`;
+/// `L_traj = mean_i Σ_k q_ik d_ik`, `L_prob = −mean_i Σ_k q_ik log π_ik`.
+///
+/// # Panics
+/// If the batch has no target agent.
+#[track_caller]
+pub fn rankformer_loss<T: Float>(
+    out: &ModelOutput<T>,
+    input: &ModelInput<T>,
+    eps: f64,
+    alpha: f64,
+) -> Loss<T> {
+    let targets: Vec<usize> = (0..input.real_agents())
+        .filter(|&i| input.target[i])
+        .collect();
+    assert!(
+        !targets.is_empty(),
+        "rankformer_loss: the batch has no target agent"
+    );
+    let (mt, k) = (targets.len(), out.log_probs.shape()[1]);
+    let pred = out.traj.shape()[2];
+    let traj = out.traj.index_select(0, &targets);
+    let truth = out
+        .traj
+        .constant_like(input.future.reshape(&[input.real_agents(), 1, pred, 2]))
+        .index_select(0, &targets);
+    let d = traj.sub(&truth).square().mean(&[2, 3], false);
+    let winners = d.argmin(1);
+    let (eps_t, k_t) = (T::from_f64(eps), T::from_usize(k));
+    let q = Tensor::from_fn(&[mt, k], |f| {
+        let base = eps_t / k_t;
+        if winners.data()[f / k] == f % k {
+            T::ONE - eps_t + base
+        } else {
+            base
+        }
+    });
+    let q = d.constant_like(q);
+    let l_traj = d.mul(&q).sum(&[1], false).mean_all();
+    let l_prob = out
+        .log_probs
+        .index_select(0, &targets)
+        .mul(&q)
+        .sum(&[1], false)
+        .mean_all()
+        .neg();
+    let total = l_traj.add(&l_prob.mul_scalar(T::from_f64(alpha)));
+    Loss {
+        traj: l_traj.value().item(),
+        prob: l_prob.value().item(),
+        total,
+    }
+}

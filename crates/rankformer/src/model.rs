@@ -1,0 +1,326 @@
+//! The RankFormer network: encoder (temporal and spatial attention with relative-motion
+//! bias), trajectory decoder (K intention queries), path ranker (inter-modal attention).
+//! Choices where the paper is vague follow `../shared/bench/torch_ref/model.py` so the two
+//! can be timed on equal work; `docs/paper-map.md` lists them.
+
+use autograd::{Float, Tensor, Var};
+use nn::{
+    AttentionBlock, Binding, BlockArgs, BlockConfig, Embedding, LayerNorm, Mlp, ParamStore,
+    sinusoidal_encoding,
+};
+use rand::Rng;
+use trajdata::scene::STATE_DIM;
+
+use crate::config::ModelConfig;
+use crate::input::ModelInput;
+
+/// What the network predicts for the `M` real agents of a batch.
+pub struct ModelOutput<T: Float> {
+    /// `[M, K, T_pred, 2]` positions relative to each agent's last observed position.
+    pub traj: Var<T>,
+    /// `[M, K]` log-probabilities of the modes.
+    pub log_probs: Var<T>,
+}
+
+/// The network's layers (parameters live in the `ParamStore` they were built into).
+#[derive(Clone, Debug)]
+pub struct RankFormer {
+    config: ModelConfig,
+    spatial_encoding: Mlp,
+    enc_temporal: Vec<AttentionBlock>,
+    enc_spatial: Vec<(AttentionBlock, Mlp)>,
+    enc_ln: LayerNorm,
+    intent: Embedding,
+    dec_input: Mlp,
+    decoder: Vec<AttentionBlock>,
+    dec_ln: LayerNorm,
+    head: Mlp,
+    rk_spatial: Option<(AttentionBlock, Mlp)>,
+    rk_temporal: AttentionBlock,
+    rk_modal: AttentionBlock,
+    rk_modal_bias: Mlp,
+    rk_ln: LayerNorm,
+    score: Mlp,
+}
+
+impl RankFormer {
+    /// Builds the network, its parameters drawn from `rng` into `store`.
+    pub fn new<T: Float, R: Rng + ?Sized>(
+        store: &mut ParamStore<T>,
+        config: &ModelConfig,
+        rng: &mut R,
+    ) -> Self {
+        let d = config.d_model;
+        let block = |cross| BlockConfig {
+            dim: d,
+            heads: config.heads,
+            ffn: config.ffn,
+            activation: config.activation,
+            kernel: config.kernel,
+            cross,
+        };
+        let mlp =
+            |store: &mut ParamStore<T>, name: &str, i: usize, h: usize, o: usize, rng: &mut R| {
+                Mlp::new(store, name, &[i, h, o], nn::Activation::Relu, rng)
+            };
+        let spatial_encoding = mlp(store, "encoder.spatial_encoding", STATE_DIM, d, d, rng);
+        let mut enc_temporal = Vec::new();
+        let mut enc_spatial = Vec::new();
+        for l in 0..config.enc_layers {
+            enc_temporal.push(AttentionBlock::new(
+                store,
+                &format!("encoder.layers.{l}.temporal"),
+                block(false),
+                rng,
+            ));
+            if config.spatial {
+                let b = AttentionBlock::new(
+                    store,
+                    &format!("encoder.layers.{l}.spatial"),
+                    block(false),
+                    rng,
+                );
+                let bias = mlp(
+                    store,
+                    &format!("encoder.layers.{l}.spatial_bias"),
+                    STATE_DIM,
+                    config.bias_hidden,
+                    config.heads,
+                    rng,
+                );
+                enc_spatial.push((b, bias));
+            }
+        }
+        let enc_ln = LayerNorm::new(store, "encoder.ln", d);
+        let intent = Embedding::new(store, "decoder.intent", config.k, d, rng);
+        let dec_input = mlp(store, "decoder.input", STATE_DIM, d, d, rng);
+        let decoder = (0..config.dec_layers)
+            .map(|l| AttentionBlock::new(store, &format!("decoder.layers.{l}"), block(true), rng))
+            .collect();
+        let dec_ln = LayerNorm::new(store, "decoder.ln", d);
+        let head = mlp(store, "decoder.head", d, d, 2, rng);
+        let rk_spatial = config.spatial.then(|| {
+            (
+                AttentionBlock::new(store, "ranker.spatial", block(false), rng),
+                mlp(
+                    store,
+                    "ranker.spatial_bias",
+                    STATE_DIM,
+                    config.bias_hidden,
+                    config.heads,
+                    rng,
+                ),
+            )
+        });
+        let rk_temporal = AttentionBlock::new(store, "ranker.temporal", block(false), rng);
+        let rk_modal = AttentionBlock::new(store, "ranker.modal", block(false), rng);
+        let rk_modal_bias = mlp(
+            store,
+            "ranker.modal_bias",
+            d,
+            config.bias_hidden,
+            config.heads,
+            rng,
+        );
+        let rk_ln = LayerNorm::new(store, "ranker.ln", d);
+        let score = mlp(store, "ranker.score", d, d, 1, rng);
+        Self {
+            config: config.clone(),
+            spatial_encoding,
+            enc_temporal,
+            enc_spatial,
+            enc_ln,
+            intent,
+            dec_input,
+            decoder,
+            dec_ln,
+            head,
+            rk_spatial,
+            rk_temporal,
+            rk_modal,
+            rk_modal_bias,
+            rk_ln,
+            score,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Spatial attention over agents (axis 1 of `[S, N, T, d]`) with the per-head bias
+    /// `b_ij = MLP(s_i − s_j)` and padding from absent agents.
+    fn spatial<T: Float>(
+        &self,
+        p: &Binding<T>,
+        block: &AttentionBlock,
+        bias_mlp: &Mlp,
+        h: &Var<T>,
+        ds: &Var<T>,
+        padding: &Tensor<bool>,
+    ) -> Var<T> {
+        let [s, n, t] = [h.shape()[0], h.shape()[1], h.shape()[2]];
+        // ds: [S, T, N, N, 7] → bias [S·T, H, N, N].
+        let bias = bias_mlp.forward(p, ds).permute(&[0, 1, 4, 2, 3]).reshape(&[
+            s * t,
+            self.config.heads,
+            n,
+            n,
+        ]);
+        let args = BlockArgs {
+            bias: Some(&bias),
+            key_padding: Some(padding),
+            ..Default::default()
+        };
+        block.forward(p, h, 1, args).out
+    }
+
+    /// Runs the network on a batch.
+    ///
+    /// # Panics
+    /// If the batch's observed frames differ from the configuration's.
+    #[track_caller]
+    pub fn forward<T: Float>(&self, p: &Binding<T>, input: &ModelInput<T>) -> ModelOutput<T> {
+        let cfg = &self.config;
+        let (s, n, t, d, k, pred) = (
+            input.scenes,
+            input.agents,
+            input.obs,
+            cfg.d_model,
+            cfg.k,
+            cfg.pred,
+        );
+        assert_eq!(
+            t, cfg.obs,
+            "RankFormer: batch has {t} observed frames, the model {}",
+            cfg.obs
+        );
+        let m = input.real_agents();
+        let present = |si: usize, a: usize, ti: usize| input.obs_mask[(si * n + a) * t + ti];
+        // Key padding: temporal [S·N, T], spatial [S·T, N]; `true` = absent.
+        let t_pad = Tensor::from_fn(&[s * n, t], |i| !input.obs_mask[i]);
+        let s_pad = Tensor::from_fn(&[s * t, n], |i| {
+            let (st, a) = (i / n, i % n);
+            !present(st / t, a, st % t)
+        });
+        let pe = sinusoidal_encoding::<T>(t + pred, d, 1);
+        let pe_obs = p.constant(pe.reshape(&[t + pred, d])).narrow(0, 0, t);
+        let pe_pred = p.constant(pe.clone()).narrow(0, t, pred);
+        let local = p.constant(input.local.clone());
+
+        // Encoder.
+        let mut h = self.spatial_encoding.forward(p, &local).add(&pe_obs);
+        let ds = cfg.spatial.then(|| {
+            // Δs_ij = s_i − s_j per scene and frame, [S, T, N, N, 7], from world states.
+            let w = &input.world;
+            let wd = w.data();
+            let at = |si: usize, a: usize, ti: usize, c: usize| {
+                wd[((si * n + a) * t + ti) * STATE_DIM + c]
+            };
+            p.constant(Tensor::from_fn(&[s, t, n, n, STATE_DIM], |f| {
+                let c = f % STATE_DIM;
+                let j = f / STATE_DIM % n;
+                let i = f / (STATE_DIM * n) % n;
+                let ti = f / (STATE_DIM * n * n) % t;
+                let si = f / (STATE_DIM * n * n * t);
+                if present(si, i, ti) && present(si, j, ti) {
+                    at(si, i, ti, c) - at(si, j, ti, c)
+                } else {
+                    T::ZERO
+                }
+            }))
+        });
+        for l in 0..cfg.enc_layers {
+            let args = BlockArgs {
+                key_padding: Some(&t_pad),
+                ..Default::default()
+            };
+            h = self.enc_temporal[l].forward(p, &h, 2, args).out;
+            if let (Some((block, bias)), Some(ds)) = (self.enc_spatial.get(l), &ds) {
+                h = self.spatial(p, block, bias, &h, ds, &s_pad);
+            }
+        }
+        let h_enc = self.enc_ln.forward(p, &h);
+
+        // Trajectory decoder: K intention queries per real agent, all modes in parallel.
+        let last_rows: Vec<usize> = input
+            .real
+            .iter()
+            .zip(&input.last_obs)
+            .map(|(&slot, &lt)| slot * t + lt)
+            .collect();
+        let last_state = local
+            .reshape(&[s * n * t, STATE_DIM])
+            .index_select(0, &last_rows);
+        let e = self.intent.all(p);
+        let y = self
+            .dec_input
+            .forward(p, &last_state)
+            .reshape(&[m, 1, 1, d])
+            .add(&e.reshape(&[1, k, 1, d]))
+            .add(&pe_pred.reshape(&[1, 1, pred, d]));
+        let repeated: Vec<usize> = input
+            .real
+            .iter()
+            .flat_map(|&slot| std::iter::repeat_n(slot, k))
+            .collect();
+        let memory = h_enc.reshape(&[s * n, t, d]).index_select(0, &repeated);
+        let memory_pad =
+            Tensor::from_fn(&[m * k, t], |i| t_pad.data()[repeated[i / t] * t + i % t]);
+        let mut y = y;
+        for block in &self.decoder {
+            let args = BlockArgs {
+                memory: Some(&memory),
+                memory_padding: Some(&memory_pad),
+                ..Default::default()
+            };
+            y = block.forward(p, &y, 2, args).out;
+        }
+        let y = self.dec_ln.forward(p, &y);
+        let traj = self.head.forward(p, &y).cumsum(2);
+
+        // Path ranker: context at each agent's last observed frame, pooled decoder features,
+        // intention embeddings, inter-modal attention with c_kl = MLP(e_k − e_l).
+        let mut c = h_enc;
+        if let (Some((block, bias)), Some(ds)) = (&self.rk_spatial, &ds) {
+            c = self.spatial(p, block, bias, &c, ds, &s_pad);
+        }
+        let args = BlockArgs {
+            key_padding: Some(&t_pad),
+            ..Default::default()
+        };
+        let c = self.rk_temporal.forward(p, &c, 2, args).out;
+        let c_last = c.reshape(&[s * n * t, d]).index_select(0, &last_rows);
+        let z = y
+            .mean(&[2], false)
+            .add(&c_last.reshape(&[m, 1, d]))
+            .add(&e.reshape(&[1, k, d]));
+        let e_diff = e.reshape(&[k, 1, d]).sub(&e.reshape(&[1, k, d]));
+        let modal_bias = self
+            .rk_modal_bias
+            .forward(p, &e_diff)
+            .permute(&[2, 0, 1])
+            .reshape(&[1, cfg.heads, k, k]);
+        let z = self
+            .rk_modal
+            .forward(
+                p,
+                &z,
+                1,
+                BlockArgs {
+                    bias: Some(&modal_bias),
+                    ..Default::default()
+                },
+            )
+            .out;
+        let logits = self
+            .score
+            .forward(p, &self.rk_ln.forward(p, &z))
+            .reshape(&[m, k]);
+        ModelOutput {
+            traj,
+            log_probs: logits.log_softmax(-1),
+        }
+    }
+}

@@ -1,0 +1,218 @@
+//! The whole RankFormer loss, gradient-checked in f64 against a sample of the parameters of
+//! every block on a tiny configuration, plus shape and ablation checks.
+
+use autograd::gradcheck::GradCheckConfig;
+use autograd::{Tape, Var};
+use nn::{Binding, Mode, ParamStore};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rankformer::{ModelConfig, ModelInput, RankFormer, rankformer_loss};
+use trajdata::batch::batch;
+use trajdata::scene::{SceneConfig, scene};
+use trajdata::window::{Window, WindowAgent};
+
+fn tiny(spatial: bool) -> ModelConfig {
+    ModelConfig {
+        d_model: 8,
+        heads: 2,
+        ffn: 12,
+        enc_layers: 1,
+        dec_layers: 1,
+        k: 3,
+        bias_hidden: 4,
+        obs: 3,
+        pred: 2,
+        spatial,
+        ..ModelConfig::default()
+    }
+}
+
+/// Two scenes: 3 and 2 agents (one context agent seen once, so padding and masks are used).
+fn input() -> ModelInput<f64> {
+    let track = |x0: f64,
+                 y0: f64,
+                 vx: f64,
+                 vy: f64,
+                 present: &dyn Fn(usize) -> bool|
+     -> Vec<Option<[f64; 2]>> {
+        (0..5)
+            .map(|t| {
+                present(t).then(|| {
+                    [
+                        x0 + vx * t as f64 + 0.05 * (t * t) as f64,
+                        y0 + vy * t as f64,
+                    ]
+                })
+            })
+            .collect()
+    };
+    let all = |_: usize| true;
+    let w1 = Window {
+        file: "a.txt".into(),
+        frames: (0..5).collect(),
+        agents: vec![
+            WindowAgent {
+                id: 1,
+                positions: track(0.0, 0.0, 0.4, 0.1, &all),
+                target: true,
+            },
+            WindowAgent {
+                id: 2,
+                positions: track(1.0, 2.0, -0.3, 0.2, &all),
+                target: true,
+            },
+            WindowAgent {
+                id: 3,
+                positions: track(2.0, -1.0, 0.1, 0.3, &|t| t == 1),
+                target: false,
+            },
+        ],
+    };
+    let w2 = Window {
+        file: "b.txt".into(),
+        frames: (0..5).collect(),
+        agents: vec![
+            WindowAgent {
+                id: 4,
+                positions: track(-1.0, 0.5, 0.2, -0.2, &all),
+                target: true,
+            },
+            WindowAgent {
+                id: 5,
+                positions: track(0.5, 0.5, 0.0, 0.35, &all),
+                target: true,
+            },
+        ],
+    };
+    let cfg = SceneConfig {
+        obs: 3,
+        dt: 0.4,
+        ..Default::default()
+    };
+    let (a, b) = (scene(&w1, &cfg, 0.0), scene(&w2, &cfg, 0.0));
+    ModelInput::from_batch(&batch(&[&a, &b], None))
+}
+
+fn model(spatial: bool) -> (ParamStore<f64>, RankFormer) {
+    let mut store = ParamStore::new();
+    let model = RankFormer::new(
+        &mut store,
+        &tiny(spatial),
+        &mut ChaCha8Rng::seed_from_u64(3),
+    );
+    (store, model)
+}
+
+#[test]
+fn outputs_have_the_promised_shapes_and_distributions() {
+    for spatial in [true, false] {
+        let (store, model) = model(spatial);
+        let x = input();
+        let tape = Tape::no_grad();
+        let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+        assert_eq!(x.real_agents(), 5);
+        assert_eq!(out.traj.shape(), &[5, 3, 2, 2]);
+        assert_eq!(out.log_probs.shape(), &[5, 3]);
+        assert!(out.traj.value().all_finite());
+        for row in out.log_probs.value().data().chunks(3) {
+            let total: f64 = row.iter().map(|l| l.exp()).sum();
+            assert!((total - 1.0).abs() < 1e-12);
+        }
+        let names: Vec<_> = store.iter().map(|p| p.name.clone()).collect();
+        assert_eq!(
+            names
+                .iter()
+                .any(|n| n.starts_with("encoder.layers.0.spatial.")),
+            spatial
+        );
+        assert!(names.iter().any(|n| n == "decoder.intent"));
+        assert!(names.iter().any(|n| n.starts_with("ranker.modal_bias.")));
+    }
+}
+
+#[test]
+fn spatial_attention_lets_neighbours_change_predictions() {
+    // Moving a context agent changes the targets' predictions only with spatial attention on.
+    for spatial in [true, false] {
+        let (store, model) = model(spatial);
+        let x = input();
+        let mut y = input();
+        let slot = y.real[2] * 3 + 1; // the context agent's one observed frame
+        y.world.data_mut()[slot * 7] += 3.0;
+        let run = |i: &ModelInput<f64>| {
+            model
+                .forward(&store.bind(&Tape::no_grad(), Mode::Eval), i)
+                .traj
+                .value()
+                .clone()
+        };
+        let (a, b) = (run(&x), run(&y));
+        let first_target_differs = a.data()[..12]
+            .iter()
+            .zip(&b.data()[..12])
+            .any(|(p, q)| (p - q).abs() > 1e-12);
+        assert_eq!(first_target_differs, spatial, "spatial = {spatial}");
+    }
+}
+
+mod gradcheck {
+    use super::*;
+
+    fn check(spatial: bool) {
+        let (mut store, model) = model(spatial);
+        // Biases start at zero, and zero-valued inputs (padding, the last observed position,
+        // e_k − e_k) would then put ReLUs exactly on their kink, where finite differences are
+        // meaningless. Move every bias off zero; the check is about the gradient rules.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for p in store.iter_mut().filter(|p| p.name.ends_with(".bias")) {
+            let n = p.value.numel();
+            let shape = p.value.shape().to_vec();
+            p.value = autograd::Tensor::from_vec(
+                (0..n)
+                    .map(|_| {
+                        let m: f64 = rand::RngExt::random_range(&mut rng, 0.05..0.3);
+                        if rand::RngExt::random::<bool>(&mut rng) {
+                            m
+                        } else {
+                            -m
+                        }
+                    })
+                    .collect(),
+                &shape,
+            );
+        }
+        let x = input();
+        let config = GradCheckConfig {
+            max_elements_per_input: Some(3),
+            ..Default::default()
+        };
+        let values = store.values();
+        autograd::gradcheck::check_gradients(
+            |v: &[Var<f64>]| {
+                let p = Binding::from_vars(v[0].tape(), v.to_vec(), Mode::Eval);
+                rankformer_loss(&model.forward(&p, &x), &x, 0.2, 1.0).total
+            },
+            &values,
+            &config,
+        )
+        .unwrap_or_else(|e| {
+            let name = match &e {
+                autograd::gradcheck::GradCheckError::Mismatch { worst, .. } => {
+                    store.iter().nth(worst.input).unwrap().name.clone()
+                }
+                _ => String::new(),
+            };
+            panic!("{e} (parameter {name})")
+        });
+    }
+
+    #[test]
+    fn whole_loss_with_spatial_attention() {
+        check(true);
+    }
+
+    #[test]
+    fn whole_loss_without_spatial_attention() {
+        check(false);
+    }
+}
