@@ -216,3 +216,45 @@ mod gradcheck {
         check(false);
     }
 }
+
+#[test]
+fn adamw_steps_fit_a_tiny_batch() {
+    use nn::optim::{AdamW, AdamWConfig, clip_grad_norm};
+    let mut store = ParamStore::<f32>::new();
+    let model = RankFormer::new(&mut store, &tiny(true), &mut ChaCha8Rng::seed_from_u64(5));
+    let x64 = input();
+    let to32 = |t: &autograd::Tensor<f64>| {
+        autograd::Tensor::from_vec(t.data().iter().map(|&v| v as f32).collect(), t.shape())
+    };
+    let x = ModelInput::<f32> {
+        scenes: x64.scenes,
+        agents: x64.agents,
+        obs: x64.obs,
+        local: to32(&x64.local),
+        world: to32(&x64.world),
+        obs_mask: x64.obs_mask.clone(),
+        real: x64.real.clone(),
+        last_obs: x64.last_obs.clone(),
+        target: x64.target.clone(),
+        future: to32(&x64.future),
+    };
+    let mut opt = AdamW::new(AdamWConfig::default(), &store);
+    let mut losses = Vec::new();
+    for step in 0..150 {
+        let tape = Tape::new();
+        let p = store.bind(&tape, Mode::Train { seed: step });
+        let loss = rankformer_loss(&model.forward(&p, &x), &x, 0.0, 1.0);
+        losses.push(loss.traj);
+        let mut grads = p.gradients(&tape.backward(&loss.total));
+        clip_grad_norm(&mut grads, 1.0);
+        drop(p);
+        opt.update(&mut store, &grads, 3e-3);
+    }
+    assert!(losses.iter().all(|l| l.is_finite()));
+    assert!(
+        losses[149] < 0.1 * losses[0],
+        "L_traj {} → {}",
+        losses[0],
+        losses[149]
+    );
+}
