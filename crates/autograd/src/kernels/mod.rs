@@ -11,8 +11,8 @@ pub mod softmax;
 
 /// Element count above which elementwise work is split across rayon threads.
 ///
-/// Below it the cost of waking a second core exceeds the work (measured in
-/// `benches/engine.rs`, elementwise group).
+/// A judgement, not a tuned figure: 32k f32 elements (128 KiB) take tens of microseconds,
+/// well above rayon's few-microsecond wake-up cost, while smaller ops stay on one core.
 pub const PARALLEL_MIN_ELEMENTS: usize = 1 << 15;
 
 /// Fixed chunk length for parallel loops whose result must not depend on the thread count.
