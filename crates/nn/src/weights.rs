@@ -122,8 +122,12 @@ pub fn save_safetensors(
 /// # Errors
 /// [`WeightsError::Io`] or [`WeightsError::Format`].
 pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>, WeightsError> {
-    let bytes = read(path)?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format_error(path, e))?;
+    metadata_of(path, &read(path)?)
+}
+
+/// The header metadata of a file's bytes.
+fn metadata_of(path: &Path, bytes: &[u8]) -> Result<BTreeMap<String, String>, WeightsError> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| format_error(path, e))?;
     Ok(meta
         .metadata()
         .clone()
@@ -144,7 +148,7 @@ pub fn load_safetensors(
 ) -> Result<BTreeMap<String, String>, WeightsError> {
     let bytes = read(path)?;
     let file = SafeTensors::deserialize(&bytes).map_err(|e| format_error(path, e))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format_error(path, e))?;
+    let metadata = metadata_of(path, &bytes)?;
     let in_file: BTreeMap<String, TensorView<'_>> = file.tensors().into_iter().collect();
     let mut missing = Vec::new();
     let mut misshaped = Vec::new();
@@ -200,12 +204,7 @@ pub fn load_safetensors(
     for (p, value) in store.iter_mut().zip(loaded) {
         p.value = value;
     }
-    Ok(meta
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .collect())
+    Ok(metadata)
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, WeightsError> {
