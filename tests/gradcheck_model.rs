@@ -240,11 +240,13 @@ fn adamw_steps_fit_a_tiny_batch() {
     };
     let mut opt = AdamW::new(AdamWConfig::default(), &store);
     let mut losses = Vec::new();
+    let mut probs = Vec::new();
     for step in 0..150 {
         let tape = Tape::new();
         let p = store.bind(&tape, Mode::Train { seed: step });
         let loss = rankformer_loss(&model.forward(&p, &x), &x, 0.0, 1.0);
         losses.push(loss.traj);
+        probs.push(loss.prob);
         let mut grads = p.gradients(&tape.backward(&loss.total));
         clip_grad_norm(&mut grads, 1.0);
         drop(p);
@@ -256,5 +258,13 @@ fn adamw_steps_fit_a_tiny_batch() {
         "L_traj {} → {}",
         losses[0],
         losses[149]
+    );
+    // The ranker learns which mode wins: L_prob falls well below the uniform ln K.
+    let uniform = (tiny(true).k as f32).ln();
+    assert!(
+        probs[149] < 0.3 * uniform,
+        "L_prob {} → {} (uniform {uniform})",
+        probs[0],
+        probs[149]
     );
 }

@@ -16,6 +16,24 @@ enum BenchTarget {
     /// The attention core (no projections) at the model's shapes, forward and
     /// forward+backward, f32, on the rayon pool (`RAYON_NUM_THREADS`).
     Attention(AttentionArgs),
+    /// One RankFormer training step (forward, backward, clipping, AdamW) and one inference
+    /// forward on a fixed batch of 8 zara1 training windows, reference config.
+    Train(Box<TrainBenchArgs>),
+}
+
+#[derive(Args)]
+struct TrainBenchArgs {
+    #[command(flatten)]
+    data: crate::data::DataArgs,
+    /// Output format (JSON: `train_step_ms`, `inference_ms`, `scenes`, `agents`, `targets`, …).
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    format: Format,
+    /// Timed repetitions (the median is reported).
+    #[arg(long, default_value_t = 20)]
+    reps: usize,
+    /// Windows in the batch.
+    #[arg(long, default_value_t = 8)]
+    scenes: usize,
 }
 
 /// Output format.
@@ -51,6 +69,7 @@ enum KernelArg {
 pub fn run(args: &BenchArgs) -> Result<(), String> {
     match &args.target {
         BenchTarget::Attention(a) => attention(a),
+        BenchTarget::Train(a) => train(a),
     }
 }
 
@@ -110,6 +129,56 @@ fn attention(args: &AttentionArgs) -> Result<(), String> {
                     r.median_us / floor
                 );
             }
+        }
+    }
+    Ok(())
+}
+
+fn train(args: &TrainBenchArgs) -> Result<(), String> {
+    if args.reps == 0 || args.scenes == 0 {
+        return Err("--reps and --scenes must be positive".into());
+    }
+    let mut data = args.data.clone();
+    if data.is_unset() {
+        data.set_split("zara1");
+    }
+    // The reference batch is drawn from windows with at least one target (train.py's default).
+    data.default_min_targets(1);
+    let windows = data.windows(trajdata::eth_ucy::Part::Train)?;
+    if windows.is_empty() {
+        return Err("the training part has no window".into());
+    }
+    let cut = data.config()?;
+    let config = rankformer::ModelConfig {
+        obs: cut.obs,
+        pred: cut.pred,
+        dt: data.scene_config()?.dt,
+        ..Default::default()
+    };
+    let b = rankformer::bench::bench_batch(&windows, args.scenes, &data.scene_config()?);
+    let r = rankformer::bench::bench_train(&config, &b, args.reps);
+    match args.format {
+        Format::Json => println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?),
+        Format::Table => {
+            println!(
+                "bench batch: {} scenes, N_max={}, agents={}, targets={}, padded slots={}, \
+                 {} threads, median of {}",
+                r.scenes,
+                r.padded_slots / r.scenes.max(1),
+                r.agents,
+                r.targets,
+                r.padded_slots,
+                r.threads,
+                r.reps
+            );
+            println!(
+                "  train step  {:>8.2} ms (decoding targets)   {:>8.2} ms (decoding all agents)",
+                r.train_step_ms, r.train_step_all_agents_ms
+            );
+            println!(
+                "  inference   {:>8.2} ms (decoding all agents) {:>8.2} ms (decoding targets)",
+                r.inference_ms, r.inference_targets_ms
+            );
         }
     }
     Ok(())

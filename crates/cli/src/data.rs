@@ -3,11 +3,12 @@
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand, ValueEnum};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use trajdata::baseline::{Baseline, evaluate};
 use trajdata::cache::cached_windows;
 use trajdata::csv_reader::{Column, CsvConfig, read_csv};
 use trajdata::eth_ucy::{Part, part_files, read_file};
+use trajdata::scene::SceneConfig;
 use trajdata::simulator::{MergeConfig, simulate, to_recording};
 use trajdata::stats::part_stats;
 use trajdata::ute::{UteColumns, paper_file_sets, read_ute, read_ute_pixels};
@@ -23,8 +24,9 @@ pub enum Format {
     Json,
 }
 
-/// Where the data is and how to cut it.
-#[derive(Args, Clone)]
+/// Where the data is and how to cut it. Serialised into a run's config so `--resume` and
+/// `eval --run` read the same data.
+#[derive(Args, Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DataArgs {
     /// Dataset root. eth-ucy: `<root>/<split>/{train,val,test}/*.txt` (or a folder holding
     /// `eth_ucy/`; default `$RANKFORMER_DATA/eth_ucy`); csv: `<root>/[<split>/]<part>/*`;
@@ -62,6 +64,10 @@ pub struct DataArgs {
     /// Predicted frames (default 12 for pedestrians; 5 s of steps for vehicles).
     #[arg(long)]
     pred: Option<usize>,
+    /// A window counts only with at least this many target agents (default 2 for pedestrians,
+    /// the sgan protocol; 1 for vehicles).
+    #[arg(long)]
+    min_targets: Option<usize>,
     /// ute: header names of the vehicle id, time, longitudinal and lateral columns.
     #[arg(
         long,
@@ -87,7 +93,8 @@ pub struct DataArgs {
     cache: Option<PathBuf>,
 }
 
-#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 enum DatasetArg {
     /// ETH/UCY, Social-GAN leave-one-out layout.
     EthUcy,
@@ -101,7 +108,8 @@ enum DatasetArg {
     Synthetic,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 enum ProtocolArg {
     Sgan,
     Strict,
@@ -135,8 +143,44 @@ impl DataArgs {
         }
     }
 
+    /// Whether no flag chose a dataset (then `train` uses the built-in simulator).
+    pub fn is_unset(&self) -> bool {
+        self.data.is_none() && self.split.is_none() && self.dataset == DatasetArg::EthUcy
+    }
+
+    /// Sets the minimum target count unless a flag set it.
+    pub fn default_min_targets(&mut self, n: usize) {
+        self.min_targets.get_or_insert(n);
+    }
+
+    /// Sets the split (for commands with a default one).
+    pub fn set_split(&mut self, split: &str) {
+        self.split = Some(split.to_string());
+    }
+
+    /// Switches to the built-in simulator.
+    pub fn use_simulator(&mut self) {
+        self.dataset = DatasetArg::Synthetic;
+    }
+
+    /// How windows become model inputs: the observed frames and the seconds per frame
+    /// (0.4 s for ETH/UCY; `--time-step`, else 0.4 s, for CSV and UTE pixels; `--step` for
+    /// UTE and the simulator).
+    pub fn scene_config(&self) -> Result<SceneConfig, String> {
+        let dt = match self.dataset {
+            DatasetArg::EthUcy => 0.4,
+            DatasetArg::Csv | DatasetArg::UtePixels => self.time_step.unwrap_or(0.4),
+            DatasetArg::Ute | DatasetArg::Synthetic => self.step,
+        };
+        Ok(SceneConfig {
+            obs: self.config()?.obs,
+            dt,
+            ..SceneConfig::default()
+        })
+    }
+
     /// What reports call the data.
-    fn label(&self) -> String {
+    pub fn label(&self) -> String {
         match self.dataset {
             DatasetArg::EthUcy => self.split.clone().unwrap_or_default(),
             DatasetArg::Csv => self.split.clone().unwrap_or_else(|| "csv".into()),
@@ -146,7 +190,8 @@ impl DataArgs {
         }
     }
 
-    fn config(&self) -> Result<WindowConfig, String> {
+    /// The window cut.
+    pub fn config(&self) -> Result<WindowConfig, String> {
         let mut config = match self.dataset {
             DatasetArg::EthUcy | DatasetArg::Csv | DatasetArg::UtePixels => {
                 let protocol = match self.protocol {
@@ -167,6 +212,7 @@ impl DataArgs {
         };
         config.obs = self.obs.unwrap_or(config.obs);
         config.pred = self.pred.unwrap_or(config.pred);
+        config.min_targets = self.min_targets.unwrap_or(config.min_targets);
         if matches!(self.dataset, DatasetArg::Ute | DatasetArg::Synthetic) {
             config.stride = config.obs + config.pred;
         }
@@ -340,7 +386,7 @@ impl DataArgs {
     }
 
     /// The windows of one part, through the cache when one is given.
-    fn windows(&self, part: Part) -> Result<Vec<Window>, String> {
+    pub fn windows(&self, part: Part) -> Result<Vec<Window>, String> {
         let config = self.config()?;
         let compute =
             || -> Result<Vec<Window>, String> { windows(&self.load(part)?, &config).map_err(text) };
@@ -506,12 +552,35 @@ fn stats(args: &StatsArgs) -> Result<(), String> {
 pub struct EvalArgs {
     #[command(flatten)]
     data: DataArgs,
-    /// Evaluate a baseline on the test part (the model's evaluation comes with the model).
+    /// A checkpoint (`best.safetensors` or `last.safetensors`) to evaluate; its config comes
+    /// from the file's metadata.
+    #[arg(long, conflicts_with_all = ["run", "baseline"])]
+    checkpoint: Option<PathBuf>,
+    /// A run directory: its best checkpoint and, unless data flags are given, the data it
+    /// trained on.
+    #[arg(long, conflicts_with = "baseline")]
+    run: Option<PathBuf>,
+    /// Evaluate only a baseline (no model).
     #[arg(long, value_enum)]
-    baseline: BaselineArg,
+    baseline: Option<BaselineArg>,
+    /// With --run: a folder holding one run per split (`<dir>/<split>/`, the five ETH/UCY
+    /// splits): the five-split table with the average.
+    #[arg(long, requires = "run")]
+    all_splits: bool,
     /// Output format.
-    #[arg(long, value_enum, default_value_t = Format::Table)]
-    format: Format,
+    #[arg(long, value_enum, default_value_t = EvalFormat::Table)]
+    format: EvalFormat,
+}
+
+/// Output format of `eval`.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum EvalFormat {
+    /// The paper-style table.
+    Table,
+    /// One JSON record (a list with --all-splits).
+    Json,
+    /// One CSV row per model (and split).
+    Csv,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -520,9 +589,9 @@ enum BaselineArg {
     Linear,
 }
 
-/// The `eval` record: what was evaluated, then the metrics (`windows`, `targets`, `k`,
+/// One evaluated model: what was evaluated, then the metrics (`windows`, `targets`, `k`,
 /// `top1_ade`, `top1_fde`, `min_ade`, `min_fde`, `joint_min_ade`, `joint_min_fde`).
-#[derive(Serialize)]
+#[derive(Serialize, Clone)]
 struct EvalRecord {
     split: String,
     protocol: String,
@@ -531,39 +600,264 @@ struct EvalRecord {
     metrics: trajdata::metrics::Metrics,
 }
 
-/// Runs `rankformer eval --baseline ...`.
+/// A split's evaluation: the model (if any) and the baselines on the same windows.
+#[derive(Serialize, Clone)]
+struct SplitReport {
+    #[serde(flatten)]
+    main: EvalRecord,
+    baselines: Vec<EvalRecord>,
+}
+
+/// Runs `rankformer eval`.
 pub fn eval(args: &EvalArgs) -> Result<(), String> {
-    let config = args.data.config()?;
-    let windows = args.data.windows(Part::Test)?;
-    let baseline = match args.baseline {
-        BaselineArg::Cv => Baseline::Cv,
-        BaselineArg::Linear => Baseline::Linear,
+    if args.all_splits {
+        let root = args.run.as_ref().expect("clap requires --run");
+        let mut reports = Vec::new();
+        for split in trajdata::eth_ucy::SPLITS {
+            let dir = root.join(split);
+            let ckpt = rankformer::train::RunDir::new(&dir).best();
+            reports.push(model_report(&ckpt, &args.data, true)?);
+        }
+        return print_all(&reports, args.format);
+    }
+    let report = match (&args.checkpoint, &args.run, args.baseline) {
+        (Some(ckpt), _, _) => model_report(ckpt, &args.data, false)?,
+        (None, Some(run), _) => model_report(
+            &rankformer::train::RunDir::new(run).best(),
+            &args.data,
+            true,
+        )?,
+        (None, None, Some(b)) => {
+            let config = args.data.config()?;
+            let windows = args.data.windows(Part::Test)?;
+            let baseline = match b {
+                BaselineArg::Cv => Baseline::Cv,
+                BaselineArg::Linear => Baseline::Linear,
+            };
+            SplitReport {
+                main: baseline_record(&args.data, &config, baseline, &windows),
+                baselines: Vec::new(),
+            }
+        }
+        (None, None, None) => {
+            return Err(
+                "eval needs --checkpoint <file>, --run <dir> or --baseline cv|linear".into(),
+            );
+        }
     };
-    let record = EvalRecord {
-        split: args.data.label(),
+    print_one(&report, args.format)
+}
+
+fn baseline_record(
+    data: &DataArgs,
+    config: &WindowConfig,
+    baseline: Baseline,
+    windows: &[Window],
+) -> EvalRecord {
+    EvalRecord {
+        split: data.label(),
         protocol: config.protocol.name().to_string(),
         model: baseline.name().to_string(),
-        metrics: evaluate(baseline, &windows, config.obs),
+        metrics: evaluate(baseline, windows, config.obs),
+    }
+}
+
+/// Evaluates a checkpoint on the test part, with CV and linear beside it. With
+/// `data_from_run`, the data flags default to the run's own.
+fn model_report(
+    ckpt: &std::path::Path,
+    flags: &DataArgs,
+    data_from_run: bool,
+) -> Result<SplitReport, String> {
+    use rankformer::train::checkpoint::load_model;
+    let loaded = load_model(ckpt).map_err(|e| e.to_string())?;
+    let data: DataArgs = if flags.is_unset() {
+        if !data_from_run && loaded.config.data.is_empty() {
+            return Err(format!(
+                "{}: no [data] in its config; pass --data and --split",
+                ckpt.display()
+            ));
+        }
+        loaded
+            .config
+            .data
+            .clone()
+            .try_into()
+            .map_err(|e| format!("{}: its [data] table: {e}", ckpt.display()))?
+    } else {
+        flags.clone()
     };
-    match args.format {
-        Format::Json => println!(
+    let config = data.config()?;
+    let scene = data.scene_config()?;
+    let m = &loaded.config.model;
+    if (m.obs, m.pred) != (config.obs, config.pred) {
+        return Err(format!(
+            "{}: the model observes {} and predicts {} frames, the data has {} + {}",
+            ckpt.display(),
+            m.obs,
+            m.pred,
+            config.obs,
+            config.pred
+        ));
+    }
+    let windows = data.windows(Part::Test)?;
+    if windows.is_empty() {
+        return Err(format!("{}: the test part has no window", data.label()));
+    }
+    let metrics = rankformer::predict::evaluate(
+        &loaded.model,
+        &loaded.store,
+        &windows,
+        &scene,
+        loaded.config.train.eval_batch_scenes,
+    );
+    Ok(SplitReport {
+        main: EvalRecord {
+            split: data.label(),
+            protocol: config.protocol.name().to_string(),
+            model: "rankformer".into(),
+            metrics,
+        },
+        baselines: [Baseline::Cv, Baseline::Linear]
+            .into_iter()
+            .map(|b| baseline_record(&data, &config, b, &windows))
+            .collect(),
+    })
+}
+
+const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde";
+
+fn csv_row(r: &EvalRecord) -> String {
+    let m = &r.metrics;
+    format!(
+        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+        r.model,
+        r.split,
+        r.protocol,
+        m.windows,
+        m.targets,
+        m.k,
+        m.top1_ade,
+        m.top1_fde,
+        m.min_ade,
+        m.min_fde,
+        m.joint_min_ade,
+        m.joint_min_fde
+    )
+}
+
+fn table_row(r: &EvalRecord) -> String {
+    let m = &r.metrics;
+    let min = |v: f64| {
+        if m.k > 1 {
+            format!("{v:>9.3}")
+        } else {
+            format!("{:>9}", "—")
+        }
+    };
+    format!(
+        "  {:<12} {:>9.3} {:>9.3} {} {}",
+        r.model,
+        m.top1_ade,
+        m.top1_fde,
+        min(m.min_ade),
+        min(m.min_fde)
+    )
+}
+
+fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
+    let all: Vec<&EvalRecord> = std::iter::once(&report.main)
+        .chain(&report.baselines)
+        .collect();
+    match format {
+        EvalFormat::Json => println!(
             "{}",
-            serde_json::to_string_pretty(&record).map_err(|e| e.to_string())?
+            serde_json::to_string_pretty(report).map_err(|e| e.to_string())?
         ),
-        Format::Table => {
+        EvalFormat::Csv => {
+            println!("{CSV_HEADER}");
+            for r in all {
+                println!("{}", csv_row(r));
+            }
+        }
+        EvalFormat::Table => {
+            let m = &report.main.metrics;
             println!(
-                "{} on {} (test, protocol {}, {} windows, {} targets, K={}):",
-                record.model,
-                record.split,
-                record.protocol,
-                record.metrics.windows,
-                record.metrics.targets,
-                record.metrics.k
+                "{} test (protocol {}, {} windows, {} targets; metres):",
+                report.main.split, report.main.protocol, m.windows, m.targets
             );
             println!(
-                "  top-1 ADE {:.3}  FDE {:.3}",
-                record.metrics.top1_ade, record.metrics.top1_fde
+                "  {:<12} {:>9} {:>9} {:>9} {:>9}",
+                "model",
+                "top-1 ADE",
+                "top-1 FDE",
+                format!("minADE_{}", m.k),
+                format!("minFDE_{}", m.k)
             );
+            for r in all {
+                println!("{}", table_row(r));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn print_all(reports: &[SplitReport], format: EvalFormat) -> Result<(), String> {
+    match format {
+        EvalFormat::Json => println!(
+            "{}",
+            serde_json::to_string_pretty(reports).map_err(|e| e.to_string())?
+        ),
+        EvalFormat::Csv => {
+            println!("{CSV_HEADER}");
+            for r in reports {
+                for e in std::iter::once(&r.main).chain(&r.baselines) {
+                    println!("{}", csv_row(e));
+                }
+            }
+        }
+        EvalFormat::Table => {
+            let k = reports.first().map_or(0, |r| r.main.metrics.k);
+            println!(
+                "ETH/UCY test, top-1 ADE/FDE and minADE_{k}/minFDE_{k} (metres; protocol {}):",
+                reports.first().map_or("", |r| r.main.protocol.as_str())
+            );
+            let models: Vec<String> = reports
+                .first()
+                .map(|r| {
+                    std::iter::once(&r.main)
+                        .chain(&r.baselines)
+                        .map(|e| e.model.clone())
+                        .collect()
+                })
+                .unwrap_or_default();
+            print!("  {:<8}", "split");
+            for m in &models {
+                print!(" {:>23}", format!("{m} top-1"));
+            }
+            println!(" {:>23}", format!("rankformer min_{k}"));
+            let mut sums = vec![[0.0f64; 2]; models.len() + 1];
+            for r in reports {
+                print!("  {:<8}", r.main.split);
+                for (i, e) in std::iter::once(&r.main).chain(&r.baselines).enumerate() {
+                    print!(
+                        " {:>23}",
+                        format!("{:.3}/{:.3}", e.metrics.top1_ade, e.metrics.top1_fde)
+                    );
+                    sums[i][0] += e.metrics.top1_ade;
+                    sums[i][1] += e.metrics.top1_fde;
+                }
+                let m = &r.main.metrics;
+                println!(" {:>23}", format!("{:.3}/{:.3}", m.min_ade, m.min_fde));
+                sums[models.len()][0] += m.min_ade;
+                sums[models.len()][1] += m.min_fde;
+            }
+            let n = reports.len().max(1) as f64;
+            print!("  {:<8}", "average");
+            for s in &sums {
+                print!(" {:>23}", format!("{:.3}/{:.3}", s[0] / n, s[1] / n));
+            }
+            println!();
         }
     }
     Ok(())

@@ -3,6 +3,7 @@
 mod bench;
 mod data;
 mod demo;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -25,6 +26,9 @@ enum Command {
     /// curved tracks and compare it with constant velocity (the main job until the RankFormer
     /// model lands).
     Demo(demo::DemoArgs),
+    /// Train RankFormer (with no data flags: on the built-in merge-zone simulator, a few
+    /// minutes). Writes config.toml, metrics.csv, best.safetensors and last.safetensors.
+    Train(train::TrainArgs),
     /// Benchmarks on this machine (`rankformer bench attention`).
     Bench(bench::BenchArgs),
     /// Inspect datasets (`rankformer data stats`).
@@ -37,6 +41,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
+        Command::Train(args) => train::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Data(args) => data::run(&args),
         Command::Eval(args) => data::eval(&args),

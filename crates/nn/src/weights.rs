@@ -86,16 +86,26 @@ pub fn save_safetensors(
     path: &Path,
     metadata: &BTreeMap<String, String>,
 ) -> Result<(), WeightsError> {
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = store
+    let named: Vec<(&str, &Tensor<f32>)> =
+        store.iter().map(|p| (p.name.as_str(), &p.value)).collect();
+    save_tensors(&named, path, metadata)
+}
+
+/// Saves named f32 tensors with `metadata` in the header, atomically (temp file + rename):
+/// the file on disk is always either the old one or the whole new one.
+///
+/// # Errors
+/// [`WeightsError::Io`] if the file cannot be written.
+pub fn save_tensors(
+    tensors: &[(&str, &Tensor<f32>)],
+    path: &Path,
+    metadata: &BTreeMap<String, String>,
+) -> Result<(), WeightsError> {
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
         .iter()
-        .map(|p| {
-            let raw = p
-                .value
-                .data()
-                .iter()
-                .flat_map(|x| x.to_le_bytes())
-                .collect();
-            (p.name.clone(), raw, p.value.shape().to_vec())
+        .map(|(name, value)| {
+            let raw = value.data().iter().flat_map(|x| x.to_le_bytes()).collect();
+            (name.to_string(), raw, value.shape().to_vec())
         })
         .collect();
     let views: Vec<(String, TensorView<'_>)> = bytes
@@ -115,6 +125,48 @@ pub fn save_safetensors(
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// Every tensor of a safetensors file (all must be f32 and finite) and its metadata.
+///
+/// # Errors
+/// [`WeightsError::Io`] or [`WeightsError::Format`] naming the file and, for bad values,
+/// the tensor and flat index.
+pub fn read_tensors(path: &Path) -> Result<TensorFile, WeightsError> {
+    let bytes = read(path)?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| format_error(path, e))?;
+    let metadata = metadata_of(path, &bytes)?;
+    let mut tensors = BTreeMap::new();
+    for (name, view) in file.tensors() {
+        if view.dtype() != Dtype::F32 {
+            return Err(WeightsError::Format {
+                path: path.to_path_buf(),
+                message: format!("tensor `{name}` is {:?}, expected F32", view.dtype()),
+            });
+        }
+        let values: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
+            return Err(WeightsError::Format {
+                path: path.to_path_buf(),
+                message: format!("tensor `{name}` holds a non-finite value at flat index {bad}"),
+            });
+        }
+        tensors.insert(name, Tensor::from_vec(values, view.shape()));
+    }
+    Ok(TensorFile { tensors, metadata })
+}
+
+/// The contents of a safetensors file.
+#[derive(Clone, Debug)]
+pub struct TensorFile {
+    /// Tensors by name.
+    pub tensors: BTreeMap<String, Tensor<f32>>,
+    /// Header metadata.
+    pub metadata: BTreeMap<String, String>,
 }
 
 /// The metadata of a safetensors file.
@@ -146,24 +198,35 @@ pub fn load_safetensors(
     store: &mut ParamStore<f32>,
     path: &Path,
 ) -> Result<BTreeMap<String, String>, WeightsError> {
-    let bytes = read(path)?;
-    let file = SafeTensors::deserialize(&bytes).map_err(|e| format_error(path, e))?;
-    let metadata = metadata_of(path, &bytes)?;
-    let in_file: BTreeMap<String, TensorView<'_>> = file.tensors().into_iter().collect();
+    let file = read_tensors(path)?;
+    load_params(store, &file.tensors, path)?;
+    Ok(file.metadata)
+}
+
+/// Replaces every parameter of `store` with the tensor of the same name in `tensors`
+/// (every tensor must be a parameter). Nothing changes unless names and shapes match
+/// exactly.
+///
+/// # Errors
+/// [`WeightsError::Mismatch`] listing every missing, unexpected and mis-shaped name (`path`
+/// is the file they came from).
+pub fn load_params(
+    store: &mut ParamStore<f32>,
+    tensors: &BTreeMap<String, Tensor<f32>>,
+    path: &Path,
+) -> Result<(), WeightsError> {
     let mut missing = Vec::new();
     let mut misshaped = Vec::new();
     for p in store.iter() {
-        match in_file.get(&p.name) {
+        match tensors.get(&p.name) {
             None => missing.push(p.name.clone()),
-            Some(view) if view.shape() != p.value.shape() => misshaped.push((
-                p.name.clone(),
-                p.value.shape().to_vec(),
-                view.shape().to_vec(),
-            )),
+            Some(t) if t.shape() != p.value.shape() => {
+                misshaped.push((p.name.clone(), p.value.shape().to_vec(), t.shape().to_vec()))
+            }
             Some(_) => {}
         }
     }
-    let unexpected: Vec<String> = in_file
+    let unexpected: Vec<String> = tensors
         .keys()
         .filter(|n| store.id(n).is_none())
         .cloned()
@@ -176,35 +239,10 @@ pub fn load_safetensors(
             misshaped,
         });
     }
-    let mut loaded = Vec::with_capacity(store.len());
-    for p in store.iter() {
-        let view = &in_file[&p.name];
-        if view.dtype() != Dtype::F32 {
-            return Err(WeightsError::Format {
-                path: path.to_path_buf(),
-                message: format!("tensor `{}` is {:?}, expected F32", p.name, view.dtype()),
-            });
-        }
-        let values: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
-            return Err(WeightsError::Format {
-                path: path.to_path_buf(),
-                message: format!(
-                    "tensor `{}` holds a non-finite value at flat index {bad}",
-                    p.name
-                ),
-            });
-        }
-        loaded.push(Tensor::from_vec(values, view.shape()));
+    for p in store.iter_mut() {
+        p.value = tensors[&p.name].clone();
     }
-    for (p, value) in store.iter_mut().zip(loaded) {
-        p.value = value;
-    }
-    Ok(metadata)
+    Ok(())
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, WeightsError> {

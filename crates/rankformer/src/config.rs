@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 /// Sizes and switches of a RankFormer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ModelConfig {
     /// Model width `d`.
     pub d_model: usize,
@@ -31,6 +32,26 @@ pub struct ModelConfig {
     pub activation: Activation,
     /// Attention implementation.
     pub kernel: AttentionKernel,
+    /// Seconds between frames (scales the constant-velocity base of the trajectories).
+    pub dt: f64,
+    /// What the decoder's accumulated displacements are added to.
+    pub trajectory_base: TrajectoryBase,
+    /// The paper's "ordered residual" reading: mode k's trajectory is mode k−1's plus the
+    /// k-th decoded residual (a cumulative sum over the ordered modes). Off: every mode is
+    /// decoded independently.
+    pub ordered_modes: bool,
+}
+
+/// The base trajectory the decoder's displacements are relative to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrajectoryBase {
+    /// The last observed position (what the PyTorch reference does).
+    LastPosition,
+    /// Constant-velocity extrapolation from the last observed velocity (a backward
+    /// difference of observed frames): the decoder predicts residuals to this physical
+    /// prior.
+    ConstantVelocity,
 }
 
 impl Default for ModelConfig {
@@ -48,6 +69,9 @@ impl Default for ModelConfig {
             spatial: true,
             activation: Activation::Relu,
             kernel: AttentionKernel::Fused,
+            dt: 0.4,
+            trajectory_base: TrajectoryBase::ConstantVelocity,
+            ordered_modes: false,
         }
     }
 }

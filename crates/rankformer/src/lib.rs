@@ -7,14 +7,18 @@
 //!   (inter-modal attention with `c_kl = MLP(e_k − e_l)`).
 //! - [`rankformer_loss`]: hard winner-takes-all with ε-greedy mixing.
 //!
-//! Still to come (issue "RankFormer"): training, evaluation, checkpoints, the CLI commands.
+//! - [`predict`]: predictions and metrics over windows.
+//! - [`train`]: the seeded, resumable training loop, checkpoints and run directories.
 
+pub mod bench;
 mod config;
 mod input;
 mod loss;
 mod model;
+pub mod predict;
+pub mod train;
 
-pub use config::ModelConfig;
-pub use input::ModelInput;
+pub use config::{ModelConfig, TrajectoryBase};
+pub use input::{Decode, ModelInput};
 pub use loss::{Loss, rankformer_loss};
 pub use model::{ModelOutput, RankFormer};

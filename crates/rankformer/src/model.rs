@@ -11,7 +11,7 @@ use nn::{
 use rand::Rng;
 use trajdata::scene::STATE_DIM;
 
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, TrajectoryBase};
 use crate::input::ModelInput;
 
 /// What the network predicts for the `M` real agents of a batch.
@@ -278,7 +278,20 @@ impl RankFormer {
             y = block.forward(p, &y, 2, args).out;
         }
         let y = self.dec_ln.forward(p, &y);
-        let traj = self.head.forward(p, &y).cumsum(2);
+        let mut traj = self.head.forward(p, &y).cumsum(2);
+        if cfg.ordered_modes {
+            traj = traj.cumsum(1);
+        }
+        if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
+            // v·dt·(t+1) from each decoded agent's last observed local velocity.
+            let ld = input.local.data();
+            let base = Tensor::from_fn(&[m, 1, pred, 2], |f| {
+                let (mi, ti, c) = (f / (pred * 2), f / 2 % pred, f % 2);
+                let v = ld[last_rows[mi] * STATE_DIM + 2 + c];
+                v * T::from_f64(cfg.dt * (ti + 1) as f64)
+            });
+            traj = traj.add(&p.constant(base));
+        }
 
         // Path ranker: context at each agent's last observed frame, pooled decoder features,
         // intention embeddings, inter-modal attention with c_kl = MLP(e_k − e_l).

@@ -78,6 +78,45 @@ impl AdamW {
         Ok(())
     }
 
+    /// The moments `(name, m, v)` of every parameter, in store order (for checkpoints).
+    pub fn moments(&self) -> impl Iterator<Item = (&str, &[f32], &[f32])> {
+        self.names
+            .iter()
+            .zip(&self.m)
+            .zip(&self.v)
+            .map(|((n, m), v)| (n.as_str(), m.as_slice(), v.as_slice()))
+    }
+
+    /// Rebuilds a state from saved moments (`(name, m, v)` in store order) and a step
+    /// count.
+    ///
+    /// # Errors
+    /// A message naming the first parameter whose moments are missing or mis-sized.
+    pub fn from_moments(
+        config: AdamWConfig,
+        step: u64,
+        store: &ParamStore<f32>,
+        mut moments: impl FnMut(&str) -> Option<(Vec<f32>, Vec<f32>)>,
+    ) -> Result<Self, String> {
+        let mut state = Self::new(config, store);
+        state.step = step;
+        for ((p, m), v) in store.iter().zip(&mut state.m).zip(&mut state.v) {
+            let (saved_m, saved_v) =
+                moments(&p.name).ok_or_else(|| format!("no optimiser moments for `{}`", p.name))?;
+            if saved_m.len() != m.len() || saved_v.len() != v.len() {
+                return Err(format!(
+                    "optimiser moments for `{}` hold {} values, the parameter {}",
+                    p.name,
+                    saved_m.len(),
+                    m.len()
+                ));
+            }
+            *m = saved_m;
+            *v = saved_v;
+        }
+        Ok(state)
+    }
+
     /// One update with learning rate `lr`:
     /// `w ← w − lr·λ·w` (decayed parameters only), then `w ← w − lr·m̂/(√v̂ + ε)`.
     ///

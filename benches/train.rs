@@ -1,0 +1,74 @@
+//! One RankFormer training step (forward, loss, backward, clipping, AdamW) and one inference
+//! forward, reference config, on the fixed batch of `rankformer bench train`: 8 zara1
+//! training windows evenly spaced in the file-sorted list (needs `RANKFORMER_DATA`; without
+//! it the batch comes from the built-in simulator, which it says).
+//!
+//! `RAYON_NUM_THREADS=2 cargo bench --bench train`
+
+use std::hint::black_box;
+use std::path::PathBuf;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rankformer::Decode;
+use rankformer::bench::{TrainBencher, bench_batch};
+use trajdata::eth_ucy::{Part, read_part};
+use trajdata::scene::SceneConfig;
+use trajdata::simulator::{MergeConfig, simulate, to_recording};
+use trajdata::window::{WindowConfig, windows};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+fn bencher() -> TrainBencher {
+    if let Some(root) = std::env::var_os(trajdata::DATA_ENV) {
+        let root = PathBuf::from(root).join("eth_ucy");
+        let recs =
+            read_part(&root, "zara1", Part::Train).expect("zara1 train under RANKFORMER_DATA");
+        let w = windows(&recs, &WindowConfig::default()).expect("zara1 windows");
+        let b = bench_batch(&w, 8, &SceneConfig::default());
+        eprintln!(
+            "zara1 bench batch: {} scenes, {} agents, {} targets",
+            b.scenes,
+            b.agent_mask.iter().filter(|&&m| m).count(),
+            b.target.iter().filter(|&&t| t).count()
+        );
+        TrainBencher::new(&rankformer::ModelConfig::default(), &b)
+    } else {
+        eprintln!("RANKFORMER_DATA unset: benchmarking on simulator windows, not zara1");
+        let sim = MergeConfig::default();
+        let rec = to_recording(&simulate(&sim), 0.5, "merge.csv");
+        let cut = WindowConfig::vehicle_chunks(5.0, 5.0, 0.5);
+        let w = windows(&[rec], &cut).expect("simulator windows");
+        let scene = SceneConfig {
+            obs: cut.obs,
+            dt: 0.5,
+            ..SceneConfig::default()
+        };
+        let config = rankformer::ModelConfig {
+            obs: cut.obs,
+            pred: cut.pred,
+            dt: 0.5,
+            ..Default::default()
+        };
+        TrainBencher::new(&config, &bench_batch(&w, 8, &scene))
+    }
+}
+
+fn train_step(c: &mut Criterion) {
+    let mut b = bencher();
+    let mut group = c.benchmark_group("rankformer");
+    group.sample_size(20);
+    group.bench_function("train_step_targets", |bench| {
+        bench.iter(|| black_box(b.train_step(Decode::Targets)))
+    });
+    group.bench_function("train_step_all_agents", |bench| {
+        bench.iter(|| black_box(b.train_step(Decode::All)))
+    });
+    group.bench_function("inference_all_agents", |bench| {
+        bench.iter(|| black_box(b.inference(Decode::All)))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, train_step);
+criterion_main!(benches);

@@ -1,0 +1,290 @@
+//! `rankformer train`: the main job.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use rankformer::train::{Event, RunConfig, RunDir, TrainData, checkpoint, train};
+use trajdata::eth_ucy::Part;
+
+use crate::data::DataArgs;
+
+/// Options of `rankformer train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    /// TOML file with `[model]`, `[train]` (and `[data]`) tables; flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Passes over the training windows (with --max-minutes: an upper bound, default none).
+    #[arg(long)]
+    epochs: Option<u64>,
+    /// Modes K (1: a single-mode model).
+    #[arg(long)]
+    k: Option<usize>,
+    /// Seed of initialisation, shuffling, augmentation and dropout.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Windows per optimiser step.
+    #[arg(long)]
+    batch_scenes: Option<usize>,
+    /// Peak learning rate.
+    #[arg(long)]
+    lr: Option<f64>,
+    /// Run directory (default `runs/<data>`, numbered if it exists).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in --out from its last checkpoint (exactly: same final numbers as an
+    /// uninterrupted run).
+    #[arg(long)]
+    resume: bool,
+    /// Turn spatial (inter-agent) attention off in the encoder and the ranker (ablation).
+    #[arg(long)]
+    no_spatial: bool,
+    /// Wall-clock budget: the step count is planned from the speed of the first steps so the
+    /// schedules end within it, and the best-on-validation checkpoint is kept.
+    #[arg(long)]
+    max_minutes: Option<f64>,
+    /// Log lines instead of a progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// `runs/<label>`, or `runs/<label>-2`, `-3`, … if taken.
+fn default_out(label: &str) -> PathBuf {
+    let base = Path::new("runs").join(if label.is_empty() { "run" } else { label });
+    if !base.exists() {
+        return base;
+    }
+    (2..)
+        .map(|i| PathBuf::from(format!("{}-{i}", base.display())))
+        .find(|p| !p.exists())
+        .expect("some numbered directory is free")
+}
+
+/// The config: the run's own when resuming, else the file or the defaults; then the flags.
+fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String> {
+    let mut config = if args.resume {
+        checkpoint::read_config(&RunDir::new(out).last()).map_err(|e| e.to_string())?
+    } else if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        RunConfig::from_toml(&text).map_err(|e| format!("{}: {e}", path.display()))?
+    } else {
+        RunConfig {
+            model: Default::default(),
+            train: Default::default(),
+            data: Default::default(),
+        }
+    };
+    if let Some(path) = args.config.as_ref().filter(|_| args.resume) {
+        check_file_agrees(path, &config)?;
+    }
+    let mut flagged = config.clone();
+    let t = &mut flagged.train;
+    if let Some(v) = args.epochs {
+        t.epochs = v;
+    } else if args.max_minutes.is_some() && !args.resume {
+        t.epochs = 100_000;
+    }
+    if let Some(v) = args.seed {
+        t.seed = v;
+    }
+    if let Some(v) = args.batch_scenes {
+        t.batch_scenes = v;
+    }
+    if let Some(v) = args.lr {
+        t.lr = v;
+    }
+    if let Some(v) = args.max_minutes {
+        t.max_minutes = Some(v);
+    }
+    if let Some(v) = args.k {
+        flagged.model.k = v;
+    }
+    if args.no_spatial {
+        flagged.model.spatial = false;
+    }
+    let data = if args.resume && args.data.is_unset() {
+        config
+            .data
+            .clone()
+            .try_into()
+            .map_err(|e| format!("the run's [data] table: {e}"))?
+    } else {
+        let mut data = args.data.clone();
+        if data.is_unset() {
+            data.use_simulator();
+        }
+        data
+    };
+    let cut = data.config()?;
+    flagged.model.obs = cut.obs;
+    flagged.model.pred = cut.pred;
+    flagged.model.dt = data.scene_config()?.dt;
+    flagged.data = toml::Table::try_from(&data).map_err(|e| e.to_string())?;
+    if args.resume {
+        let diff = config.differences(&flagged);
+        if !diff.is_empty() {
+            return Err(format!(
+                "--resume: the flags contradict the run's config (run ≠ flags): {}",
+                diff.join("; ")
+            ));
+        }
+    }
+    if flagged.model.k == 0 {
+        return Err("--k must be at least 1".into());
+    }
+    config = flagged;
+    Ok((config, data))
+}
+
+/// On resume: every key the `--config` file sets must equal the run's value.
+fn check_file_agrees(path: &Path, run: &RunConfig) -> Result<(), String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    // Parse fully first so unknown keys and bad values are reported as usual.
+    RunConfig::from_toml(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let given: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let ours = toml::Table::try_from(run).map_err(|e| e.to_string())?;
+    let mut diff = Vec::new();
+    for (section, table) in &given {
+        let Some(table) = table.as_table() else {
+            continue;
+        };
+        for (key, value) in table {
+            let have = ours.get(section).and_then(|t| t.get(key));
+            if have != Some(value) {
+                let have = have.map_or("(unset)".to_string(), |v| v.to_string());
+                diff.push(format!("{section}.{key}: {have} ≠ {value}"));
+            }
+        }
+    }
+    if diff.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "--resume: {} contradicts the run's config (run ≠ file): {}",
+            path.display(),
+            diff.join("; ")
+        ))
+    }
+}
+
+/// Runs `rankformer train`.
+pub fn run(args: &TrainArgs) -> Result<(), String> {
+    let out = match &args.out {
+        Some(p) => p.clone(),
+        None if args.resume => return Err("--resume needs --out <run dir>".into()),
+        None => {
+            let mut d = args.data.clone();
+            if d.is_unset() {
+                d.use_simulator();
+            }
+            default_out(&d.label())
+        }
+    };
+    let (config, data_args) = resolve(args, &out)?;
+    let load = Instant::now();
+    let data = TrainData {
+        train: data_args.windows(Part::Train)?,
+        val: data_args.windows(Part::Val)?,
+        scene: data_args.scene_config()?,
+    };
+    let name = data_args.label();
+    let log = |s: String| println!("{s}");
+    log(format!(
+        "train on {name}: {} training / {} validation windows (loaded in {:.1} s) → {}",
+        data.train.len(),
+        data.val.len(),
+        load.elapsed().as_secs_f64(),
+        out.display()
+    ));
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new_spinner()
+    };
+    let style = ProgressStyle::with_template(
+        "{elapsed_precise} [{bar:30}] {pos}/{len} steps · {msg} · ETA {eta}",
+    )
+    .expect("valid template")
+    .progress_chars("=> ");
+    let mut on_event = |event: Event<'_>| match event {
+        Event::Planned {
+            total_steps,
+            steps_per_epoch,
+            seconds_per_step,
+        } => {
+            bar.set_style(style.clone());
+            bar.set_length(total_steps);
+            let how = seconds_per_step.map_or(String::new(), |s| {
+                format!(" from {:.0} ms a step within the budget", s * 1e3)
+            });
+            bar.suspend(|| {
+                log(format!(
+                    "planned {total_steps} steps ({steps_per_epoch} a epoch){how}"
+                ))
+            });
+        }
+        Event::Step {
+            epoch,
+            step,
+            loss,
+            scenes_per_second,
+            ..
+        } => {
+            bar.set_position(step);
+            bar.set_message(format!(
+                "epoch {epoch} · loss {loss:.4} · {scenes_per_second:.1} scenes/s"
+            ));
+        }
+        Event::Epoch { record, best } => bar.suspend(|| {
+            log(format!(
+                "epoch {:>3} step {:>6}  loss {:.4} (traj {:.4}, prob {:.4})  ε {:.3}  lr {:.2e}  \
+                 val top-1 ADE/FDE {:.3}/{:.3}  min ADE/FDE {:.3}/{:.3}  {:.0} s{}",
+                record.epoch,
+                record.step,
+                record.loss,
+                record.traj_loss,
+                record.prob_loss,
+                record.eps,
+                record.lr,
+                record.val_top1_ade,
+                record.val_top1_fde,
+                record.val_min_ade,
+                record.val_min_fde,
+                record.seconds,
+                if best { "  ← best" } else { "" }
+            ))
+        }),
+        Event::BudgetSpent { step } => bar.suspend(|| {
+            log(format!(
+                "time budget spent after {step} steps (before the planned count)"
+            ))
+        }),
+    };
+    let summary = train(
+        &config,
+        &data,
+        &RunDir::new(&out),
+        args.resume,
+        &mut on_event,
+    )
+    .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    let dir = RunDir::new(&out);
+    match summary.best {
+        Some((ade, epoch)) => log(format!(
+            "done: {} steps in {:.0} s; best validation top-1 ADE {ade:.3} at epoch {epoch} → {}",
+            summary.steps,
+            summary.seconds,
+            dir.best().display()
+        )),
+        None => log(format!("done: {} steps", summary.steps)),
+    }
+    log(format!("evaluate: rankformer eval --run {}", out.display()));
+    Ok(())
+}

@@ -1,0 +1,230 @@
+//! `rankformer train` and `rankformer eval --run` end to end on the built-in simulator:
+//! exact resume after SIGKILL, divergence and contradiction errors, the eval table.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
+    c.env_remove("RANKFORMER_DATA");
+    c
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rankformer-train-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A small model and short epochs: every step checkpointed so a kill lands mid-epoch.
+const TINY: &str = r#"
+[model]
+d_model = 32
+heads = 2
+ffn = 64
+enc_layers = 1
+dec_layers = 1
+k = 3
+bias_hidden = 8
+
+[train]
+seed = 7
+epochs = 3
+batch_scenes = 2
+eval_batch_scenes = 16
+warmup_steps = 5
+checkpoint_seconds = 0.0
+"#;
+
+fn config_file(dir: &Path, extra: &str) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    std::fs::write(&path, format!("{TINY}{extra}")).unwrap();
+    path
+}
+
+fn train_cmd(config: &Path, out: &Path) -> Command {
+    let mut c = bin();
+    c.args([
+        "train",
+        "--dataset",
+        "synthetic",
+        "--sim-minutes",
+        "4",
+        "--quiet",
+    ])
+    .arg("--config")
+    .arg(config)
+    .arg("--out")
+    .arg(out);
+    c
+}
+
+fn run(cmd: &mut Command) -> (i32, String, String) {
+    let out = cmd.output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// metrics.csv without the wall-clock column.
+fn metrics_without_time(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+fn weights(path: &Path) -> Vec<(String, Vec<u32>)> {
+    nn::weights::read_tensors(path)
+        .unwrap()
+        .tensors
+        .into_iter()
+        .map(|(n, t)| (n, t.data().iter().map(|v| v.to_bits()).collect()))
+        .collect()
+}
+
+fn state(path: &Path) -> Option<serde_json::Value> {
+    let meta = nn::weights::read_metadata(path).ok()?;
+    serde_json::from_str(meta.get("rankformer.state")?).ok()
+}
+
+#[test]
+fn a_run_killed_mid_epoch_resumes_to_the_same_numbers() {
+    let dir = scratch("resume");
+    let config = config_file(&dir, "");
+    let (whole, broken) = (dir.join("whole"), dir.join("broken"));
+    let (code, out, err) = run(&mut train_cmd(&config, &whole));
+    assert_eq!(code, 0, "uninterrupted run failed: {out}{err}");
+
+    let mut child = train_cmd(&config, &broken)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let last = broken.join("last.safetensors");
+    let start = Instant::now();
+    loop {
+        if let Some(s) = state(&last)
+            && s["epoch"].as_u64() >= Some(1)
+            && s["batch_in_epoch"].as_u64() >= Some(1)
+        {
+            child.kill().unwrap(); // SIGKILL on Unix
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run finished before it could be killed mid-epoch"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "no mid-epoch checkpoint appeared"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.wait().unwrap();
+    // What the kill left on disk is a whole, loadable checkpoint from the middle of an epoch.
+    let s = state(&last).expect("the checkpoint is readable after SIGKILL");
+    assert!(!s["finished"].as_bool().unwrap());
+    assert!(s["step"].as_u64().unwrap() > 0);
+    eprintln!(
+        "killed at epoch {} batch {} (step {})",
+        s["epoch"], s["batch_in_epoch"], s["step"]
+    );
+
+    let (code, out, err) = run(train_cmd(&config, &broken).arg("--resume"));
+    assert_eq!(code, 0, "resume failed: {out}{err}");
+    assert_eq!(metrics_without_time(&whole), metrics_without_time(&broken));
+    assert_eq!(metrics_without_time(&whole).len(), 4, "header and 3 epochs");
+    for file in ["last.safetensors", "best.safetensors"] {
+        assert!(
+            weights(&whole.join(file)) == weights(&broken.join(file)),
+            "{file} differs between the uninterrupted and the resumed run"
+        );
+    }
+
+    // Resuming with a contradicting flag names the field.
+    let (code, _, err) = run(train_cmd(&config, &broken).args(["--resume", "--k", "4"]));
+    assert_eq!(code, 2);
+    assert!(err.contains("model.k"), "{err}");
+    // A fresh run into a used directory is refused.
+    let (code, _, err) = run(&mut train_cmd(&config, &broken));
+    assert_eq!(code, 2);
+    assert!(err.contains("--resume"), "{err}");
+
+    // eval --run reads the run's data and prints the model beside the baselines.
+    let (code, out, err) = run(bin()
+        .args(["eval", "--format", "json", "--run"])
+        .arg(&whole));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["model"], "rankformer");
+    assert_eq!(v["k"], 3);
+    assert!(v["targets"].as_u64().unwrap() > 0);
+    assert!(v["top1_ade"].as_f64().unwrap() >= v["min_ade"].as_f64().unwrap());
+    let names: Vec<&str> = v["baselines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["model"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["cv", "linear"]);
+    assert_eq!(v["baselines"][0]["targets"], v["targets"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_diverging_run_stops_and_names_the_step() {
+    let dir = scratch("nan");
+    let config = config_file(&dir, "lr = 1e30\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run")));
+    assert_eq!(code, 2, "{err}");
+    eprintln!("{err}");
+    assert!(
+        err.contains("training diverged") && err.contains("at step"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_configs_are_refused_with_the_field_named() {
+    let dir = scratch("badcfg");
+    let config = config_file(&dir, "clip_norm = -1.0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run")));
+    assert_eq!(code, 2);
+    assert!(err.contains("train.clip_norm"), "{err}");
+    let config = config_file(&dir, "learning_rate = 1.0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run2")));
+    assert_eq!(code, 2);
+    assert!(err.contains("learning_rate"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_empty_split_is_refused() {
+    let dir = scratch("empty");
+    let root = dir.join("data");
+    for part in ["train", "val", "test"] {
+        std::fs::create_dir_all(root.join("toy").join(part)).unwrap();
+    }
+    // Too short for one window of 8 + 12 frames.
+    let text: String = (0..5)
+        .map(|f| format!("{}\t1\t{}\t0\n", f * 10, f as f64 * 0.4))
+        .collect();
+    for part in ["train", "val", "test"] {
+        std::fs::write(root.join("toy").join(part).join("a.txt"), &text).unwrap();
+    }
+    let (code, _, err) = run(bin()
+        .args(["train", "--quiet", "--split", "toy", "--data"])
+        .arg(&root)
+        .arg("--out")
+        .arg(dir.join("run")));
+    assert_eq!(code, 2);
+    assert!(err.contains("window"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

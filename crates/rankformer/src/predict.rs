@@ -1,0 +1,110 @@
+//! Running a trained model over windows: per-target predictions and the metrics of a split.
+
+use autograd::Tape;
+use nn::{Mode, ParamStore};
+use trajdata::batch::batch;
+use trajdata::metrics::{AgentPrediction, Metrics, MetricsAccumulator};
+use trajdata::scene::{SceneConfig, scene};
+use trajdata::window::Window;
+
+use crate::input::{Decode, ModelInput};
+use crate::model::RankFormer;
+
+/// The predictions for one window's decoded agents, in the agents' local frames.
+#[derive(Clone, Debug)]
+pub struct WindowPrediction {
+    /// Per decoded agent: K trajectories and mode probabilities.
+    pub agents: Vec<AgentPrediction>,
+    /// Per decoded agent: its true future (zeros where absent).
+    pub truths: Vec<Vec<[f64; 2]>>,
+    /// Per decoded agent: whether it is a target.
+    pub target: Vec<bool>,
+    /// Per decoded agent: its id in the source file.
+    pub ids: Vec<i64>,
+    /// Per decoded agent: the origin of its local frame (world coordinates).
+    pub origins: Vec<[f64; 2]>,
+}
+
+/// Predicts every window, `batch_scenes` windows per forward pass, without rotation and
+/// without an agent cap (so every agent the window has is context).
+pub fn predict_windows(
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    windows: &[Window],
+    scene_config: &SceneConfig,
+    batch_scenes: usize,
+    decode: Decode,
+) -> Vec<WindowPrediction> {
+    let (k, pred) = (model.config().k, model.config().pred);
+    let mut out = Vec::with_capacity(windows.len());
+    for chunk in windows.chunks(batch_scenes.max(1)) {
+        let scenes: Vec<_> = chunk.iter().map(|w| scene(w, scene_config, 0.0)).collect();
+        let refs: Vec<_> = scenes.iter().collect();
+        let b = batch(&refs, None);
+        let x = ModelInput::<f32>::from_batch_decoding(&b, decode);
+        let mut per_scene: Vec<WindowPrediction> = (0..chunk.len())
+            .map(|_| WindowPrediction {
+                agents: Vec::new(),
+                truths: Vec::new(),
+                target: Vec::new(),
+                ids: Vec::new(),
+                origins: Vec::new(),
+            })
+            .collect();
+        if x.real_agents() > 0 {
+            let tape = Tape::no_grad();
+            let p = store.bind(&tape, Mode::Eval);
+            let y = model.forward(&p, &x);
+            let (traj, log_probs) = (y.traj.value(), y.log_probs.value());
+            let (tr, lp, fut) = (traj.data(), log_probs.data(), x.future.data());
+            for (m, &slot) in x.real.iter().enumerate() {
+                let (si, a) = (slot / b.agents, slot % b.agents);
+                let point = |o: usize| [tr[o] as f64, tr[o + 1] as f64];
+                let modes = (0..k)
+                    .map(|kk| {
+                        (0..pred)
+                            .map(|t| point(((m * k + kk) * pred + t) * 2))
+                            .collect()
+                    })
+                    .collect();
+                let probs = (0..k).map(|kk| (lp[m * k + kk] as f64).exp()).collect();
+                let truth = (0..pred)
+                    .map(|t| {
+                        let o = (m * pred + t) * 2;
+                        [fut[o] as f64, fut[o + 1] as f64]
+                    })
+                    .collect();
+                let w = &mut per_scene[si];
+                w.agents.push(AgentPrediction { modes, probs });
+                w.truths.push(truth);
+                w.target.push(x.target[m]);
+                w.ids.push(b.meta[si].2[a]);
+                w.origins.push(b.origin[slot]);
+            }
+        }
+        out.extend(per_scene);
+    }
+    out
+}
+
+/// Top-1 and min-over-K ADE/FDE (per agent and joint) over the windows' target agents.
+pub fn evaluate(
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    windows: &[Window],
+    scene_config: &SceneConfig,
+    batch_scenes: usize,
+) -> Metrics {
+    let mut acc = MetricsAccumulator::new();
+    for w in predict_windows(
+        model,
+        store,
+        windows,
+        scene_config,
+        batch_scenes,
+        Decode::Targets,
+    ) {
+        acc.add_window(&w.agents, &w.truths);
+    }
+    acc.finish()
+}

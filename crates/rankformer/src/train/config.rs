@@ -1,0 +1,182 @@
+//! Training hyper-parameters and the resolved configuration of a run.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::ModelConfig;
+
+/// How a run trains. Every field has a default; a TOML `[train]` table overrides any of
+/// them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of initialisation, shuffling, augmentation and dropout.
+    pub seed: u64,
+    /// Passes over the training windows (an upper bound when `max_minutes` is set).
+    pub epochs: u64,
+    /// Wall-clock budget in minutes: the step count is planned from the measured speed of
+    /// the first steps so that the schedules end within it; training also stops when the
+    /// budget is spent.
+    pub max_minutes: Option<f64>,
+    /// Windows per optimiser step.
+    pub batch_scenes: usize,
+    /// Agents kept per training window (targets always; nearest-first context beyond the
+    /// cap is dropped). `None` keeps all. Validation and test never cap.
+    pub max_agents: Option<usize>,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Linear warm-up steps.
+    pub warmup_steps: u64,
+    /// Final learning rate of the cosine decay, as a fraction of `lr`.
+    pub final_lr_fraction: f64,
+    /// AdamW decoupled weight decay (not on LayerNorm gains and biases).
+    pub weight_decay: f64,
+    /// Global gradient-norm clip.
+    pub clip_norm: f64,
+    /// ε of the ε-greedy winner-takes-all mixing at the start.
+    pub eps_start: f64,
+    /// Fraction of the planned steps over which ε falls linearly to 0.
+    pub eps_anneal_fraction: f64,
+    /// Weight α of `L_prob`.
+    pub alpha: f64,
+    /// Rotate every training scene by a random angle about its reference point.
+    pub rotate: bool,
+    /// Windows per forward pass in validation and evaluation.
+    pub eval_batch_scenes: usize,
+    /// Seconds between mid-epoch checkpoints of the resumable state (0: after every step);
+    /// a checkpoint is also written at the end of every epoch.
+    pub checkpoint_seconds: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            epochs: 10,
+            max_minutes: None,
+            batch_scenes: 8,
+            max_agents: Some(32),
+            lr: 1e-3,
+            warmup_steps: 100,
+            final_lr_fraction: 0.05,
+            weight_decay: 1e-4,
+            clip_norm: 1.0,
+            eps_start: 0.5,
+            eps_anneal_fraction: 0.5,
+            alpha: 1.0,
+            rotate: false,
+            eval_batch_scenes: 32,
+            checkpoint_seconds: 60.0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// ε at `step` (0-based) of `total` planned steps.
+    pub fn eps_at(&self, step: u64, total: u64) -> f64 {
+        let span = (self.eps_anneal_fraction * total as f64).max(1.0);
+        self.eps_start * (1.0 - step as f64 / span).max(0.0)
+    }
+
+    /// Checks values that would make training meaningless.
+    ///
+    /// # Errors
+    /// A message naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |field: &str, why: &str| Err(format!("train.{field}: {why}"));
+        if self.batch_scenes == 0 {
+            return bad("batch_scenes", "must be at least 1");
+        }
+        if self.eval_batch_scenes == 0 {
+            return bad("eval_batch_scenes", "must be at least 1");
+        }
+        if self.epochs == 0 {
+            return bad("epochs", "must be at least 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", "must be a positive number");
+        }
+        if let Some(m) = self.max_minutes
+            && !(m.is_finite() && m > 0.0)
+        {
+            return bad("max_minutes", "must be a positive number");
+        }
+        if self.max_agents == Some(0) {
+            return bad("max_agents", "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.eps_start) {
+            return bad("eps_start", "must lie in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.final_lr_fraction) {
+            return bad("final_lr_fraction", "must lie in [0, 1]");
+        }
+        for (field, v) in [
+            ("weight_decay", self.weight_decay),
+            ("clip_norm", self.clip_norm),
+            ("alpha", self.alpha),
+            ("eps_anneal_fraction", self.eps_anneal_fraction),
+            ("checkpoint_seconds", self.checkpoint_seconds),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, "must be a non-negative number");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Everything a run was configured with: written to the run directory as `config.toml` and
+/// into every checkpoint's metadata.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The network.
+    #[serde(default)]
+    pub model: ModelConfig,
+    /// The training.
+    #[serde(default)]
+    pub train: TrainConfig,
+    /// The data the run reads, as the command line gave it (opaque to this crate).
+    #[serde(default)]
+    pub data: toml::Table,
+}
+
+impl RunConfig {
+    /// Parses a TOML config (`[model]`, `[train]`, `[data]` tables, each optional).
+    ///
+    /// # Errors
+    /// The TOML error, which names the line and the key.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    /// The config as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a RunConfig always serialises")
+    }
+
+    /// The fields where `self` and `other` differ, as `section.field: a ≠ b`.
+    pub fn differences(&self, other: &Self) -> Vec<String> {
+        let (a, b) = (
+            toml::Table::try_from(self).expect("serialisable"),
+            toml::Table::try_from(other).expect("serialisable"),
+        );
+        let mut out = Vec::new();
+        for section in ["model", "train", "data"] {
+            let empty = toml::Table::new();
+            let ta = a.get(section).and_then(|v| v.as_table()).unwrap_or(&empty);
+            let tb = b.get(section).and_then(|v| v.as_table()).unwrap_or(&empty);
+            let mut keys: Vec<&String> = ta.keys().chain(tb.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for key in keys {
+                let (va, vb) = (ta.get(key), tb.get(key));
+                if va != vb {
+                    let show =
+                        |v: Option<&toml::Value>| v.map_or("(unset)".into(), |v| v.to_string());
+                    out.push(format!("{section}.{key}: {} ≠ {}", show(va), show(vb)));
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,503 @@
+//! The training loop: seeded, resumable, within a time budget.
+
+use std::time::Instant;
+
+use autograd::Tape;
+use nn::optim::{AdamW, AdamWConfig, LrSchedule, clip_grad_norm};
+use nn::{Mode, ParamStore};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use trajdata::batch::{batch, rotation_angle, shuffled};
+use trajdata::metrics::Metrics;
+use trajdata::scene::{SceneConfig, scene};
+use trajdata::window::Window;
+
+use super::checkpoint::{load_resumable, save_resumable, save_weights};
+use super::config::RunConfig;
+use super::error::TrainError;
+use super::run_dir::RunDir;
+use super::state::{EpochRecord, TrainState};
+use crate::input::{Decode, ModelInput};
+use crate::loss::rankformer_loss;
+use crate::model::RankFormer;
+use crate::predict::evaluate;
+
+/// Steps timed to plan a time-budgeted run.
+const CALIBRATION_STEPS: u64 = 20;
+/// Untimed steps before calibration (allocator and caches warm up).
+const CALIBRATION_WARMUP: u64 = 3;
+/// Fraction of a time budget kept free for the last validation and checkpoint.
+const BUDGET_MARGIN: f64 = 0.03;
+/// Validation windows timed to estimate a validation pass.
+const VAL_SAMPLE: usize = 64;
+
+/// The windows a run trains and validates on.
+pub struct TrainData {
+    /// Training windows.
+    pub train: Vec<Window>,
+    /// Validation windows (best-checkpoint selection).
+    pub val: Vec<Window>,
+    /// How windows become scenes.
+    pub scene: SceneConfig,
+}
+
+/// What the loop reports as it goes (for progress bars and logs).
+#[derive(Debug)]
+pub enum Event<'a> {
+    /// The step count is known: planned from the epochs, or from the measured speed.
+    Planned {
+        /// Planned optimiser steps.
+        total_steps: u64,
+        /// Steps per epoch.
+        steps_per_epoch: u64,
+        /// Measured seconds per step, when planned from a time budget.
+        seconds_per_step: Option<f64>,
+    },
+    /// A step finished.
+    Step {
+        /// Epoch (0-based).
+        epoch: u64,
+        /// Steps taken.
+        step: u64,
+        /// Planned steps (0 while calibrating).
+        total_steps: u64,
+        /// Total loss of the step.
+        loss: f64,
+        /// Training windows per second in this session.
+        scenes_per_second: f64,
+    },
+    /// An epoch ended and was validated.
+    Epoch {
+        /// Its record.
+        record: &'a EpochRecord,
+        /// Whether it is the best so far (and was saved as `best.safetensors`).
+        best: bool,
+    },
+    /// The time budget ran out before the planned steps.
+    BudgetSpent {
+        /// Steps taken.
+        step: u64,
+    },
+}
+
+/// How a finished run ended.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    /// Steps taken.
+    pub steps: u64,
+    /// Epoch records.
+    pub history: Vec<EpochRecord>,
+    /// Best validation top-1 ADE and its epoch.
+    pub best: Option<(f64, u64)>,
+    /// Wall seconds of training.
+    pub seconds: f64,
+}
+
+/// A per-step seed from the run seed (SplitMix64 finaliser).
+fn mix(seed: u64, step: u64) -> u64 {
+    let mut z = seed ^ step.wrapping_add(1).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// A run in progress.
+struct Trainer<'a> {
+    config: RunConfig,
+    data: &'a TrainData,
+    dir: RunDir,
+    model: RankFormer,
+    store: ParamStore<f32>,
+    optimizer: AdamW,
+    state: TrainState,
+    steps_per_epoch: u64,
+    session_start: Instant,
+    seconds_at_start: f64,
+}
+
+/// Trains `config` on `data` into `dir` (created if needed). With `resume`, continues the run
+/// saved in `dir` exactly where its last checkpoint left it; `config` must then equal the
+/// run's own.
+///
+/// # Errors
+/// [`TrainError`] for an invalid or contradicting config, an empty split, a diverging loss
+/// (naming the step) or a file that cannot be written or read.
+pub fn train(
+    config: &RunConfig,
+    data: &TrainData,
+    dir: &RunDir,
+    resume: bool,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<TrainSummary, TrainError> {
+    config.train.validate().map_err(TrainError::Config)?;
+    if data.train.is_empty() {
+        return Err(TrainError::EmptySplit(
+            "the training part has no window to train on".into(),
+        ));
+    }
+    if data.val.is_empty() {
+        return Err(TrainError::EmptySplit(
+            "the validation part has no window to validate on".into(),
+        ));
+    }
+    let (obs, pred) = (config.model.obs, config.model.pred);
+    if data.scene.obs != obs {
+        return Err(TrainError::Config(format!(
+            "model.obs = {obs} but the data's scenes observe {} frames",
+            data.scene.obs
+        )));
+    }
+    if let Some(w) = data
+        .train
+        .iter()
+        .chain(&data.val)
+        .find(|w| w.frames.len() != obs + pred)
+    {
+        return Err(TrainError::Config(format!(
+            "model.obs + model.pred = {} frames but window {}@{} has {}",
+            obs + pred,
+            w.file,
+            w.start_frame(),
+            w.frames.len()
+        )));
+    }
+    let mut trainer = Trainer::start(config, data, dir, resume)?;
+    trainer.run(on_event)?;
+    Ok(TrainSummary {
+        steps: trainer.state.step,
+        history: trainer.state.history.clone(),
+        best: trainer.state.best,
+        seconds: trainer.state.seconds,
+    })
+}
+
+impl<'a> Trainer<'a> {
+    fn start(
+        config: &RunConfig,
+        data: &'a TrainData,
+        dir: &RunDir,
+        resume: bool,
+    ) -> Result<Self, TrainError> {
+        let io = |path: std::path::PathBuf| move |source| TrainError::Io { path, source };
+        std::fs::create_dir_all(dir.root()).map_err(io(dir.root().to_path_buf()))?;
+        let mut store = ParamStore::new();
+        let mut init_rng = ChaCha8Rng::seed_from_u64(config.train.seed);
+        let model = RankFormer::new(&mut store, &config.model, &mut init_rng);
+        let steps_per_epoch = data.train.len().div_ceil(config.train.batch_scenes) as u64;
+        let (optimizer, state) = if resume {
+            let last = dir.last();
+            if !last.exists() {
+                return Err(TrainError::Config(format!(
+                    "--resume: {} does not exist",
+                    last.display()
+                )));
+            }
+            let saved = crate::train::checkpoint::read_config(&last)?;
+            let diff = saved.differences(config);
+            if !diff.is_empty() {
+                return Err(TrainError::Config(format!(
+                    "{} was trained with a different configuration (checkpoint ≠ now): {}",
+                    last.display(),
+                    diff.join("; ")
+                )));
+            }
+            let resumed = load_resumable(&last, &mut store)?;
+            (resumed.optimizer, resumed.state)
+        } else {
+            if dir.last().exists() {
+                return Err(TrainError::Config(format!(
+                    "{} already holds a run; pass --resume to continue it or choose another --out",
+                    dir.root().display()
+                )));
+            }
+            let optimizer = AdamW::new(
+                AdamWConfig {
+                    weight_decay: config.train.weight_decay,
+                    ..AdamWConfig::default()
+                },
+                &store,
+            );
+            let total_steps = if config.train.max_minutes.is_some() {
+                0
+            } else {
+                config.train.epochs * steps_per_epoch
+            };
+            let state = TrainState {
+                total_steps,
+                ..TrainState::default()
+            };
+            (optimizer, state)
+        };
+        nn::fs::atomic_write(&dir.config(), config.to_toml().as_bytes())
+            .map_err(io(dir.config()))?;
+        Ok(Self {
+            config: config.clone(),
+            data,
+            dir: dir.clone(),
+            model,
+            store,
+            optimizer,
+            seconds_at_start: state.seconds,
+            state,
+            steps_per_epoch,
+            session_start: Instant::now(),
+        })
+    }
+
+    fn seconds(&self) -> f64 {
+        self.seconds_at_start + self.session_start.elapsed().as_secs_f64()
+    }
+
+    fn budget_seconds(&self) -> Option<f64> {
+        self.config.train.max_minutes.map(|m| m * 60.0)
+    }
+
+    fn schedule(&self) -> LrSchedule {
+        let t = &self.config.train;
+        LrSchedule {
+            base: t.lr,
+            warmup: t.warmup_steps,
+            // While calibrating, the decay has not started: progress is taken as 0.
+            total: if self.state.total_steps == 0 {
+                u64::MAX / 2
+            } else {
+                self.state.total_steps
+            },
+            final_fraction: t.final_lr_fraction,
+        }
+    }
+
+    fn eps(&self) -> f64 {
+        if self.state.total_steps == 0 {
+            self.config.train.eps_start
+        } else {
+            self.config
+                .train
+                .eps_at(self.state.step, self.state.total_steps)
+        }
+    }
+
+    fn run(&mut self, on_event: &mut dyn FnMut(Event<'_>)) -> Result<(), TrainError> {
+        if self.state.total_steps > 0 {
+            on_event(Event::Planned {
+                total_steps: self.state.total_steps,
+                steps_per_epoch: self.steps_per_epoch,
+                seconds_per_step: None,
+            });
+        }
+        let mut session_steps = 0u64;
+        let mut session_scenes = 0usize;
+        let mut calibration_start: Option<(Instant, u64)> = None;
+        let mut last_checkpoint = Instant::now();
+        while !self.state.finished {
+            let planned_done =
+                self.state.total_steps > 0 && self.state.step >= self.state.total_steps;
+            let over_budget = self
+                .budget_seconds()
+                .is_some_and(|b| self.seconds() >= b * (1.0 - BUDGET_MARGIN / 2.0));
+            let epochs_done = self.state.epoch >= self.config.train.epochs;
+            if planned_done || over_budget || epochs_done {
+                if over_budget && !planned_done {
+                    on_event(Event::BudgetSpent {
+                        step: self.state.step,
+                    });
+                }
+                if self.state.batch_in_epoch > 0 {
+                    self.end_epoch(on_event)?;
+                }
+                self.state.finished = true;
+                self.save_last()?;
+                break;
+            }
+            let scenes = self.step()?;
+            session_steps += 1;
+            session_scenes += scenes;
+            let elapsed = self.session_start.elapsed().as_secs_f64();
+            on_event(Event::Step {
+                epoch: self.state.epoch,
+                step: self.state.step,
+                total_steps: self.state.total_steps,
+                loss: self.state.epoch_sums[0] / self.state.epoch_sums[3].max(1.0),
+                scenes_per_second: session_scenes as f64 / elapsed.max(1e-9),
+            });
+            if self.state.total_steps == 0 {
+                if session_steps == CALIBRATION_WARMUP {
+                    calibration_start = Some((Instant::now(), self.state.step));
+                }
+                if let Some((t0, s0)) = calibration_start
+                    && self.state.step - s0 >= CALIBRATION_STEPS
+                {
+                    let per_step = t0.elapsed().as_secs_f64() / (self.state.step - s0) as f64;
+                    self.plan(per_step);
+                    on_event(Event::Planned {
+                        total_steps: self.state.total_steps,
+                        steps_per_epoch: self.steps_per_epoch,
+                        seconds_per_step: Some(per_step),
+                    });
+                }
+            }
+            if self.state.batch_in_epoch as u64 == self.steps_per_epoch {
+                self.end_epoch(on_event)?;
+                self.save_last()?;
+                last_checkpoint = Instant::now();
+            } else if last_checkpoint.elapsed().as_secs_f64()
+                >= self.config.train.checkpoint_seconds
+            {
+                self.save_last()?;
+                last_checkpoint = Instant::now();
+            }
+        }
+        Ok(())
+    }
+
+    /// Fixes the step count from the measured speed so training and its validations fit the
+    /// budget.
+    fn plan(&mut self, seconds_per_step: f64) {
+        let budget = self.budget_seconds().expect("planning needs a budget");
+        let val_seconds = self.time_validation_sample();
+        let per_step = seconds_per_step + val_seconds / self.steps_per_epoch as f64;
+        let left = (budget * (1.0 - BUDGET_MARGIN) - self.seconds() - val_seconds).max(0.0);
+        let more = (left / per_step).floor() as u64;
+        let cap = self.config.train.epochs * self.steps_per_epoch;
+        self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
+    }
+
+    /// Seconds of one validation pass, extrapolated from evenly spaced sample windows.
+    fn time_validation_sample(&self) -> f64 {
+        let val = &self.data.val;
+        let stride = (val.len() / VAL_SAMPLE).max(1);
+        let sample: Vec<Window> = val
+            .iter()
+            .step_by(stride)
+            .take(VAL_SAMPLE)
+            .cloned()
+            .collect();
+        let t0 = Instant::now();
+        evaluate(
+            &self.model,
+            &self.store,
+            &sample,
+            &self.data.scene,
+            self.config.train.eval_batch_scenes,
+        );
+        t0.elapsed().as_secs_f64() * val.len() as f64 / sample.len() as f64
+    }
+
+    /// One optimiser step on the next batch; returns the windows it used.
+    fn step(&mut self) -> Result<usize, TrainError> {
+        let t = &self.config.train;
+        let order = shuffled(self.data.train.len(), t.seed, self.state.epoch);
+        let start = self.state.batch_in_epoch * t.batch_scenes;
+        let indices = &order[start..(start + t.batch_scenes).min(order.len())];
+        let step_seed = mix(t.seed, self.state.step);
+        let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
+        let scenes: Vec<_> = indices
+            .iter()
+            .map(|&i| {
+                let angle = if t.rotate {
+                    rotation_angle(&mut rng)
+                } else {
+                    0.0
+                };
+                scene(&self.data.train[i], &self.data.scene, angle)
+            })
+            .collect();
+        let refs: Vec<_> = scenes.iter().collect();
+        let x =
+            ModelInput::<f32>::from_batch_decoding(&batch(&refs, t.max_agents), Decode::Targets);
+        let eps = self.eps();
+        let lr = self.schedule().at(self.state.step + 1);
+        let tape = Tape::new();
+        let p = self.store.bind(&tape, Mode::Train { seed: step_seed });
+        let loss = rankformer_loss(&self.model.forward(&p, &x), &x, eps, t.alpha);
+        let total = loss.total.value().item() as f64;
+        let diverged = |what: String| TrainError::NonFinite {
+            step: self.state.step + 1,
+            epoch: self.state.epoch,
+            what,
+        };
+        if !total.is_finite() {
+            return Err(diverged(format!("non-finite loss {total}")));
+        }
+        let mut grads = p.gradients(&tape.backward(&loss.total));
+        drop(p);
+        let norm = clip_grad_norm(&mut grads, t.clip_norm);
+        if !norm.is_finite() {
+            return Err(diverged(format!("non-finite gradient norm {norm}")));
+        }
+        self.optimizer.update(&mut self.store, &grads, lr);
+        self.state.step += 1;
+        self.state.batch_in_epoch += 1;
+        let sums = &mut self.state.epoch_sums;
+        sums[0] += total;
+        sums[1] += loss.traj as f64;
+        sums[2] += loss.prob as f64;
+        sums[3] += 1.0;
+        Ok(indices.len())
+    }
+
+    /// Validates, records the epoch, saves `best` if it improved and rewrites `metrics.csv`.
+    fn end_epoch(&mut self, on_event: &mut dyn FnMut(Event<'_>)) -> Result<(), TrainError> {
+        let m: Metrics = evaluate(
+            &self.model,
+            &self.store,
+            &self.data.val,
+            &self.data.scene,
+            self.config.train.eval_batch_scenes,
+        );
+        let n = self.state.epoch_sums[3].max(1.0);
+        let record = EpochRecord {
+            epoch: self.state.epoch,
+            step: self.state.step,
+            loss: self.state.epoch_sums[0] / n,
+            traj_loss: self.state.epoch_sums[1] / n,
+            prob_loss: self.state.epoch_sums[2] / n,
+            eps: self.eps(),
+            lr: self.schedule().at(self.state.step.max(1)),
+            val_top1_ade: m.top1_ade,
+            val_top1_fde: m.top1_fde,
+            val_min_ade: m.min_ade,
+            val_min_fde: m.min_fde,
+            seconds: self.seconds(),
+        };
+        let best = self.state.best.is_none_or(|(b, _)| m.top1_ade < b);
+        if best {
+            self.state.best = Some((m.top1_ade, self.state.epoch));
+            let val = serde_json::to_string(&m).expect("metrics serialise");
+            save_weights(
+                &self.dir.best(),
+                &self.store,
+                &self.config,
+                &[
+                    ("rankformer.epoch", self.state.epoch.to_string()),
+                    ("rankformer.step", self.state.step.to_string()),
+                    ("rankformer.val", val),
+                ],
+            )?;
+        }
+        self.state.history.push(record);
+        self.state.epoch += 1;
+        self.state.batch_in_epoch = 0;
+        self.state.epoch_sums = [0.0; 4];
+        let path = self.dir.metrics();
+        nn::fs::atomic_write(&path, self.state.metrics_csv().as_bytes())
+            .map_err(|source| TrainError::Io { path, source })?;
+        on_event(Event::Epoch {
+            record: self.state.history.last().expect("just pushed"),
+            best,
+        });
+        Ok(())
+    }
+
+    fn save_last(&mut self) -> Result<(), TrainError> {
+        self.state.seconds = self.seconds();
+        save_resumable(
+            &self.dir.last(),
+            &self.store,
+            &self.optimizer,
+            &self.config,
+            &self.state,
+        )?;
+        Ok(())
+    }
+}
