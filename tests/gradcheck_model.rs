@@ -231,6 +231,7 @@ fn adamw_steps_fit_a_tiny_batch() {
         agents: x64.agents,
         obs: x64.obs,
         local: to32(&x64.local),
+        frame_angle: x64.frame_angle.clone(),
         world: to32(&x64.world),
         obs_mask: x64.obs_mask.clone(),
         real: x64.real.clone(),

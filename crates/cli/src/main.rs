@@ -37,7 +37,21 @@ enum Command {
     Eval(data::EvalArgs),
 }
 
+unsafe extern "C" {
+    /// mimalloc's option setter (linked in through the `mimalloc` crate).
+    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
+}
+
+/// `mi_option_purge_delay` in mimalloc v3's `mi_option_e` (libmimalloc-sys 0.1.49, pinned in
+/// Cargo.lock): milliseconds before freed memory goes back to the OS; -1 never.
+const MI_OPTION_PURGE_DELAY: std::ffi::c_int = 15;
+
 fn main() {
+    // Every training step frees and re-allocates the same few hundred MB of activations.
+    // Returned to the OS, they come back as fresh (transparent huge) pages the kernel must
+    // zero: 10–15% of a step in `clear_page_erms` (perf, docs/benchmarks.md). Keep them.
+    // SAFETY: sets a plain integer option; called before any other thread exists.
+    unsafe { mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),

@@ -107,8 +107,8 @@ impl TrainBencher {
             model,
             store,
             optimizer,
-            targets_only: ModelInput::from_batch_decoding(b, Decode::Targets),
-            all: ModelInput::from_batch_decoding(b, Decode::All),
+            targets_only: ModelInput::from_batch_decoding(b, Decode::Targets, config.agent_frame),
+            all: ModelInput::from_batch_decoding(b, Decode::All, config.agent_frame),
         }
     }
 

@@ -3,6 +3,8 @@
 use nn::{Activation, AttentionKernel};
 use serde::{Deserialize, Serialize};
 
+use crate::input::AgentFrame;
+
 /// Sizes and switches of a RankFormer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -40,6 +42,8 @@ pub struct ModelConfig {
     /// k-th decoded residual (a cumulative sum over the ordered modes). Off: every mode is
     /// decoded independently.
     pub ordered_modes: bool,
+    /// The frame of each agent's own states and predictions.
+    pub agent_frame: AgentFrame,
 }
 
 /// The base trajectory the decoder's displacements are relative to.
@@ -72,6 +76,7 @@ impl Default for ModelConfig {
             dt: 0.4,
             trajectory_base: TrajectoryBase::ConstantVelocity,
             ordered_modes: false,
+            agent_frame: AgentFrame::Translation,
         }
     }
 }

@@ -19,6 +19,6 @@ pub mod predict;
 pub mod train;
 
 pub use config::{ModelConfig, TrajectoryBase};
-pub use input::{Decode, ModelInput};
+pub use input::{AgentFrame, Decode, MIN_ALIGN_SPEED, ModelInput};
 pub use loss::{Loss, rankformer_loss};
 pub use model::{ModelOutput, RankFormer};

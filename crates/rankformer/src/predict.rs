@@ -41,7 +41,7 @@ pub fn predict_windows(
         let scenes: Vec<_> = chunk.iter().map(|w| scene(w, scene_config, 0.0)).collect();
         let refs: Vec<_> = scenes.iter().collect();
         let b = batch(&refs, None);
-        let x = ModelInput::<f32>::from_batch_decoding(&b, decode);
+        let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
         let mut per_scene: Vec<WindowPrediction> = (0..chunk.len())
             .map(|_| WindowPrediction {
                 agents: Vec::new(),
@@ -59,7 +59,10 @@ pub fn predict_windows(
             let (tr, lp, fut) = (traj.data(), log_probs.data(), x.future.data());
             for (m, &slot) in x.real.iter().enumerate() {
                 let (si, a) = (slot / b.agents, slot % b.agents);
-                let point = |o: usize| [tr[o] as f64, tr[o + 1] as f64];
+                // Back from the agent's frame to the translated local frame.
+                let (sin, cos) = x.frame_angle[slot].sin_cos();
+                let back = |p: [f64; 2]| [cos * p[0] - sin * p[1], sin * p[0] + cos * p[1]];
+                let point = |o: usize| back([tr[o] as f64, tr[o + 1] as f64]);
                 let modes = (0..k)
                     .map(|kk| {
                         (0..pred)
@@ -71,7 +74,7 @@ pub fn predict_windows(
                 let truth = (0..pred)
                     .map(|t| {
                         let o = (m * pred + t) * 2;
-                        [fut[o] as f64, fut[o + 1] as f64]
+                        back([fut[o] as f64, fut[o + 1] as f64])
                     })
                     .collect();
                 let w = &mut per_scene[si];

@@ -403,8 +403,11 @@ impl<'a> Trainer<'a> {
             })
             .collect();
         let refs: Vec<_> = scenes.iter().collect();
-        let x =
-            ModelInput::<f32>::from_batch_decoding(&batch(&refs, t.max_agents), Decode::Targets);
+        let x = ModelInput::<f32>::from_batch_decoding(
+            &batch(&refs, t.max_agents),
+            Decode::Targets,
+            self.config.model.agent_frame,
+        );
         let eps = self.eps();
         let lr = self.schedule().at(self.state.step + 1);
         let tape = Tape::new();

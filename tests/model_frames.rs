@@ -1,0 +1,95 @@
+//! Heading-aligned agent frames: each agent's own states and future do not depend on how the
+//! whole scene is rotated, and predictions come back in the translated local frame.
+
+use proptest::prelude::*;
+use rankformer::{AgentFrame, Decode, ModelInput};
+use trajdata::batch::batch;
+use trajdata::scene::{SceneConfig, scene};
+use trajdata::window::{Window, WindowAgent};
+
+/// Three walkers with different headings and curvature; one absent in the first frame.
+fn window(speeds: [f64; 3], turn: f64) -> Window {
+    let agents = (0..3)
+        .map(|a| {
+            let dir = a as f64 * 2.1 + 0.3;
+            let positions = (0..20)
+                .map(|t| {
+                    if a == 2 && t == 0 {
+                        return None;
+                    }
+                    let th = dir + turn * t as f64;
+                    let r = speeds[a] * 0.4 * t as f64;
+                    Some([3.0 * a as f64 + r * th.cos(), -1.0 + r * th.sin()])
+                })
+                .collect();
+            WindowAgent {
+                id: a as i64,
+                positions,
+                target: a != 2,
+            }
+        })
+        .collect();
+    Window {
+        file: "frames.txt".into(),
+        frames: (0..20).map(|f| f * 10).collect(),
+        agents,
+    }
+}
+
+fn input(w: &Window, rotation: f64, frame: AgentFrame) -> ModelInput<f64> {
+    let s = scene(w, &SceneConfig::default(), rotation);
+    ModelInput::from_batch_decoding(&batch(&[&s], None), Decode::All, frame)
+}
+
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(32))]
+
+    #[test]
+    fn heading_frames_ignore_the_scene_rotation(
+        speeds in prop::array::uniform3(0.5f64..2.0),
+        turn in -0.05f64..0.05,
+        rotation in 0.1f64..6.2,
+    ) {
+        let w = window(speeds, turn);
+        let a = input(&w, 0.0, AgentFrame::Heading);
+        let b = input(&w, rotation, AgentFrame::Heading);
+        // Positions, velocities, accelerations and heading (f32 inside the batch).
+        prop_assert!(max_diff(a.local.data(), b.local.data()) < 1e-3);
+        prop_assert!(max_diff(a.future.data(), b.future.data()) < 1e-3);
+        // At the last observed frame the velocity points along +x.
+        for (m, &slot) in a.real.iter().enumerate() {
+            let st = &a.local.data()[(slot * 8 + a.last_obs[m]) * 7..][..7];
+            prop_assert!(st[2] > 0.0 && st[3].abs() < 1e-4, "{st:?}");
+        }
+        // Translated frames do follow the rotation (the test can fail).
+        let c = input(&w, 0.0, AgentFrame::Translation);
+        let d = input(&w, rotation.max(0.5), AgentFrame::Translation);
+        prop_assert!(max_diff(c.future.data(), d.future.data()) > 1e-2);
+    }
+}
+
+#[test]
+fn slow_agents_keep_the_world_axes() {
+    let w = window([0.1, 1.0, 0.05], 0.0);
+    let x = input(&w, 0.0, AgentFrame::Heading);
+    let speeds: Vec<f64> = x
+        .real
+        .iter()
+        .zip(&x.last_obs)
+        .map(|(&slot, &t)| {
+            let st = &x.local.data()[(slot * 8 + t) * 7..][..7];
+            st[2].hypot(st[3])
+        })
+        .collect();
+    for (&slot, &speed) in x.real.iter().zip(&speeds) {
+        let expect_turned = speed >= rankformer::MIN_ALIGN_SPEED;
+        assert_eq!(x.frame_angle[slot] != 0.0, expect_turned, "speed {speed}");
+    }
+}
