@@ -234,6 +234,7 @@ fn adamw_steps_fit_a_tiny_batch() {
         frame_angle: x64.frame_angle.clone(),
         world: to32(&x64.world),
         obs_mask: x64.obs_mask.clone(),
+        encoded: x64.encoded.clone(),
         real: x64.real.clone(),
         last_obs: x64.last_obs.clone(),
         target: x64.target.clone(),

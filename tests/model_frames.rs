@@ -93,3 +93,69 @@ fn slow_agents_keep_the_world_axes() {
         assert_eq!(x.frame_angle[slot] != 0.0, expect_turned, "speed {speed}");
     }
 }
+
+/// A crowd of `n` walkers (more slots than `window`'s three).
+fn crowd(n: usize) -> Window {
+    let mut w = window([1.0, 1.2, 0.8], 0.02);
+    for a in 3..n {
+        let positions = (0..20)
+            .map(|t| {
+                (t >= a % 4).then_some([a as f64 - 0.3 * t as f64, 0.5 * a as f64 + 0.1 * t as f64])
+            })
+            .collect();
+        w.agents.push(WindowAgent {
+            id: a as i64,
+            positions,
+            target: a % 2 == 0,
+        });
+    }
+    w
+}
+
+#[test]
+fn predictions_do_not_depend_on_the_other_scenes_of_a_batch() {
+    use autograd::Tape;
+    use nn::{Mode, ParamStore};
+    use rand::SeedableRng;
+    let config = rankformer::ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ffn: 24,
+        bias_hidden: 8,
+        k: 3,
+        ..Default::default()
+    };
+    let mut store = ParamStore::<f64>::new();
+    let model = rankformer::RankFormer::new(
+        &mut store,
+        &config,
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(3),
+    );
+    let cfg = SceneConfig::default();
+    let a = scene(&window([1.0, 1.5, 0.7], 0.03), &cfg, 0.0);
+    let b = scene(&crowd(9), &cfg, 0.0);
+    let run = |scenes: &[&trajdata::scene::Scene]| {
+        let x = ModelInput::<f64>::from_batch_decoding(
+            &batch(scenes, None),
+            Decode::All,
+            AgentFrame::Translation,
+        );
+        let tape = Tape::no_grad();
+        let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+        (out.traj.value().clone(), out.log_probs.value().clone())
+    };
+    let (alone_t, alone_p) = run(&[&a]);
+    // Scene b pads a to 9 slots and shares every batched op with it.
+    let (both_t, both_p) = run(&[&a, &b]);
+    let rows = alone_p.shape()[0];
+    assert!(both_p.shape()[0] > rows);
+    let n_t = alone_t.numel();
+    assert!(max_diff(alone_t.data(), &both_t.data()[..n_t]) < 1e-10);
+    assert!(max_diff(alone_p.data(), &both_p.data()[..rows * 3]) < 1e-10);
+    // Extra agents in the same scene do change agents 0 and 1 (spatial attention): the
+    // equality above is not vacuous.
+    let (three, _) = run(&[&scene(&crowd(3), &cfg, 0.0)]);
+    let (nine, _) = run(&[&scene(&crowd(9), &cfg, 0.0)]);
+    let first_two = 2 * 3 * config.pred * 2;
+    assert!(max_diff(&three.data()[..first_two], &nine.data()[..first_two]) > 1e-6);
+}

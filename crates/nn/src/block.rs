@@ -5,7 +5,7 @@ use autograd::{Float, Tensor, Var};
 use rand::Rng;
 
 use crate::attention::AttentionKernel;
-use crate::mha::{AttentionArgs, MultiHeadAttention};
+use crate::mha::{AttentionArgs, MultiHeadAttention, TokenGrid};
 use crate::mlp::{Activation, FeedForward, feed_forward};
 use crate::norm::LayerNorm;
 use crate::params::{Binding, ParamStore};
@@ -173,5 +173,30 @@ impl AttentionBlock {
             out: h.reshape(&moved_shape).permute(&inverse),
             weights: attended.weights,
         }
+    }
+
+    /// The block over packed tokens `x` `[R, d]` laid out by `grid` (self-attention only):
+    /// `x += MHA(LN x)` with the core on the grid, `x += FFN(LN x)` on the `R` tokens.
+    ///
+    /// # Panics
+    /// If this is a cross-attention block, or shapes do not fit.
+    #[track_caller]
+    pub fn forward_grid<T: Float>(
+        &self,
+        p: &Binding<T>,
+        x: &Var<T>,
+        grid: &TokenGrid,
+        bias: Option<&Var<T>>,
+        key_padding: &Tensor<bool>,
+    ) -> Var<T> {
+        assert!(
+            self.cross.is_none(),
+            "AttentionBlock::forward_grid: cross-attention blocks need a memory"
+        );
+        let attended = self
+            .attn
+            .forward_grid(p, &self.ln1.forward(p, x), grid, bias, key_padding);
+        let h = x.add(&attended);
+        h.add(&self.ffn.forward(p, &self.ln2.forward(p, &h)))
     }
 }

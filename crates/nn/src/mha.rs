@@ -34,6 +34,42 @@ pub struct AttentionArgs<'a, T: Float> {
     pub return_weights: bool,
 }
 
+/// Where the rows of a packed token matrix `[R, d]` sit in an attention grid of `n`
+/// sequences × `len` positions: per-token work (projections, norms, FFN) runs on the `R`
+/// real tokens only, and only the attention core sees the padded grid.
+#[derive(Clone, Debug)]
+pub struct TokenGrid {
+    /// Sequences.
+    pub n: usize,
+    /// Positions per sequence.
+    pub len: usize,
+    /// Per grid cell (`n·len`, row-major): the token row it holds. Empty cells name any row
+    /// (they must be masked as keys; their query outputs are dropped, so no gradient flows
+    /// through them).
+    pub cell_rows: Vec<usize>,
+    /// Per token row: its grid cell.
+    pub row_cells: Vec<usize>,
+}
+
+impl TokenGrid {
+    /// Checks that the maps fit `rows` tokens.
+    ///
+    /// # Panics
+    /// If a map points outside the grid or the token matrix.
+    #[track_caller]
+    pub fn check(&self, rows: usize) {
+        assert!(
+            self.cell_rows.len() == self.n * self.len
+                && self.cell_rows.iter().all(|&r| r < rows)
+                && self.row_cells.len() == rows
+                && self.row_cells.iter().all(|&c| c < self.n * self.len),
+            "TokenGrid: maps for a {}×{} grid do not fit {rows} tokens",
+            self.n,
+            self.len
+        );
+    }
+}
+
 impl MultiHeadAttention {
     /// Creates the projections for width `dim` split into `heads` heads.
     ///
@@ -132,5 +168,60 @@ impl MultiHeadAttention {
             out: self.o.forward(p, &merged),
             weights: core.weights,
         }
+    }
+
+    /// Self-attention over packed tokens `x` `[R, d]` laid out by `grid`: projections on
+    /// the `R` tokens, the attention core on the `[n, H, len, len]` grid (`bias`
+    /// broadcastable to it, `key_padding` `[n, len]` with `true` = absent, which must cover
+    /// every empty cell). Returns `[R, d]`.
+    ///
+    /// # Panics
+    /// If shapes or the grid do not fit.
+    #[track_caller]
+    pub fn forward_grid<T: Float>(
+        &self,
+        p: &Binding<T>,
+        x: &Var<T>,
+        grid: &TokenGrid,
+        bias: Option<&Var<T>>,
+        key_padding: &Tensor<bool>,
+    ) -> Var<T> {
+        let xs = x.shape();
+        assert!(
+            xs.len() == 2 && xs[1] == self.dim,
+            "MultiHeadAttention::forward_grid: tokens {xs:?} must be [R, {}]",
+            self.dim
+        );
+        grid.check(xs[0]);
+        let (n, l) = (grid.n, grid.len);
+        assert_eq!(
+            key_padding.shape(),
+            [n, l],
+            "MultiHeadAttention::forward_grid: key padding {:?} is not [{n}, {l}]",
+            key_padding.shape()
+        );
+        let (h, dh) = (self.heads, self.dim / self.heads);
+        let q = self
+            .q
+            .forward(p, x)
+            .index_select(0, &grid.cell_rows)
+            .reshape(&[n, l, h, dh])
+            .permute(&[0, 2, 1, 3]);
+        let kv = self
+            .kv
+            .forward(p, x)
+            .index_select(0, &grid.cell_rows)
+            .reshape(&[n, l, 2, h, dh])
+            .permute(&[2, 0, 3, 1, 4]);
+        let k = kv.narrow(0, 0, 1).reshape(&[n, h, l, dh]);
+        let v = kv.narrow(0, 1, 1).reshape(&[n, h, l, dh]);
+        let mask = key_padding.reshape(&[n, 1, 1, l]);
+        let core = attention(self.kernel, &q, &k, &v, bias, Some(&mask), false);
+        let merged = core
+            .out
+            .permute(&[0, 2, 1, 3])
+            .reshape(&[n * l, self.dim])
+            .index_select(0, &grid.row_cells);
+        self.o.forward(p, &merged)
     }
 }

@@ -53,6 +53,9 @@ pub struct ModelInput<T> {
     pub world: Tensor<T>,
     /// `[S, N, T]` presence.
     pub obs_mask: Vec<bool>,
+    /// Flat slots `s·N + a` of every real agent, in order: the `R` rows the encoder
+    /// runs on (padding slots are never computed).
+    pub encoded: Vec<usize>,
     /// Flat slots `s·N + a` of the `M` decoded agents, in order: the rows of every
     /// per-agent output.
     pub real: Vec<usize>,
@@ -138,6 +141,7 @@ impl<T: Float> ModelInput<T> {
             scenes: b.scenes,
             agents: b.agents,
             obs: b.obs,
+            encoded: (0..slots).filter(|&i| b.agent_mask[i]).collect(),
             local: convert(&local, &shape),
             frame_angle,
             world: convert(&b.world, &shape),

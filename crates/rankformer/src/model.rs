@@ -6,7 +6,7 @@
 use autograd::{Float, Tensor, Var};
 use nn::{
     AttentionBlock, Binding, BlockArgs, BlockConfig, Embedding, LayerNorm, Mlp, ParamStore,
-    sinusoidal_encoding,
+    TokenGrid, sinusoidal_encoding,
 };
 use rand::Rng;
 use trajdata::scene::STATE_DIM;
@@ -149,8 +149,10 @@ impl RankFormer {
         &self.config
     }
 
-    /// Spatial attention over agents (axis 1 of `[S, N, T, d]`) with the per-head bias
-    /// `b_ij = MLP(s_i − s_j)` and padding from absent agents.
+    /// Spatial attention over agents with the per-head bias `b_ij = MLP(s_i − s_j)`, on the
+    /// packed tokens `h` `[R, T, d]` laid out on the `[S·T, N]` grid (absent agents and
+    /// frames masked as keys).
+    #[allow(clippy::too_many_arguments)]
     fn spatial<T: Float>(
         &self,
         p: &Binding<T>,
@@ -158,25 +160,28 @@ impl RankFormer {
         bias_mlp: &Mlp,
         h: &Var<T>,
         ds: &Var<T>,
+        grid: &TokenGrid,
         padding: &Tensor<bool>,
     ) -> Var<T> {
-        let [s, n, t] = [h.shape()[0], h.shape()[1], h.shape()[2]];
+        let [r, t, d] = [h.shape()[0], h.shape()[1], h.shape()[2]];
+        let n = grid.len;
         // ds: [S, T, N, N, 7] → bias [S·T, H, N, N].
         let bias = bias_mlp.forward(p, ds).permute(&[0, 1, 4, 2, 3]).reshape(&[
-            s * t,
+            grid.n,
             self.config.heads,
             n,
             n,
         ]);
-        let args = BlockArgs {
-            bias: Some(&bias),
-            key_padding: Some(padding),
-            ..Default::default()
-        };
-        block.forward(p, h, 1, args).out
+        block
+            .forward_grid(p, &h.reshape(&[r * t, d]), grid, Some(&bias), padding)
+            .reshape(&[r, t, d])
     }
 
     /// Runs the network on a batch.
+    ///
+    /// The encoder and the ranker's context run on the `R` real agents only (packed rows
+    /// `[R, T, d]`); spatial attention lays them out on a padded `[S·T, N]` grid just for the
+    /// attention core. The decoder and ranker run on the `M` decoded agents.
     ///
     /// # Panics
     /// If the batch's observed frames differ from the configuration's.
@@ -197,17 +202,46 @@ impl RankFormer {
             cfg.obs
         );
         let m = input.real_agents();
+        let r = input.encoded.len();
         let present = |si: usize, a: usize, ti: usize| input.obs_mask[(si * n + a) * t + ti];
-        // Key padding: temporal [S·N, T], spatial [S·T, N]; `true` = absent.
-        let t_pad = Tensor::from_fn(&[s * n, t], |i| !input.obs_mask[i]);
+        // Packed row of every slot (padding slots have none).
+        let mut row_of = vec![usize::MAX; s * n];
+        for (row, &slot) in input.encoded.iter().enumerate() {
+            row_of[slot] = row;
+        }
+        // Temporal key padding [R, T]; spatial grid [S·T, N] over the R·T tokens.
+        let t_pad = Tensor::from_fn(&[r, t], |i| {
+            !input.obs_mask[input.encoded[i / t] * t + i % t]
+        });
         let s_pad = Tensor::from_fn(&[s * t, n], |i| {
             let (st, a) = (i / n, i % n);
-            !present(st / t, a, st % t)
+            row_of[st / t * n + a] == usize::MAX || !present(st / t, a, st % t)
         });
+        let grid = TokenGrid {
+            n: s * t,
+            len: n,
+            cell_rows: (0..s * t * n)
+                .map(|i| {
+                    let (st, a) = (i / n, i % n);
+                    match row_of[st / t * n + a] {
+                        usize::MAX => 0,
+                        row => row * t + st % t,
+                    }
+                })
+                .collect(),
+            row_cells: (0..r * t)
+                .map(|i| {
+                    let slot = input.encoded[i / t];
+                    ((slot / n) * t + i % t) * n + slot % n
+                })
+                .collect(),
+        };
         let pe = sinusoidal_encoding::<T>(t + pred, d, 1);
         let pe_obs = p.constant(pe.reshape(&[t + pred, d])).narrow(0, 0, t);
         let pe_pred = p.constant(pe.clone()).narrow(0, t, pred);
-        let local = p.constant(input.local.clone());
+        let local = p
+            .constant(input.local.reshape(&[s * n, t, STATE_DIM]))
+            .index_select(0, &input.encoded);
 
         // Encoder.
         let mut h = self.spatial_encoding.forward(p, &local).add(&pe_obs);
@@ -236,22 +270,22 @@ impl RankFormer {
                 key_padding: Some(&t_pad),
                 ..Default::default()
             };
-            h = self.enc_temporal[l].forward(p, &h, 2, args).out;
+            h = self.enc_temporal[l].forward(p, &h, 1, args).out;
             if let (Some((block, bias)), Some(ds)) = (self.enc_spatial.get(l), &ds) {
-                h = self.spatial(p, block, bias, &h, ds, &s_pad);
+                h = self.spatial(p, block, bias, &h, ds, &grid, &s_pad);
             }
         }
         let h_enc = self.enc_ln.forward(p, &h);
 
-        // Trajectory decoder: K intention queries per real agent, all modes in parallel.
-        let last_rows: Vec<usize> = input
-            .real
+        // Trajectory decoder: K intention queries per decoded agent, all modes in parallel.
+        let decoded_rows: Vec<usize> = input.real.iter().map(|&slot| row_of[slot]).collect();
+        let last_rows: Vec<usize> = decoded_rows
             .iter()
             .zip(&input.last_obs)
-            .map(|(&slot, &lt)| slot * t + lt)
+            .map(|(&row, &lt)| row * t + lt)
             .collect();
         let last_state = local
-            .reshape(&[s * n * t, STATE_DIM])
+            .reshape(&[r * t, STATE_DIM])
             .index_select(0, &last_rows);
         let e = self.intent.all(p);
         let y = self
@@ -260,12 +294,11 @@ impl RankFormer {
             .reshape(&[m, 1, 1, d])
             .add(&e.reshape(&[1, k, 1, d]))
             .add(&pe_pred.reshape(&[1, 1, pred, d]));
-        let repeated: Vec<usize> = input
-            .real
+        let repeated: Vec<usize> = decoded_rows
             .iter()
-            .flat_map(|&slot| std::iter::repeat_n(slot, k))
+            .flat_map(|&row| std::iter::repeat_n(row, k))
             .collect();
-        let memory = h_enc.reshape(&[s * n, t, d]).index_select(0, &repeated);
+        let memory = h_enc.index_select(0, &repeated);
         let memory_pad =
             Tensor::from_fn(&[m * k, t], |i| t_pad.data()[repeated[i / t] * t + i % t]);
         let mut y = y;
@@ -284,10 +317,11 @@ impl RankFormer {
         }
         if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
             // v·dt·(t+1) from each decoded agent's last observed local velocity.
-            let ld = input.local.data();
+            let ld = last_state.value();
+            let ld = ld.data();
             let base = Tensor::from_fn(&[m, 1, pred, 2], |f| {
                 let (mi, ti, c) = (f / (pred * 2), f / 2 % pred, f % 2);
-                let v = ld[last_rows[mi] * STATE_DIM + 2 + c];
+                let v = ld[mi * STATE_DIM + 2 + c];
                 v * T::from_f64(cfg.dt * (ti + 1) as f64)
             });
             traj = traj.add(&p.constant(base));
@@ -297,14 +331,14 @@ impl RankFormer {
         // intention embeddings, inter-modal attention with c_kl = MLP(e_k − e_l).
         let mut c = h_enc;
         if let (Some((block, bias)), Some(ds)) = (&self.rk_spatial, &ds) {
-            c = self.spatial(p, block, bias, &c, ds, &s_pad);
+            c = self.spatial(p, block, bias, &c, ds, &grid, &s_pad);
         }
         let args = BlockArgs {
             key_padding: Some(&t_pad),
             ..Default::default()
         };
-        let c = self.rk_temporal.forward(p, &c, 2, args).out;
-        let c_last = c.reshape(&[s * n * t, d]).index_select(0, &last_rows);
+        let c = self.rk_temporal.forward(p, &c, 1, args).out;
+        let c_last = c.reshape(&[r * t, d]).index_select(0, &last_rows);
         let z = y
             .mean(&[2], false)
             .add(&c_last.reshape(&[m, 1, d]))
