@@ -22,6 +22,45 @@ pub struct ModelOutput<T: Float> {
     pub log_probs: Var<T>,
 }
 
+/// `Δs_ij = s_i − s_j` (world-frame states) for every pair of agents present in the same
+/// scene and frame: the rows the bias MLPs run on, and where each grid cell finds its pair.
+struct RelativeStates<T: Float> {
+    /// `[P, 7]`.
+    ds: Var<T>,
+    /// Per cell of `[S·T, N, N]`: its pair's row (pairs with an absent agent name row 0;
+    /// they are masked keys or dropped queries, so their bias is never used).
+    cell_pairs: Vec<usize>,
+}
+
+fn relative_states<T: Float>(p: &Binding<T>, input: &ModelInput<T>) -> RelativeStates<T> {
+    let (s, n, t) = (input.scenes, input.agents, input.obs);
+    let wd = input.world.data();
+    let present = |si: usize, a: usize, ti: usize| input.obs_mask[(si * n + a) * t + ti];
+    let state =
+        |si: usize, a: usize, ti: usize| &wd[((si * n + a) * t + ti) * STATE_DIM..][..STATE_DIM];
+    let mut values = Vec::new();
+    let mut cell_pairs = vec![0; s * t * n * n];
+    for si in 0..s {
+        for ti in 0..t {
+            for i in (0..n).filter(|&i| present(si, i, ti)) {
+                let si_state = state(si, i, ti);
+                for j in (0..n).filter(|&j| present(si, j, ti)) {
+                    cell_pairs[((si * t + ti) * n + i) * n + j] = values.len() / STATE_DIM;
+                    values.extend(si_state.iter().zip(state(si, j, ti)).map(|(&a, &b)| a - b));
+                }
+            }
+        }
+    }
+    if values.is_empty() {
+        values = vec![T::ZERO; STATE_DIM];
+    }
+    let rows = values.len() / STATE_DIM;
+    RelativeStates {
+        ds: p.constant(Tensor::from_vec(values, &[rows, STATE_DIM])),
+        cell_pairs,
+    }
+}
+
 /// The network's layers (parameters live in the `ParamStore` they were built into).
 #[derive(Clone, Debug)]
 pub struct RankFormer {
@@ -159,19 +198,18 @@ impl RankFormer {
         block: &AttentionBlock,
         bias_mlp: &Mlp,
         h: &Var<T>,
-        ds: &Var<T>,
+        pairs: &RelativeStates<T>,
         grid: &TokenGrid,
         padding: &Tensor<bool>,
     ) -> Var<T> {
         let [r, t, d] = [h.shape()[0], h.shape()[1], h.shape()[2]];
         let n = grid.len;
-        // ds: [S, T, N, N, 7] → bias [S·T, H, N, N].
-        let bias = bias_mlp.forward(p, ds).permute(&[0, 1, 4, 2, 3]).reshape(&[
-            grid.n,
-            self.config.heads,
-            n,
-            n,
-        ]);
+        // b_ij for the present pairs only [P, H], laid out as [S·T, H, N, N].
+        let bias = bias_mlp
+            .forward(p, &pairs.ds)
+            .index_select(0, &pairs.cell_pairs)
+            .reshape(&[grid.n, n, n, self.config.heads])
+            .permute(&[0, 3, 1, 2]);
         block
             .forward_grid(p, &h.reshape(&[r * t, d]), grid, Some(&bias), padding)
             .reshape(&[r, t, d])
@@ -245,26 +283,7 @@ impl RankFormer {
 
         // Encoder.
         let mut h = self.spatial_encoding.forward(p, &local).add(&pe_obs);
-        let ds = cfg.spatial.then(|| {
-            // Δs_ij = s_i − s_j per scene and frame, [S, T, N, N, 7], from world states.
-            let w = &input.world;
-            let wd = w.data();
-            let at = |si: usize, a: usize, ti: usize, c: usize| {
-                wd[((si * n + a) * t + ti) * STATE_DIM + c]
-            };
-            p.constant(Tensor::from_fn(&[s, t, n, n, STATE_DIM], |f| {
-                let c = f % STATE_DIM;
-                let j = f / STATE_DIM % n;
-                let i = f / (STATE_DIM * n) % n;
-                let ti = f / (STATE_DIM * n * n) % t;
-                let si = f / (STATE_DIM * n * n * t);
-                if present(si, i, ti) && present(si, j, ti) {
-                    at(si, i, ti, c) - at(si, j, ti, c)
-                } else {
-                    T::ZERO
-                }
-            }))
-        });
+        let ds = cfg.spatial.then(|| relative_states(p, input));
         for l in 0..cfg.enc_layers {
             let args = BlockArgs {
                 key_padding: Some(&t_pad),
