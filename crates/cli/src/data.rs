@@ -725,12 +725,12 @@ fn model_report(
     })
 }
 
-const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde";
+const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde,top1_hit_rate";
 
 fn csv_row(r: &EvalRecord) -> String {
     let m = &r.metrics;
     format!(
-        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
         r.model,
         r.split,
         r.protocol,
@@ -742,7 +742,8 @@ fn csv_row(r: &EvalRecord) -> String {
         m.min_ade,
         m.min_fde,
         m.joint_min_ade,
-        m.joint_min_fde
+        m.joint_min_fde,
+        m.top1_hit_rate
     )
 }
 
@@ -796,6 +797,15 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
             );
             for r in all {
                 println!("{}", table_row(r));
+            }
+            if m.k > 1 {
+                println!(
+                    "  the most probable mode is the best of the {} for {:.1}% of targets \
+                     (a uniform guess: {:.1}%)",
+                    m.k,
+                    100.0 * m.top1_hit_rate,
+                    100.0 / m.k as f64
+                );
             }
         }
     }

@@ -32,6 +32,7 @@ pub struct MetricsAccumulator {
     min_fde: f64,
     joint_ade: f64,
     joint_fde: f64,
+    top1_hits: usize,
 }
 
 /// Final metrics.
@@ -55,6 +56,9 @@ pub struct Metrics {
     pub joint_min_ade: f64,
     /// Joint (per-window) min-over-K FDE.
     pub joint_min_fde: f64,
+    /// Fraction of targets whose most probable mode is also their min-ADE mode (how well the
+    /// ranker selects; 1/K for a uniform guess).
+    pub top1_hit_rate: f64,
 }
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -125,7 +129,11 @@ impl MetricsAccumulator {
                 .fold(0, |b, (i, &v)| if v > p.probs[b] { i } else { b });
             self.top1_ade += errors[best].0;
             self.top1_fde += errors[best].1;
-            self.min_ade += errors.iter().map(|e| e.0).fold(f64::INFINITY, f64::min);
+            let best_ade = errors.iter().map(|e| e.0).fold(f64::INFINITY, f64::min);
+            if errors[best].0 <= best_ade {
+                self.top1_hits += 1;
+            }
+            self.min_ade += best_ade;
             self.min_fde += errors.iter().map(|e| e.1).fold(f64::INFINITY, f64::min);
             for (j, e) in errors.iter().enumerate() {
                 joint_ade[j] += e.0;
@@ -151,6 +159,7 @@ impl MetricsAccumulator {
             min_fde: self.min_fde / n,
             joint_min_ade: self.joint_ade / n,
             joint_min_fde: self.joint_fde / n,
+            top1_hit_rate: self.top1_hits as f64 / n,
         }
     }
 }

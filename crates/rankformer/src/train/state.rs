@@ -79,6 +79,9 @@ pub struct TrainState {
     pub history: Vec<EpochRecord>,
     /// Whether training has finished.
     pub finished: bool,
+    /// Whether a time-budgeted plan was refined after the first epoch.
+    #[serde(default)]
+    pub replanned: bool,
 }
 
 impl TrainState {

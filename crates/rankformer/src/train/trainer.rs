@@ -23,9 +23,9 @@ use crate::model::RankFormer;
 use crate::predict::evaluate;
 
 /// Steps timed to plan a time-budgeted run.
-const CALIBRATION_STEPS: u64 = 20;
+const CALIBRATION_STEPS: u64 = 40;
 /// Untimed steps before calibration (allocator and caches warm up).
-const CALIBRATION_WARMUP: u64 = 3;
+const CALIBRATION_WARMUP: u64 = 10;
 /// Fraction of a time budget kept free for the last validation and checkpoint.
 const BUDGET_MARGIN: f64 = 0.03;
 /// Validation windows timed to estimate a validation pass.
@@ -289,6 +289,7 @@ impl<'a> Trainer<'a> {
         let mut session_scenes = 0usize;
         let mut calibration_start: Option<(Instant, u64)> = None;
         let mut last_checkpoint = Instant::now();
+        let mut epoch_started = self.seconds();
         while !self.state.finished {
             let planned_done =
                 self.state.total_steps > 0 && self.state.step >= self.state.total_steps;
@@ -338,6 +339,19 @@ impl<'a> Trainer<'a> {
             }
             if self.state.batch_in_epoch as u64 == self.steps_per_epoch {
                 self.end_epoch(on_event)?;
+                if self.budget_seconds().is_some() && !self.state.replanned {
+                    // The first whole epoch (its steps and its validation) is the best
+                    // measure of speed: plan once more from it.
+                    self.state.replanned = true;
+                    let epoch_seconds = self.seconds() - epoch_started;
+                    self.replan(epoch_seconds / self.steps_per_epoch as f64);
+                    on_event(Event::Planned {
+                        total_steps: self.state.total_steps,
+                        steps_per_epoch: self.steps_per_epoch,
+                        seconds_per_step: Some(epoch_seconds / self.steps_per_epoch as f64),
+                    });
+                }
+                epoch_started = self.seconds();
                 self.save_last()?;
                 last_checkpoint = Instant::now();
             } else if last_checkpoint.elapsed().as_secs_f64()
@@ -358,6 +372,15 @@ impl<'a> Trainer<'a> {
         let per_step = seconds_per_step + val_seconds / self.steps_per_epoch as f64;
         let left = (budget * (1.0 - BUDGET_MARGIN) - self.seconds() - val_seconds).max(0.0);
         let more = (left / per_step).floor() as u64;
+        let cap = self.config.train.epochs * self.steps_per_epoch;
+        self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
+    }
+
+    /// Re-plans from the measured cost of a whole epoch per step (validation included).
+    fn replan(&mut self, seconds_per_step: f64) {
+        let budget = self.budget_seconds().expect("planning needs a budget");
+        let left = (budget * (1.0 - BUDGET_MARGIN) - self.seconds()).max(0.0);
+        let more = (left / seconds_per_step.max(1e-9)).floor() as u64;
         let cap = self.config.train.epochs * self.steps_per_epoch;
         self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
     }
