@@ -270,3 +270,44 @@ fn adamw_steps_fit_a_tiny_batch() {
         probs[149]
     );
 }
+
+#[test]
+fn a_separate_ranker_keeps_l_prob_out_of_the_trajectory_branch() {
+    let x = input();
+    for separate in [false, true] {
+        let config = ModelConfig {
+            separate_ranker: separate,
+            ..tiny(true)
+        };
+        let mut store = ParamStore::<f64>::new();
+        let model = RankFormer::new(&mut store, &config, &mut ChaCha8Rng::seed_from_u64(5));
+        let tape = Tape::new();
+        let p = store.bind(&tape, Mode::Eval);
+        let out = model.forward(&p, &x);
+        let grads = p.gradients(&tape.backward(&rankformer_prob_only(&out, &x)));
+        let norm = |prefix: &str| -> f64 {
+            store
+                .iter()
+                .zip(&grads)
+                .filter(|(q, _)| q.name.starts_with(prefix))
+                .map(|(_, g)| g.data().iter().map(|v| v * v).sum::<f64>())
+                .sum::<f64>()
+                .sqrt()
+        };
+        assert!(norm("ranker.score") > 0.0);
+        let trajectory_branch = norm("decoder.") + norm("encoder.");
+        if separate {
+            assert_eq!(trajectory_branch, 0.0);
+        } else {
+            assert!(trajectory_branch > 0.0);
+        }
+    }
+}
+
+/// `L_prob` alone: `−mean_i log π_{i,w_i}` with the winners of `rankformer_loss` at ε = 0.
+fn rankformer_prob_only(out: &rankformer::ModelOutput<f64>, x: &ModelInput<f64>) -> Var<f64> {
+    // L = L_traj + α·L_prob; with α = 0 the total is L_traj, so L_prob = (L(α=1) − L(α=0)).
+    let with = rankformer_loss(out, x, 0.0, 1.0).total;
+    let without = rankformer_loss(out, x, 0.0, 0.0).total;
+    with.sub(&without)
+}

@@ -158,9 +158,10 @@ impl DataArgs {
         self.split = Some(split.to_string());
     }
 
-    /// Switches to the built-in simulator.
-    pub fn use_simulator(&mut self) {
+    /// Switches to the built-in simulator with `minutes` of traffic per part.
+    pub fn use_simulator(&mut self, minutes: f64) {
         self.dataset = DatasetArg::Synthetic;
+        self.sim_minutes = minutes;
     }
 
     /// How windows become model inputs: the observed frames and the seconds per frame

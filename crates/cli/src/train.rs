@@ -52,6 +52,10 @@ pub struct TrainArgs {
     quiet: bool,
 }
 
+/// Simulated minutes per part when `train` runs with no data flags: 360 windows a part, a
+/// 10-epoch run of a few minutes on 2 cores.
+const MAIN_JOB_SIM_MINUTES: f64 = 60.0;
+
 /// `runs/<label>`, or `runs/<label>-2`, `-3`, … if taken.
 fn default_out(label: &str) -> PathBuf {
     let base = Path::new("runs").join(if label.is_empty() { "run" } else { label });
@@ -115,7 +119,7 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
     } else {
         let mut data = args.data.clone();
         if data.is_unset() {
-            data.use_simulator();
+            data.use_simulator(MAIN_JOB_SIM_MINUTES);
         }
         data
     };
@@ -181,7 +185,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         None => {
             let mut d = args.data.clone();
             if d.is_unset() {
-                d.use_simulator();
+                d.use_simulator(MAIN_JOB_SIM_MINUTES);
             }
             default_out(&d.label())
         }

@@ -228,3 +228,37 @@ fn an_empty_split_is_refused() {
     assert!(err.contains("window"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn all_splits_prints_the_five_split_table_with_the_average() {
+    let dir = scratch("allsplits");
+    let config = config_file(&dir, "");
+    let runs = dir.join("runs");
+    for (i, split) in ["eth", "hotel", "univ", "zara1", "zara2"]
+        .iter()
+        .enumerate()
+    {
+        let mut cmd = train_cmd(&config, &runs.join(split));
+        cmd.args(["--epochs", "1", "--seed", &i.to_string()]);
+        let (code, out, err) = run(&mut cmd);
+        assert_eq!(code, 0, "{split}: {out}{err}");
+    }
+    let (code, out, err) = run(bin().args(["eval", "--all-splits", "--run"]).arg(&runs));
+    assert_eq!(code, 0, "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    // Title, header, five rows (each run's own data label), the average.
+    assert_eq!(lines.len(), 8, "{out}");
+    assert!(lines[7].trim_start().starts_with("average"), "{out}");
+    let (code, out, _) = run(bin()
+        .args(["eval", "--all-splits", "--format", "json", "--run"])
+        .arg(&runs));
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v.as_array().unwrap().len(), 5);
+    // A missing split is one clear error naming the file.
+    std::fs::remove_dir_all(runs.join("hotel")).unwrap();
+    let (code, _, err) = run(bin().args(["eval", "--all-splits", "--run"]).arg(&runs));
+    assert_eq!(code, 2);
+    assert!(err.contains("hotel"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -44,6 +44,11 @@ pub struct ModelConfig {
     pub ordered_modes: bool,
     /// The frame of each agent's own states and predictions.
     pub agent_frame: AgentFrame,
+    /// The paper's "separating the process of predicting trajectories and their
+    /// probabilities": `L_prob` trains the path ranker only (its inputs from the trajectory
+    /// branch — `H_enc`, `X̄`, `E` — are detached). Off: `L_prob` also shapes the encoder,
+    /// decoder and intentions.
+    pub separate_ranker: bool,
 }
 
 /// The base trajectory the decoder's displacements are relative to.
@@ -77,6 +82,7 @@ impl Default for ModelConfig {
             trajectory_base: TrajectoryBase::ConstantVelocity,
             ordered_modes: false,
             agent_frame: AgentFrame::Translation,
+            separate_ranker: false,
         }
     }
 }

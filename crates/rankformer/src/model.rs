@@ -348,7 +348,17 @@ impl RankFormer {
 
         // Path ranker: context at each agent's last observed frame, pooled decoder features,
         // intention embeddings, inter-modal attention with c_kl = MLP(e_k − e_l).
-        let mut c = h_enc;
+        // With `separate_ranker`, L_prob trains the ranker only: what it reads from the
+        // trajectory branch (H_enc, X̄, E) carries no gradient back.
+        let cut = |v: &Var<T>| {
+            if cfg.separate_ranker {
+                v.detach()
+            } else {
+                v.clone()
+            }
+        };
+        let (y_rank, e_rank) = (cut(&y), cut(&e));
+        let mut c = cut(&h_enc);
         if let (Some((block, bias)), Some(ds)) = (&self.rk_spatial, &ds) {
             c = self.spatial(p, block, bias, &c, ds, &grid, &s_pad);
         }
@@ -358,11 +368,11 @@ impl RankFormer {
         };
         let c = self.rk_temporal.forward(p, &c, 1, args).out;
         let c_last = c.reshape(&[r * t, d]).index_select(0, &last_rows);
-        let z = y
+        let z = y_rank
             .mean(&[2], false)
             .add(&c_last.reshape(&[m, 1, d]))
-            .add(&e.reshape(&[1, k, d]));
-        let e_diff = e.reshape(&[k, 1, d]).sub(&e.reshape(&[1, k, d]));
+            .add(&e_rank.reshape(&[1, k, d]));
+        let e_diff = e_rank.reshape(&[k, 1, d]).sub(&e_rank.reshape(&[1, k, d]));
         let modal_bias = self
             .rk_modal_bias
             .forward(p, &e_diff)
