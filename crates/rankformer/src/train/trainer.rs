@@ -113,6 +113,8 @@ struct Trainer<'a> {
     steps_per_epoch: u64,
     session_start: Instant,
     seconds_at_start: f64,
+    /// Seconds of the latest validation pass.
+    last_val_seconds: f64,
 }
 
 /// Trains `config` on `data` into `dir` (created if needed). With `resume`, continues the run
@@ -241,6 +243,7 @@ impl<'a> Trainer<'a> {
             state,
             steps_per_epoch,
             session_start: Instant::now(),
+            last_val_seconds: 0.0,
         })
     }
 
@@ -289,7 +292,7 @@ impl<'a> Trainer<'a> {
         let mut session_scenes = 0usize;
         let mut calibration_start: Option<(Instant, u64)> = None;
         let mut last_checkpoint = Instant::now();
-        let mut epoch_started = self.seconds();
+        let mut epoch_started = (self.seconds(), self.state.step);
         while !self.state.finished {
             let planned_done =
                 self.state.total_steps > 0 && self.state.step >= self.state.total_steps;
@@ -340,18 +343,23 @@ impl<'a> Trainer<'a> {
             if self.state.batch_in_epoch as u64 == self.steps_per_epoch {
                 self.end_epoch(on_event)?;
                 if self.budget_seconds().is_some() && !self.state.replanned {
-                    // The first whole epoch (its steps and its validation) is the best
-                    // measure of speed: plan once more from it.
+                    // The first epoch end (its steps and its validation) is the best measure
+                    // of speed: plan once more from it. After a resume the epoch may have
+                    // started in an earlier session: count only this session's steps.
                     self.state.replanned = true;
-                    let epoch_seconds = self.seconds() - epoch_started;
-                    self.replan(epoch_seconds / self.steps_per_epoch as f64);
+                    let (t0, s0) = epoch_started;
+                    let steps = (self.state.step - s0).max(1) as f64;
+                    let train_seconds = (self.seconds() - t0 - self.last_val_seconds).max(0.0);
+                    let per_step =
+                        train_seconds / steps + self.last_val_seconds / self.steps_per_epoch as f64;
+                    self.replan(per_step);
                     on_event(Event::Planned {
                         total_steps: self.state.total_steps,
                         steps_per_epoch: self.steps_per_epoch,
-                        seconds_per_step: Some(epoch_seconds / self.steps_per_epoch as f64),
+                        seconds_per_step: Some(per_step),
                     });
                 }
-                epoch_started = self.seconds();
+                epoch_started = (self.seconds(), self.state.step);
                 self.save_last()?;
                 last_checkpoint = Instant::now();
             } else if last_checkpoint.elapsed().as_secs_f64()
@@ -464,6 +472,7 @@ impl<'a> Trainer<'a> {
 
     /// Validates, records the epoch, saves `best` if it improved and rewrites `metrics.csv`.
     fn end_epoch(&mut self, on_event: &mut dyn FnMut(Event<'_>)) -> Result<(), TrainError> {
+        let val_start = Instant::now();
         let m: Metrics = evaluate(
             &self.model,
             &self.store,
@@ -471,6 +480,7 @@ impl<'a> Trainer<'a> {
             &self.data.scene,
             self.config.train.eval_batch_scenes,
         );
+        self.last_val_seconds = val_start.elapsed().as_secs_f64();
         let n = self.state.epoch_sums[3].max(1.0);
         let record = EpochRecord {
             epoch: self.state.epoch,
