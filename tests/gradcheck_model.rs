@@ -94,12 +94,12 @@ fn input() -> ModelInput<f64> {
 }
 
 fn model(spatial: bool) -> (ParamStore<f64>, RankFormer) {
+    model_of(&tiny(spatial))
+}
+
+fn model_of(config: &ModelConfig) -> (ParamStore<f64>, RankFormer) {
     let mut store = ParamStore::new();
-    let model = RankFormer::new(
-        &mut store,
-        &tiny(spatial),
-        &mut ChaCha8Rng::seed_from_u64(3),
-    );
+    let model = RankFormer::new(&mut store, config, &mut ChaCha8Rng::seed_from_u64(3));
     (store, model)
 }
 
@@ -159,7 +159,11 @@ mod gradcheck {
     use super::*;
 
     fn check(spatial: bool) {
-        let (mut store, model) = model(spatial);
+        check_config(&tiny(spatial));
+    }
+
+    fn check_config(config: &ModelConfig) {
+        let (mut store, model) = model_of(config);
         // Biases start at zero, and zero-valued inputs (padding, the last observed position,
         // e_k − e_k) would then put ReLUs exactly on their kink, where finite differences are
         // meaningless. Move every bias off zero; the check is about the gradient rules.
@@ -214,6 +218,16 @@ mod gradcheck {
     #[test]
     fn whole_loss_without_spatial_attention() {
         check(false);
+    }
+
+    #[test]
+    fn whole_loss_with_the_options_off_the_default() {
+        check_config(&ModelConfig {
+            ordered_modes: true,
+            ranker_sees_paths: false,
+            trajectory_base: rankformer::TrajectoryBase::LastPosition,
+            ..tiny(true)
+        });
     }
 }
 

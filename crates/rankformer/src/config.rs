@@ -49,6 +49,11 @@ pub struct ModelConfig {
     /// branch — `H_enc`, `X̄`, `E` — are detached). Off: `L_prob` also shapes the encoder,
     /// decoder and intentions.
     pub separate_ranker: bool,
+    /// Not in the paper: the ranker also reads each mode's proposed path `Ŷ_k` (detached)
+    /// through an MLP (`ranker.path`, 2·T_pred → d → d) added to `Z`. Off by default: on zara1
+    /// it helped a 5-minute run (ranker hit rate 38% → 52%) but not a 20-minute one
+    /// (`docs/training.md`).
+    pub ranker_sees_paths: bool,
 }
 
 /// The base trajectory the decoder's displacements are relative to.
@@ -83,6 +88,7 @@ impl Default for ModelConfig {
             ordered_modes: false,
             agent_frame: AgentFrame::Translation,
             separate_ranker: false,
+            ranker_sees_paths: false,
         }
     }
 }

@@ -80,6 +80,7 @@ pub struct RankFormer {
     rk_modal_bias: Mlp,
     rk_ln: LayerNorm,
     score: Mlp,
+    rk_path: Option<Mlp>,
 }
 
 impl RankFormer {
@@ -163,6 +164,9 @@ impl RankFormer {
         );
         let rk_ln = LayerNorm::new(store, "ranker.ln", d);
         let score = mlp(store, "ranker.score", d, d, 1, rng);
+        let rk_path = config
+            .ranker_sees_paths
+            .then(|| mlp(store, "ranker.path", config.pred * 2, d, d, rng));
         Self {
             config: config.clone(),
             spatial_encoding,
@@ -180,6 +184,7 @@ impl RankFormer {
             rk_modal_bias,
             rk_ln,
             score,
+            rk_path,
         }
     }
 
@@ -368,10 +373,15 @@ impl RankFormer {
         };
         let c = self.rk_temporal.forward(p, &c, 1, args).out;
         let c_last = c.reshape(&[r * t, d]).index_select(0, &last_rows);
-        let z = y_rank
+        let mut z = y_rank
             .mean(&[2], false)
             .add(&c_last.reshape(&[m, 1, d]))
             .add(&e_rank.reshape(&[1, k, d]));
+        if let Some(path) = &self.rk_path {
+            // Each mode's proposed path itself (detached: ranking does not move it).
+            let paths = traj.detach().reshape(&[m, k, pred * 2]);
+            z = z.add(&path.forward(p, &paths));
+        }
         let e_diff = e_rank.reshape(&[k, 1, d]).sub(&e_rank.reshape(&[1, k, d]));
         let modal_bias = self
             .rk_modal_bias
