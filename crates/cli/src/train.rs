@@ -70,7 +70,7 @@ fn default_out(label: &str) -> PathBuf {
 
 /// The config: the run's own when resuming, else the file or the defaults; then the flags.
 fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String> {
-    let mut config = if args.resume {
+    let config = if args.resume {
         checkpoint::read_config(&RunDir::new(out).last()).map_err(|e| e.to_string())?
     } else if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -140,8 +140,7 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
     if flagged.model.k == 0 {
         return Err("--k must be at least 1".into());
     }
-    config = flagged;
-    Ok((config, data))
+    Ok((flagged, data))
 }
 
 /// On resume: every key the `--config` file sets must equal the run's value.

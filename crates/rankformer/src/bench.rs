@@ -112,19 +112,9 @@ impl TrainBencher {
         }
     }
 
-    fn input(&self, decode: Decode) -> &ModelInput<f32> {
-        match decode {
-            Decode::Targets => &self.targets_only,
-            Decode::All => &self.all,
-        }
-    }
-
     /// One training step: forward, loss, backward, clipping, AdamW. Returns the loss.
     pub fn train_step(&mut self, decode: Decode) -> f32 {
-        let x = match decode {
-            Decode::Targets => &self.targets_only,
-            Decode::All => &self.all,
-        };
+        let x = input_for(&self.targets_only, &self.all, decode);
         let tape = Tape::new();
         let p = self.store.bind(&tape, Mode::Train { seed: 0 });
         let loss = rankformer_loss(&self.model.forward(&p, x), x, 0.5, 1.0);
@@ -140,10 +130,23 @@ impl TrainBencher {
         let tape = Tape::no_grad();
         let p = self.store.bind(&tape, Mode::Eval);
         self.model
-            .forward(&p, self.input(decode))
+            .forward(&p, input_for(&self.targets_only, &self.all, decode))
             .log_probs
             .value()
             .data()[0]
+    }
+}
+
+/// The prepared input for `decode` (a free function so a step can borrow it beside the
+/// mutable store and optimiser).
+fn input_for<'a>(
+    targets_only: &'a ModelInput<f32>,
+    all: &'a ModelInput<f32>,
+    decode: Decode,
+) -> &'a ModelInput<f32> {
+    match decode {
+        Decode::Targets => targets_only,
+        Decode::All => all,
     }
 }
 
