@@ -24,7 +24,7 @@ enum BenchTarget {
 #[derive(Args)]
 struct TrainBenchArgs {
     #[command(flatten)]
-    data: crate::data::DataArgs,
+    data: crate::data_args::DataArgs,
     /// Output format (JSON: `train_step_ms`, `inference_ms`, `scenes`, `agents`, `targets`, …).
     #[arg(long, value_enum, default_value_t = Format::Table)]
     format: Format,

@@ -2,7 +2,11 @@
 
 mod bench;
 mod data;
+mod data_args;
 mod demo;
+mod eval;
+mod model_data;
+mod predict;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -34,7 +38,10 @@ enum Command {
     /// Inspect datasets (`rankformer data stats`).
     Data(data::DataCommand),
     /// Evaluate on a split's test part (`--baseline cv|linear` until the model lands).
-    Eval(data::EvalArgs),
+    Eval(eval::EvalArgs),
+    /// Write every target agent's K predicted modes with their probabilities (world
+    /// coordinates) to CSV or JSON.
+    Predict(predict::PredictArgs),
 }
 
 unsafe extern "C" {
@@ -58,7 +65,8 @@ fn main() {
         Command::Train(args) => train::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Data(args) => data::run(&args),
-        Command::Eval(args) => data::eval(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Predict(args) => predict::run(&args),
     };
     if let Err(message) = result {
         eprintln!("error: {message}");

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rankformer::train::{Event, RunConfig, RunDir, TrainData, checkpoint, train};
 use trajdata::eth_ucy::Part;
 
-use crate::data::DataArgs;
+use crate::data_args::DataArgs;
 
 /// Options of `rankformer train`.
 #[derive(Args)]

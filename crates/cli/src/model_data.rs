@@ -1,0 +1,75 @@
+//! A checkpoint and the data it runs on: shared by `eval`, `predict` and `explain`.
+
+use std::path::{Path, PathBuf};
+
+use rankformer::train::checkpoint::{LoadedModel, load_model};
+use trajdata::scene::SceneConfig;
+use trajdata::window::WindowConfig;
+
+use crate::data_args::DataArgs;
+
+/// A loaded model with the data settings that fit it.
+pub struct ModelOnData {
+    /// The checkpoint file.
+    pub checkpoint: PathBuf,
+    /// Model, weights and the run's resolved config.
+    pub loaded: LoadedModel,
+    /// The data flags in force: the command line's, or the run's own when none were given.
+    pub data: DataArgs,
+    /// How windows are cut.
+    pub windows: WindowConfig,
+    /// How states are computed.
+    pub scene: SceneConfig,
+}
+
+/// Which checkpoint a command reads: `--checkpoint <file>` or `--run <dir>` (its best).
+pub fn checkpoint_of(checkpoint: Option<&Path>, run: Option<&Path>) -> Result<PathBuf, String> {
+    match (checkpoint, run) {
+        (Some(c), _) => Ok(c.to_path_buf()),
+        (None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
+        (None, None) => Err("pass --checkpoint <file> or --run <dir>".into()),
+    }
+}
+
+/// Loads `ckpt` and resolves the data: the flags when any are given, else the `[data]`
+/// table the run trained on (required unless `data_from_run`, which allows none: the
+/// flags' defaults then apply). Checks that the model's frame counts fit the data's.
+pub fn load(ckpt: &Path, flags: &DataArgs, data_from_run: bool) -> Result<ModelOnData, String> {
+    let loaded = load_model(ckpt).map_err(|e| e.to_string())?;
+    let data: DataArgs = if flags.is_unset() {
+        if !data_from_run && loaded.config.data.is_empty() {
+            return Err(format!(
+                "{}: no [data] in its config; pass --data and --split",
+                ckpt.display()
+            ));
+        }
+        loaded
+            .config
+            .data
+            .clone()
+            .try_into()
+            .map_err(|e| format!("{}: its [data] table: {e}", ckpt.display()))?
+    } else {
+        flags.clone()
+    };
+    let windows = data.config()?;
+    let scene = data.scene_config()?;
+    let m = &loaded.config.model;
+    if (m.obs, m.pred) != (windows.obs, windows.pred) {
+        return Err(format!(
+            "{}: the model observes {} and predicts {} frames, the data has {} + {}",
+            ckpt.display(),
+            m.obs,
+            m.pred,
+            windows.obs,
+            windows.pred
+        ));
+    }
+    Ok(ModelOnData {
+        checkpoint: ckpt.to_path_buf(),
+        loaded,
+        data,
+        windows,
+        scene,
+    })
+}
