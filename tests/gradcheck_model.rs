@@ -194,7 +194,14 @@ mod gradcheck {
         autograd::gradcheck::check_gradients(
             |v: &[Var<f64>]| {
                 let p = Binding::from_vars(v[0].tape(), v.to_vec(), Mode::Eval);
-                rankformer_loss(&model.forward(&p, &x), &x, 0.2, 1.0).total
+                rankformer_loss(
+                    &model.forward(&p, &x),
+                    &x,
+                    0.2,
+                    1.0,
+                    rankformer::TrajDistance::Mse,
+                )
+                .total
             },
             &values,
             &config,
@@ -260,7 +267,13 @@ fn adamw_steps_fit_a_tiny_batch() {
     for step in 0..150 {
         let tape = Tape::new();
         let p = store.bind(&tape, Mode::Train { seed: step });
-        let loss = rankformer_loss(&model.forward(&p, &x), &x, 0.0, 1.0);
+        let loss = rankformer_loss(
+            &model.forward(&p, &x),
+            &x,
+            0.0,
+            1.0,
+            rankformer::TrajDistance::Mse,
+        );
         losses.push(loss.traj);
         probs.push(loss.prob);
         let mut grads = p.gradients(&tape.backward(&loss.total));
@@ -321,7 +334,7 @@ fn a_separate_ranker_keeps_l_prob_out_of_the_trajectory_branch() {
 /// `L_prob` alone: `−mean_i log π_{i,w_i}` with the winners of `rankformer_loss` at ε = 0.
 fn rankformer_prob_only(out: &rankformer::ModelOutput<f64>, x: &ModelInput<f64>) -> Var<f64> {
     // L = L_traj + α·L_prob; with α = 0 the total is L_traj, so L_prob = (L(α=1) − L(α=0)).
-    let with = rankformer_loss(out, x, 0.0, 1.0).total;
-    let without = rankformer_loss(out, x, 0.0, 0.0).total;
+    let with = rankformer_loss(out, x, 0.0, 1.0, rankformer::TrajDistance::Mse).total;
+    let without = rankformer_loss(out, x, 0.0, 0.0, rankformer::TrajDistance::Mse).total;
     with.sub(&without)
 }

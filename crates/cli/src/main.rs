@@ -5,7 +5,10 @@ mod data;
 mod data_args;
 mod demo;
 mod eval;
+mod explain;
+mod figures;
 mod model_data;
+mod plot;
 mod predict;
 mod train;
 
@@ -42,6 +45,11 @@ enum Command {
     /// Write every target agent's K predicted modes with their probabilities (world
     /// coordinates) to CSV or JSON.
     Predict(predict::PredictArgs),
+    /// Draw a window with the impact of each agent on the others in a spatial attention
+    /// layer (`I_ij = ||α_ij·v_j||`), as a standalone SVG (and the links as CSV).
+    Explain(explain::ExplainArgs),
+    /// Plot a run's training curves, or a grid of scenes from a predictions file.
+    Plot(plot::PlotArgs),
 }
 
 unsafe extern "C" {
@@ -67,6 +75,8 @@ fn main() {
         Command::Data(args) => data::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Predict(args) => predict::run(&args),
+        Command::Explain(args) => explain::run(&args),
+        Command::Plot(args) => plot::run(&args),
     };
     if let Err(message) = result {
         eprintln!("error: {message}");

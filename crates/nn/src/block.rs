@@ -5,7 +5,7 @@ use autograd::{Float, Tensor, Var};
 use rand::Rng;
 
 use crate::attention::AttentionKernel;
-use crate::mha::{AttentionArgs, MultiHeadAttention, TokenGrid};
+use crate::mha::{AttentionArgs, GridAttentionOutput, MultiHeadAttention, TokenGrid};
 use crate::mlp::{Activation, FeedForward, feed_forward};
 use crate::norm::LayerNorm;
 use crate::params::{Binding, ParamStore};
@@ -176,7 +176,8 @@ impl AttentionBlock {
     }
 
     /// The block over packed tokens `x` `[R, d]` laid out by `grid` (self-attention only):
-    /// `x += MHA(LN x)` with the core on the grid, `x += FFN(LN x)` on the `R` tokens.
+    /// `x += MHA(LN x)` with the core on the grid, `x += FFN(LN x)` on the `R` tokens. With
+    /// `trace`, also the attention's probabilities and value norms.
     ///
     /// # Panics
     /// If this is a cross-attention block, or shapes do not fit.
@@ -188,15 +189,19 @@ impl AttentionBlock {
         grid: &TokenGrid,
         bias: Option<&Var<T>>,
         key_padding: &Tensor<bool>,
-    ) -> Var<T> {
+        trace: bool,
+    ) -> GridAttentionOutput<T> {
         assert!(
             self.cross.is_none(),
             "AttentionBlock::forward_grid: cross-attention blocks need a memory"
         );
-        let attended = self
-            .attn
-            .forward_grid(p, &self.ln1.forward(p, x), grid, bias, key_padding);
-        let h = x.add(&attended);
-        h.add(&self.ffn.forward(p, &self.ln2.forward(p, &h)))
+        let attended =
+            self.attn
+                .forward_grid(p, &self.ln1.forward(p, x), grid, bias, key_padding, trace);
+        let h = x.add(&attended.out);
+        GridAttentionOutput {
+            out: h.add(&self.ffn.forward(p, &self.ln2.forward(p, &h))),
+            trace: attended.trace,
+        }
     }
 }

@@ -32,7 +32,7 @@ pub use dropout::dropout;
 pub use embedding::{Embedding, sinusoidal_encoding};
 pub use init::Init;
 pub use linear::Linear;
-pub use mha::{AttentionArgs, MultiHeadAttention, TokenGrid};
+pub use mha::{AttentionArgs, AttentionTrace, GridAttentionOutput, MultiHeadAttention, TokenGrid};
 pub use mlp::{Activation, FeedForward, Mlp, feed_forward};
 pub use norm::LayerNorm;
 pub use params::{Binding, Mode, Param, ParamId, ParamStore};

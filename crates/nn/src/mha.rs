@@ -34,6 +34,23 @@ pub struct AttentionArgs<'a, T: Float> {
     pub return_weights: bool,
 }
 
+/// What an attention call shows an interpreter (the paper's impact `I_ij = ||α_ij·v_j||`).
+#[derive(Clone, Debug)]
+pub struct AttentionTrace<T: Float> {
+    /// The attention probabilities α, `[n, heads, Lq, Lk]`.
+    pub weights: Tensor<T>,
+    /// The norm of each key's value vector per head, `||v_j^h||`, `[n, heads, Lk]`.
+    pub value_norms: Tensor<T>,
+}
+
+/// The result of [`MultiHeadAttention::forward_grid`].
+pub struct GridAttentionOutput<T: Float> {
+    /// `[R, d]`, one row per token.
+    pub out: Var<T>,
+    /// α and `||v||` on the grid, when requested.
+    pub trace: Option<AttentionTrace<T>>,
+}
+
 /// Where the rows of a packed token matrix `[R, d]` sit in an attention grid of `n`
 /// sequences × `len` positions: per-token work (projections, norms, FFN) runs on the `R`
 /// real tokens only, and only the attention core sees the padded grid.
@@ -173,7 +190,8 @@ impl MultiHeadAttention {
     /// Self-attention over packed tokens `x` `[R, d]` laid out by `grid`: projections on
     /// the `R` tokens, the attention core on the `[n, H, len, len]` grid (`bias`
     /// broadcastable to it, `key_padding` `[n, len]` with `true` = absent, which must cover
-    /// every empty cell). Returns `[R, d]`.
+    /// every empty cell). Returns `[R, d]`, and with `trace` the probabilities and value
+    /// norms on the grid.
     ///
     /// # Panics
     /// If shapes or the grid do not fit.
@@ -185,7 +203,8 @@ impl MultiHeadAttention {
         grid: &TokenGrid,
         bias: Option<&Var<T>>,
         key_padding: &Tensor<bool>,
-    ) -> Var<T> {
+        trace: bool,
+    ) -> GridAttentionOutput<T> {
         let xs = x.shape();
         assert!(
             xs.len() == 2 && xs[1] == self.dim,
@@ -216,12 +235,32 @@ impl MultiHeadAttention {
         let k = kv.narrow(0, 0, 1).reshape(&[n, h, l, dh]);
         let v = kv.narrow(0, 1, 1).reshape(&[n, h, l, dh]);
         let mask = key_padding.reshape(&[n, 1, 1, l]);
-        let core = attention(self.kernel, &q, &k, &v, bias, Some(&mask), false);
+        let core = attention(self.kernel, &q, &k, &v, bias, Some(&mask), trace);
+        let trace = core.weights.map(|weights| AttentionTrace {
+            weights,
+            value_norms: value_norms(v.value()),
+        });
         let merged = core
             .out
             .permute(&[0, 2, 1, 3])
             .reshape(&[n * l, self.dim])
             .index_select(0, &grid.row_cells);
-        self.o.forward(p, &merged)
+        GridAttentionOutput {
+            out: self.o.forward(p, &merged),
+            trace,
+        }
     }
+}
+
+/// `||v||` over the last axis of `[n, heads, L, d_head]` values: `[n, heads, L]`.
+fn value_norms<T: Float>(v: &Tensor<T>) -> Tensor<T> {
+    let s = v.shape();
+    let dh = s[3];
+    let data = v.data();
+    Tensor::from_fn(&[s[0], s[1], s[2]], |i| {
+        data[i * dh..(i + 1) * dh]
+            .iter()
+            .fold(T::ZERO, |acc, &x| acc + x * x)
+            .sqrt()
+    })
 }

@@ -117,7 +117,13 @@ impl TrainBencher {
         let x = input_for(&self.targets_only, &self.all, decode);
         let tape = Tape::new();
         let p = self.store.bind(&tape, Mode::Train { seed: 0 });
-        let loss = rankformer_loss(&self.model.forward(&p, x), x, 0.5, 1.0);
+        let loss = rankformer_loss(
+            &self.model.forward(&p, x),
+            x,
+            0.5,
+            1.0,
+            crate::TrajDistance::Mse,
+        );
         let mut g = p.gradients(&tape.backward(&loss.total));
         drop(p);
         clip_grad_norm(&mut g, 1.0);

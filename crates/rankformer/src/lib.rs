@@ -12,6 +12,7 @@
 
 pub mod bench;
 mod config;
+pub mod explain;
 mod input;
 mod loss;
 mod model;
@@ -20,5 +21,5 @@ pub mod train;
 
 pub use config::{ModelConfig, TrajectoryBase};
 pub use input::{AgentFrame, Decode, MIN_ALIGN_SPEED, ModelInput};
-pub use loss::{Loss, rankformer_loss};
-pub use model::{ModelOutput, RankFormer};
+pub use loss::{Loss, TrajDistance, rankformer_loss};
+pub use model::{ModelOutput, RankFormer, SpatialLayer, SpatialTrace};

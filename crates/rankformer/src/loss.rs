@@ -15,7 +15,19 @@ pub struct Loss<T: Float> {
     pub prob: T,
 }
 
-/// `d_ik = MSE(Ŷ_ik, Y_i)` over the predicted steps and both coordinates for every target
+/// How `d_ik`, the distance of mode `k` to agent `i`'s future, is measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrajDistance {
+    /// The paper's: mean squared error over the steps and both coordinates.
+    #[default]
+    Mse,
+    /// Mean Euclidean distance over the steps (the ADE itself; `√(|Δ|² + 10⁻⁶)` so its
+    /// gradient stays finite at zero).
+    L2,
+}
+
+/// `d_ik = MSE(Ŷ_ik, Y_i)` (or the mean L2 distance, see [`TrajDistance`]) over the predicted steps and both coordinates for every target
 /// agent `i` and mode `k`; `w_i = argmin_k d_ik` (no gradient); `q = (1 − ε)·onehot(w) + ε/K`;
 /// `L_traj = mean_i Σ_k q_ik d_ik`, `L_prob = −mean_i Σ_k q_ik log π_ik`.
 ///
@@ -27,6 +39,7 @@ pub fn rankformer_loss<T: Float>(
     input: &ModelInput<T>,
     eps: f64,
     alpha: f64,
+    distance: TrajDistance,
 ) -> Loss<T> {
     let targets: Vec<usize> = (0..input.real_agents())
         .filter(|&i| input.target[i])
@@ -42,7 +55,15 @@ pub fn rankformer_loss<T: Float>(
         .traj
         .constant_like(input.future.reshape(&[input.real_agents(), 1, pred, 2]))
         .index_select(0, &targets);
-    let d = traj.sub(&truth).square().mean(&[2, 3], false);
+    let sq = traj.sub(&truth).square();
+    let d = match distance {
+        TrajDistance::Mse => sq.mean(&[2, 3], false),
+        TrajDistance::L2 => sq
+            .sum(&[3], false)
+            .add_scalar(T::from_f64(1e-6))
+            .sqrt()
+            .mean(&[2], false),
+    };
     let winners = d.argmin(1);
     let (eps_t, k_t) = (T::from_f64(eps), T::from_usize(k));
     let q = Tensor::from_fn(&[mt, k], |f| {

@@ -22,6 +22,19 @@ pub struct ModelOutput<T: Float> {
     pub log_probs: Var<T>,
 }
 
+/// Which spatial attention layer an interpretation reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SpatialLayer {
+    /// The path ranker's spatial block (the paper's figure).
+    Ranker,
+    /// Encoder layer `l`'s spatial block.
+    Encoder(usize),
+}
+
+/// One spatial attention layer's probabilities and value norms on the `[S·T, N]` grid:
+/// `weights` `[S·T, H, N, N]` (query agent, key agent), `value_norms` `[S·T, H, N]`.
+pub type SpatialTrace<T> = nn::AttentionTrace<T>;
+
 /// `Δs_ij = s_i − s_j` (world-frame states) for every pair of agents present in the same
 /// scene and frame: the rows the bias MLPs run on, and where each grid cell finds its pair.
 struct RelativeStates<T: Float> {
@@ -206,7 +219,8 @@ impl RankFormer {
         pairs: &RelativeStates<T>,
         grid: &TokenGrid,
         padding: &Tensor<bool>,
-    ) -> Var<T> {
+        trace: bool,
+    ) -> (Var<T>, Option<SpatialTrace<T>>) {
         let [r, t, d] = [h.shape()[0], h.shape()[1], h.shape()[2]];
         let n = grid.len;
         // b_ij for the present pairs only [P, H], laid out as [S·T, H, N, N].
@@ -215,9 +229,15 @@ impl RankFormer {
             .index_select(0, &pairs.cell_pairs)
             .reshape(&[grid.n, n, n, self.config.heads])
             .permute(&[0, 3, 1, 2]);
-        block
-            .forward_grid(p, &h.reshape(&[r * t, d]), grid, Some(&bias), padding)
-            .reshape(&[r, t, d])
+        let out = block.forward_grid(
+            p,
+            &h.reshape(&[r * t, d]),
+            grid,
+            Some(&bias),
+            padding,
+            trace,
+        );
+        (out.out.reshape(&[r, t, d]), out.trace)
     }
 
     /// Runs the network on a batch.
@@ -230,7 +250,31 @@ impl RankFormer {
     /// If the batch's observed frames differ from the configuration's.
     #[track_caller]
     pub fn forward<T: Float>(&self, p: &Binding<T>, input: &ModelInput<T>) -> ModelOutput<T> {
+        self.forward_traced(p, input, None).0
+    }
+
+    /// [`forward`](Self::forward), also returning the attention probabilities and value norms
+    /// of one spatial layer (`None` when the model has no spatial attention or `layer` is
+    /// `None`).
+    ///
+    /// # Panics
+    /// As `forward`; also if `layer` names an encoder layer the model does not have.
+    #[track_caller]
+    pub fn forward_traced<T: Float>(
+        &self,
+        p: &Binding<T>,
+        input: &ModelInput<T>,
+        layer: Option<SpatialLayer>,
+    ) -> (ModelOutput<T>, Option<SpatialTrace<T>>) {
         let cfg = &self.config;
+        if let Some(SpatialLayer::Encoder(l)) = layer {
+            assert!(
+                l < cfg.enc_layers,
+                "RankFormer: encoder spatial layer {l} of {}",
+                cfg.enc_layers
+            );
+        }
+        let mut trace = None;
         let (s, n, t, d, k, pred) = (
             input.scenes,
             input.agents,
@@ -296,7 +340,10 @@ impl RankFormer {
             };
             h = self.enc_temporal[l].forward(p, &h, 1, args).out;
             if let (Some((block, bias)), Some(ds)) = (self.enc_spatial.get(l), &ds) {
-                h = self.spatial(p, block, bias, &h, ds, &grid, &s_pad);
+                let want = layer == Some(SpatialLayer::Encoder(l));
+                let (out, tr) = self.spatial(p, block, bias, &h, ds, &grid, &s_pad, want);
+                h = out;
+                trace = trace.or(tr);
             }
         }
         let h_enc = self.enc_ln.forward(p, &h);
@@ -365,7 +412,10 @@ impl RankFormer {
         let (y_rank, e_rank) = (cut(&y), cut(&e));
         let mut c = cut(&h_enc);
         if let (Some((block, bias)), Some(ds)) = (&self.rk_spatial, &ds) {
-            c = self.spatial(p, block, bias, &c, ds, &grid, &s_pad);
+            let want = layer == Some(SpatialLayer::Ranker);
+            let (out, tr) = self.spatial(p, block, bias, &c, ds, &grid, &s_pad, want);
+            c = out;
+            trace = trace.or(tr);
         }
         let args = BlockArgs {
             key_padding: Some(&t_pad),
@@ -404,9 +454,10 @@ impl RankFormer {
             .score
             .forward(p, &self.rk_ln.forward(p, &z))
             .reshape(&[m, k]);
-        ModelOutput {
+        let out = ModelOutput {
             traj,
             log_probs: logits.log_softmax(-1),
-        }
+        };
+        (out, trace)
     }
 }

@@ -1,8 +1,8 @@
 //! Running a trained model over windows: per-target predictions and the metrics of a split.
 
-use autograd::Tape;
+use autograd::{Tape, Tensor};
 use nn::{Mode, ParamStore};
-use trajdata::batch::batch;
+use trajdata::batch::{Batch, batch};
 use trajdata::metrics::{AgentPrediction, Metrics, MetricsAccumulator};
 use trajdata::scene::{SceneConfig, scene};
 use trajdata::window::Window;
@@ -11,7 +11,7 @@ use crate::input::{Decode, ModelInput};
 use crate::model::RankFormer;
 
 /// The predictions for one window's decoded agents, in the agents' local frames.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct WindowPrediction {
     /// Per decoded agent: K trajectories and mode probabilities.
     pub agents: Vec<AgentPrediction>,
@@ -25,6 +25,47 @@ pub struct WindowPrediction {
     pub origins: Vec<[f64; 2]>,
 }
 
+/// Splits a batch's outputs (`traj` `[M, K, T_pred, 2]`, `log_probs` `[M, K]`) into one
+/// [`WindowPrediction`] per scene, trajectories turned back from each agent's frame to the
+/// translated local frame.
+pub fn unpack(
+    b: &Batch,
+    x: &ModelInput<f32>,
+    traj: &Tensor<f32>,
+    log_probs: &Tensor<f32>,
+) -> Vec<WindowPrediction> {
+    let (k, pred) = (log_probs.shape()[1], traj.shape()[2]);
+    let (tr, lp, fut) = (traj.data(), log_probs.data(), x.future.data());
+    let mut per_scene = vec![WindowPrediction::default(); b.scenes];
+    for (m, &slot) in x.real.iter().enumerate() {
+        let (si, a) = (slot / b.agents, slot % b.agents);
+        let (sin, cos) = x.frame_angle[slot].sin_cos();
+        let back = |p: [f64; 2]| [cos * p[0] - sin * p[1], sin * p[0] + cos * p[1]];
+        let point = |o: usize| back([tr[o] as f64, tr[o + 1] as f64]);
+        let modes = (0..k)
+            .map(|kk| {
+                (0..pred)
+                    .map(|t| point(((m * k + kk) * pred + t) * 2))
+                    .collect()
+            })
+            .collect();
+        let probs = (0..k).map(|kk| (lp[m * k + kk] as f64).exp()).collect();
+        let truth = (0..pred)
+            .map(|t| {
+                let o = (m * pred + t) * 2;
+                back([fut[o] as f64, fut[o + 1] as f64])
+            })
+            .collect();
+        let w = &mut per_scene[si];
+        w.agents.push(AgentPrediction { modes, probs });
+        w.truths.push(truth);
+        w.target.push(x.target[m]);
+        w.ids.push(b.meta[si].2[a]);
+        w.origins.push(b.origin[slot]);
+    }
+    per_scene
+}
+
 /// Predicts every window, `batch_scenes` windows per forward pass, without rotation and
 /// without an agent cap (so every agent the window has is context).
 pub fn predict_windows(
@@ -35,56 +76,20 @@ pub fn predict_windows(
     batch_scenes: usize,
     decode: Decode,
 ) -> Vec<WindowPrediction> {
-    let (k, pred) = (model.config().k, model.config().pred);
     let mut out = Vec::with_capacity(windows.len());
     for chunk in windows.chunks(batch_scenes.max(1)) {
         let scenes: Vec<_> = chunk.iter().map(|w| scene(w, scene_config, 0.0)).collect();
         let refs: Vec<_> = scenes.iter().collect();
         let b = batch(&refs, None);
         let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
-        let mut per_scene: Vec<WindowPrediction> = (0..chunk.len())
-            .map(|_| WindowPrediction {
-                agents: Vec::new(),
-                truths: Vec::new(),
-                target: Vec::new(),
-                ids: Vec::new(),
-                origins: Vec::new(),
-            })
-            .collect();
-        if x.real_agents() > 0 {
+        let per_scene = if x.real_agents() > 0 {
             let tape = Tape::no_grad();
             let p = store.bind(&tape, Mode::Eval);
             let y = model.forward(&p, &x);
-            let (traj, log_probs) = (y.traj.value(), y.log_probs.value());
-            let (tr, lp, fut) = (traj.data(), log_probs.data(), x.future.data());
-            for (m, &slot) in x.real.iter().enumerate() {
-                let (si, a) = (slot / b.agents, slot % b.agents);
-                // Back from the agent's frame to the translated local frame.
-                let (sin, cos) = x.frame_angle[slot].sin_cos();
-                let back = |p: [f64; 2]| [cos * p[0] - sin * p[1], sin * p[0] + cos * p[1]];
-                let point = |o: usize| back([tr[o] as f64, tr[o + 1] as f64]);
-                let modes = (0..k)
-                    .map(|kk| {
-                        (0..pred)
-                            .map(|t| point(((m * k + kk) * pred + t) * 2))
-                            .collect()
-                    })
-                    .collect();
-                let probs = (0..k).map(|kk| (lp[m * k + kk] as f64).exp()).collect();
-                let truth = (0..pred)
-                    .map(|t| {
-                        let o = (m * pred + t) * 2;
-                        back([fut[o] as f64, fut[o + 1] as f64])
-                    })
-                    .collect();
-                let w = &mut per_scene[si];
-                w.agents.push(AgentPrediction { modes, probs });
-                w.truths.push(truth);
-                w.target.push(x.target[m]);
-                w.ids.push(b.meta[si].2[a]);
-                w.origins.push(b.origin[slot]);
-            }
-        }
+            unpack(&b, &x, y.traj.value(), y.log_probs.value())
+        } else {
+            vec![WindowPrediction::default(); chunk.len()]
+        };
         out.extend(per_scene);
     }
     out

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::ModelConfig;
+use crate::loss::TrajDistance;
 
 /// How a run trains. Every field has a default; a TOML `[train]` table overrides any of
 /// them.
@@ -38,6 +39,8 @@ pub struct TrainConfig {
     pub eps_anneal_fraction: f64,
     /// Weight α of `L_prob`.
     pub alpha: f64,
+    /// How `d_ik` measures a mode against the truth (`mse`, the paper's; or `l2`).
+    pub traj_distance: TrajDistance,
     /// Rotate every training scene by a random angle about its reference point.
     pub rotate: bool,
     /// Windows per forward pass in validation and evaluation.
@@ -63,6 +66,7 @@ impl Default for TrainConfig {
             eps_start: 0.5,
             eps_anneal_fraction: 0.5,
             alpha: 1.0,
+            traj_distance: TrajDistance::Mse,
             rotate: false,
             eval_batch_scenes: 32,
             checkpoint_seconds: 60.0,

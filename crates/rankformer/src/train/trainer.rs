@@ -443,7 +443,13 @@ impl<'a> Trainer<'a> {
         let lr = self.schedule().at(self.state.step + 1);
         let tape = Tape::new();
         let p = self.store.bind(&tape, Mode::Train { seed: step_seed });
-        let loss = rankformer_loss(&self.model.forward(&p, &x), &x, eps, t.alpha);
+        let loss = rankformer_loss(
+            &self.model.forward(&p, &x),
+            &x,
+            eps,
+            t.alpha,
+            t.traj_distance,
+        );
         let total = loss.total.value().item() as f64;
         let diverged = |what: String| TrainError::NonFinite {
             step: self.state.step + 1,
