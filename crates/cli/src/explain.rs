@@ -38,6 +38,9 @@ pub struct ExplainArgs {
     /// Observed frame (0-based) whose arrows are drawn (default: the last observed one).
     #[arg(long)]
     frame: Option<usize>,
+    /// Draw only the arrows into this agent (its id in the file): who drives it.
+    #[arg(long)]
+    focus: Option<i64>,
     /// The figure (standalone SVG; written atomically).
     #[arg(long)]
     out: PathBuf,
@@ -85,7 +88,7 @@ fn find_window(windows: &[Window], spec: &str) -> Result<usize, String> {
 }
 
 /// The figure's content: everything in world coordinates minus the mean current position.
-fn drawing(ex: &Explanation, frame: usize, title: String) -> SceneDrawing {
+fn drawing(ex: &Explanation, frame: usize, focus: Option<usize>, title: String) -> SceneDrawing {
     let present: Vec<[f64; 2]> = ex.history.iter().filter_map(|h| h[frame]).collect();
     let centre = if present.is_empty() {
         [0.0, 0.0]
@@ -113,7 +116,7 @@ fn drawing(ex: &Explanation, frame: usize, title: String) -> SceneDrawing {
     let arrows = ex
         .impacts
         .iter()
-        .filter(|l| l.frame == frame)
+        .filter(|l| l.frame == frame && focus.is_none_or(|f| l.i == f))
         .filter_map(|l| {
             Some(Arrow {
                 from: local(ex.history[l.i][frame]?),
@@ -182,9 +185,19 @@ pub fn run(args: &ExplainArgs) -> Result<(), String> {
         frame,
         args.threshold
     );
-    let scene = drawing(&ex, frame, title);
+    let focus = match args.focus {
+        None => None,
+        Some(id) => Some(ex.ids.iter().position(|&i| i == id).ok_or_else(|| {
+            format!(
+                "--focus {id}: no such agent in this window (agents: {:?})",
+                ex.ids
+            )
+        })?),
+    };
+    let scene = drawing(&ex, frame, focus, title);
     let arrows = scene.arrows.len();
-    let svg = scenes_svg(&[scene], 1, 800)?;
+    let height = scene.fitting_height(1000);
+    let svg = scenes_svg(&[scene], 1, 1000, height)?;
     nn::fs::atomic_write(&args.out, svg.as_bytes())
         .map_err(|e| format!("{}: {e}", args.out.display()))?;
     if let Some(path) = &args.impacts {

@@ -166,7 +166,7 @@ pub fn run(args: &PlotArgs) -> Result<(), String> {
                 scene_of(key, &preds[key], window, obs)
             })
             .collect();
-        scenes_svg(&scenes, args.cols, 420)?
+        scenes_svg(&scenes, args.cols, 420, 420)?
     };
     nn::fs::atomic_write(&args.out, svg.as_bytes())
         .map_err(|e| format!("{}: {e}", args.out.display()))?;

@@ -1,6 +1,8 @@
 //! One scene on a chart: history black, ground-truth future grey, current positions as blue
 //! dots, the predicted modes with opacity by probability, red arrows for impacts.
 
+use std::ops::Range;
+
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -42,8 +44,8 @@ pub struct SceneDrawing {
 }
 
 impl SceneDrawing {
-    /// Square bounds `(x range, y range)` around everything drawn, padded by 10%.
-    fn bounds(&self) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    /// The extent of everything drawn: `(low corner, high corner)`, or `None` if nothing is.
+    fn extent(&self) -> Option<([f64; 2], [f64; 2])> {
         let points = self.agents.iter().flat_map(|a| {
             a.history
                 .iter()
@@ -58,14 +60,54 @@ impl SceneDrawing {
                 hi[c] = hi[c].max(p[c]);
             }
         }
-        if lo[0] > hi[0] {
-            return (-1.0..1.0, -1.0..1.0);
-        }
-        let half = ((hi[0] - lo[0]).max(hi[1] - lo[1]) / 2.0).max(1.0) * 1.1;
+        (lo[0] <= hi[0]).then_some((lo, hi))
+    }
+
+    /// Axis ranges for a plot of pixel aspect `aspect` (height / width): equal scale on both
+    /// axes where the scene's shape allows; a scene much longer than wide (a highway) gets
+    /// its short axis stretched by at most [`MAX_STRETCH`]. Returns the ranges and the
+    /// stretch of y relative to x (1 = equal scale).
+    fn ranges(&self, aspect: f64) -> (Range<f64>, Range<f64>, f64) {
+        let Some((lo, hi)) = self.extent() else {
+            return (-1.0..1.0, -1.0..1.0, 1.0);
+        };
         let mid = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
-        (mid[0] - half..mid[0] + half, mid[1] - half..mid[1] + half)
+        let mut half = [
+            ((hi[0] - lo[0]) / 2.0).max(1.0) * 1.1,
+            ((hi[1] - lo[1]) / 2.0).max(1.0) * 1.1,
+        ];
+        // Equal scale: y-half / x-half = aspect.
+        let stretch;
+        if half[1] < half[0] * aspect {
+            let wanted = half[0] * aspect;
+            stretch = (wanted / half[1]).clamp(1.0, MAX_STRETCH);
+            half[1] = wanted / stretch;
+        } else {
+            let wanted = half[1] / aspect;
+            let s = (wanted / half[0]).clamp(1.0, MAX_STRETCH);
+            half[0] = wanted / s;
+            stretch = 1.0 / s;
+        }
+        (
+            mid[0] - half[0]..mid[0] + half[0],
+            mid[1] - half[1]..mid[1] + half[1],
+            stretch,
+        )
+    }
+
+    /// The pixel height for a figure `width` wide that fits this scene at equal scale,
+    /// within `[width / 3, width]`.
+    pub fn fitting_height(&self, width: u32) -> u32 {
+        let Some((lo, hi)) = self.extent() else {
+            return width;
+        };
+        let ratio = ((hi[1] - lo[1]).max(2.0) / (hi[0] - lo[0]).max(2.0)).clamp(1.0 / 3.0, 1.0);
+        (width as f64 * ratio).round() as u32
     }
 }
+
+/// The most a scene's short axis is stretched to stay readable.
+pub const MAX_STRETCH: f64 = 8.0;
 
 fn line(points: &[[f64; 2]]) -> Vec<(f64, f64)> {
     points.iter().map(|p| (p[0], p[1])).collect()
@@ -76,10 +118,17 @@ pub fn draw_scene<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     scene: &SceneDrawing,
 ) -> Result<(), String> {
-    let (xr, yr) = scene.bounds();
+    let (w, h) = area.dim_in_pixel();
+    let (xr, yr, stretch) =
+        scene.ranges((h.max(1) as f64 - 50.0).max(1.0) / (w.max(1) as f64 - 50.0).max(1.0));
     let span = xr.end - xr.start;
+    let title = if (stretch - 1.0).abs() > 0.01 {
+        format!("{} (y stretched ×{:.1})", scene.title, stretch)
+    } else {
+        scene.title.clone()
+    };
     let mut chart = ChartBuilder::on(area)
-        .caption(&scene.title, ("sans-serif", 14))
+        .caption(&title, ("sans-serif", 14))
         .margin(8)
         .x_label_area_size(28)
         .y_label_area_size(36)
@@ -118,30 +167,39 @@ pub fn draw_scene<DB: DrawingBackend>(
             .draw_series(LineSeries::new(line(&a.history), BLACK.stroke_width(2)))
             .map_err(plot_err)?;
     }
+    // Arrow geometry in pixels, so heads keep their shape on a stretched axis.
+    let (pw, ph) = chart.plotting_area().dim_in_pixel();
+    let sx = pw.max(1) as f64 / span;
+    let sy = ph.max(1) as f64 / (yr_span(&chart));
     for ar in &scene.arrows {
-        let (dx, dy) = (ar.to[0] - ar.from[0], ar.to[1] - ar.from[1]);
+        let (dx, dy) = ((ar.to[0] - ar.from[0]) * sx, (ar.to[1] - ar.from[1]) * sy);
         let len = (dx * dx + dy * dy).sqrt();
         if len < 1e-9 {
             continue;
         }
         let (ux, uy) = (dx / len, dy / len);
-        let head = (0.025 * span).min(0.4 * len);
-        let tip = [ar.to[0] - ux * 0.01 * span, ar.to[1] - uy * 0.01 * span];
-        let base = [tip[0] - ux * head, tip[1] - uy * head];
-        let side = [-uy * head * 0.5, ux * head * 0.5];
+        let head = 14.0f64.min(0.4 * len);
+        let gap = 5.0f64.min(0.2 * len);
+        // Pixel offsets back to data units.
+        let at = |along: f64, across: f64| {
+            (
+                ar.to[0] + (ux * along - uy * across) / sx,
+                ar.to[1] + (uy * along + ux * across) / sy,
+            )
+        };
         let width = (1.0 + 5.0 * ar.weight).round() as u32;
         chart
             .draw_series(std::iter::once(PathElement::new(
-                vec![(ar.from[0], ar.from[1]), (base[0], base[1])],
+                vec![(ar.from[0], ar.from[1]), at(-gap - head, 0.0)],
                 arrow.mix(0.8).stroke_width(width),
             )))
             .map_err(plot_err)?;
         chart
             .draw_series(std::iter::once(Polygon::new(
                 vec![
-                    (tip[0], tip[1]),
-                    (base[0] + side[0], base[1] + side[1]),
-                    (base[0] - side[0], base[1] - side[1]),
+                    at(-gap, 0.0),
+                    at(-gap - head, head * 0.45),
+                    at(-gap - head, -head * 0.45),
                 ],
                 arrow.mix(0.8).filled(),
             )))
@@ -153,18 +211,37 @@ pub fn draw_scene<DB: DrawingBackend>(
     Ok(())
 }
 
+/// The y span of a chart's plotting area, in data units.
+fn yr_span<DB: DrawingBackend>(
+    chart: &ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+) -> f64 {
+    let r = chart.y_range();
+    (r.end - r.start).max(1e-12)
+}
+
 fn currents(scene: &SceneDrawing) -> impl Iterator<Item = [f64; 2]> + '_ {
     scene.agents.iter().filter_map(|a| a.current)
 }
 
-/// Renders scenes on a grid (`cols` wide) into one SVG string of `cell` pixels a scene.
-pub fn scenes_svg(scenes: &[SceneDrawing], cols: usize, cell: u32) -> Result<String, String> {
+/// Renders scenes on a grid (`cols` wide) into one SVG string, each cell `cell` pixels
+/// wide and `cell_height` high.
+pub fn scenes_svg(
+    scenes: &[SceneDrawing],
+    cols: usize,
+    cell: u32,
+    cell_height: u32,
+) -> Result<String, String> {
     let cols = cols.clamp(1, scenes.len().max(1));
     let rows = scenes.len().div_ceil(cols).max(1);
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (cell * cols as u32, cell * rows as u32))
-            .into_drawing_area();
+        let root =
+            SVGBackend::with_string(&mut svg, (cell * cols as u32, cell_height * rows as u32))
+                .into_drawing_area();
         root.fill(&WHITE).map_err(plot_err)?;
         for (area, scene) in root.split_evenly((rows, cols)).iter().zip(scenes) {
             draw_scene(area, scene)?;
