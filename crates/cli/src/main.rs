@@ -10,6 +10,7 @@ mod figures;
 mod model_data;
 mod plot;
 mod predict;
+mod report;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -50,6 +51,8 @@ enum Command {
     Explain(explain::ExplainArgs),
     /// Plot a run's training curves, or a grid of scenes from a predictions file.
     Plot(plot::PlotArgs),
+    /// Evaluate a tree of runs made by `scripts/reproduce.sh` and write the results document.
+    Report(report::ReportArgs),
 }
 
 unsafe extern "C" {
@@ -77,6 +80,7 @@ fn main() {
         Command::Predict(args) => predict::run(&args),
         Command::Explain(args) => explain::run(&args),
         Command::Plot(args) => plot::run(&args),
+        Command::Report(args) => report::run(&args),
     };
     if let Err(message) = result {
         eprintln!("error: {message}");

@@ -288,6 +288,23 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         )),
         None => log(format!("done: {} steps", summary.steps)),
     }
+    let resources = serde_json::json!({
+        "steps": summary.steps,
+        "seconds": summary.seconds,
+        "threads": rayon::current_num_threads(),
+        "peak_rss_mib": peak_rss_mib(),
+    });
+    let path = out.join("resources.json");
+    nn::fs::atomic_write(&path, resources.to_string().as_bytes())
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     log(format!("evaluate: rankformer eval --run {}", out.display()));
     Ok(())
+}
+
+/// This process's peak resident memory in MiB (`VmHWM`; Linux only, else `None`).
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }

@@ -1,0 +1,190 @@
+//! `rankformer report` over a small tree of tiny runs: the pedestrian tables (with the
+//! mean ± sd over seeds), the vehicle table and the training table, each figure matching
+//! what `rankformer eval` prints for that run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
+    c.env_remove("RANKFORMER_DATA");
+    c
+}
+
+fn ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+const TINY: &str = r#"
+[model]
+d_model = 16
+heads = 2
+ffn = 32
+enc_layers = 1
+dec_layers = 1
+bias_hidden = 8
+
+[train]
+epochs = 2
+batch_scenes = 4
+warmup_steps = 2
+"#;
+
+/// A pedestrian-like scene in ETH/UCY format (frame step 10, four walkers).
+fn walkers(root: &Path) {
+    let mut text = String::new();
+    for f in 0..40 {
+        let t = f as f64;
+        for a in 0..4 {
+            let y = a as f64;
+            let x = if a % 2 == 0 { 0.4 * t } else { 16.0 - 0.35 * t };
+            text.push_str(&format!(
+                "{}\t{}\t{x}\t{}\n",
+                f * 10,
+                a + 1,
+                y + 0.02 * t * y
+            ));
+        }
+    }
+    for part in ["train", "val", "test"] {
+        let dir = root.join("walk").join(part);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("walk.txt"), &text).unwrap();
+    }
+}
+
+fn train(config: &Path, out: &Path, flags: &[&str]) {
+    ok(bin()
+        .args(["train", "--quiet", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .args(flags));
+    let res: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("resources.json")).unwrap())
+            .unwrap();
+    assert!(res["steps"].as_u64().unwrap() > 0 && res["seconds"].as_f64().unwrap() > 0.0);
+}
+
+fn eval_json(run: &Path) -> serde_json::Value {
+    serde_json::from_str(&ok(bin()
+        .args(["eval", "--format", "json", "--run"])
+        .arg(run)))
+    .unwrap()
+}
+
+#[test]
+fn report_tables_carry_each_runs_eval_figures() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("rankformer-report-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    walkers(&dir.join("data"));
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, TINY).unwrap();
+    let runs = dir.join("runs");
+    let data = dir.join("data");
+    let ped = ["--split", "walk", "--data", data.to_str().unwrap()];
+    train(
+        &config,
+        &runs.join("zara1/k1-nospatial"),
+        &[&ped[..], &["--k", "1", "--no-spatial"]].concat(),
+    );
+    for seed in ["0", "1"] {
+        train(
+            &config,
+            &runs.join(format!("zara1/k6-seed{seed}")),
+            &[&ped[..], &["--k", "3", "--seed", seed]].concat(),
+        );
+    }
+    let sim = ["--dataset", "synthetic", "--sim-minutes", "3"];
+    train(
+        &config,
+        &runs.join("sim/k1-nospatial"),
+        &[&sim[..], &["--k", "1", "--no-spatial"]].concat(),
+    );
+    train(
+        &config,
+        &runs.join("sim/k3"),
+        &[&sim[..], &["--k", "3"]].concat(),
+    );
+
+    let md = dir.join("results.md");
+    ok(bin()
+        .args(["report", "--runs"])
+        .arg(&runs)
+        .arg("--out")
+        .arg(&md));
+    let doc = std::fs::read_to_string(&md).unwrap();
+
+    let cell = |v: &serde_json::Value, a: &str, f: &str| {
+        format!(
+            "{:.2}/{:.2}",
+            v[a].as_f64().unwrap(),
+            v[f].as_f64().unwrap()
+        )
+    };
+    let k1 = eval_json(&runs.join("zara1/k1-nospatial"));
+    let s0 = eval_json(&runs.join("zara1/k6-seed0"));
+    let s1 = eval_json(&runs.join("zara1/k6-seed1"));
+    let row = doc
+        .lines()
+        .find(|l| l.starts_with("| zara1 |"))
+        .expect("a zara1 row");
+    assert!(row.contains(&cell(&k1, "top1_ade", "top1_fde")), "{row}");
+    // CV beside them is eval's CV on the same windows.
+    let cv = &k1["baselines"][0];
+    assert_eq!(cv["model"], "cv");
+    assert!(row.contains(&cell(cv, "top1_ade", "top1_fde")), "{row}");
+    // The full model: mean over the two seeds, n=2.
+    let mean = |name: &str| (s0[name].as_f64().unwrap() + s1[name].as_f64().unwrap()) / 2.0;
+    let full = format!("{:.2}/{:.2} ± ", mean("top1_ade"), mean("top1_fde"));
+    assert!(
+        row.contains(&full) && row.contains("(n=2)"),
+        "{row}\nwanted {full}"
+    );
+    // Paper's claims copied beside ours.
+    assert!(row.contains("0.26/0.55"), "{row}");
+    assert!(doc.contains("| **average** |"));
+
+    // Vehicle table: the K=3 run's top-1 and oracle rows.
+    let k3 = eval_json(&runs.join("sim/k3"));
+    let top1 = format!(
+        "| ours | yes | 3 | top-1 | {:.2} | {:.2} |",
+        k3["top1_ade"].as_f64().unwrap(),
+        k3["top1_fde"].as_f64().unwrap()
+    );
+    let oracle = format!(
+        "| ours | yes | 3 | oracle (min@K) | {:.2} | {:.2} |",
+        k3["min_ade"].as_f64().unwrap(),
+        k3["min_fde"].as_f64().unwrap()
+    );
+    assert!(doc.contains(&top1), "{doc}\nwanted {top1}");
+    assert!(doc.contains(&oracle), "{doc}\nwanted {oracle}");
+    assert!(doc.contains("| ours | no | 1 | single mode |"));
+    // Training table: one row per run.
+    assert_eq!(
+        doc.lines()
+            .filter(|l| l.starts_with("| zara1 | k") || l.starts_with("| sim | k"))
+            .count(),
+        5
+    );
+
+    // Nothing to report is an error naming the folder.
+    let out = bin()
+        .args(["report", "--runs"])
+        .arg(dir.join("data"))
+        .arg("--out")
+        .arg(dir.join("x.md"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no finished run"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
