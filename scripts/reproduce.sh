@@ -25,7 +25,7 @@ e_k20=${E_K20:-3}
 e_sim=${E_SIM:-8}
 e_vtp=${E_VTP:-3}
 # The ETH/UCY splits to run (all five for the tables; fewer for a quick check).
-splits=${SPLITS:-eth hotel univ zara1 zara2}
+splits=${SPLITS-eth hotel univ zara1 zara2}
 args="$*"
 while [ $# -gt 0 ]; do
     case "$1" in
