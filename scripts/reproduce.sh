@@ -9,7 +9,8 @@
 # attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at
 # once, each on one thread (RAYON_NUM_THREADS=1; two single-threaded runs use 2 cores better
 # than one run on two). Epochs per run are fixed (not minutes), so the same seed gives the
-# same numbers on any machine; the budget is stated in docs/results.md. A finished run is
+# same numbers on any machine; the budget is stated in docs/results.md. Every run reads
+# scripts/reproduce.toml (what it changes from the defaults, and why, is in that file). A finished run is
 # kept; an interrupted one resumes exactly from its last checkpoint.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -21,9 +22,9 @@ jobs=2
 # Epochs per variant (ETH/UCY); the simulator and vtp_tl have their own below.
 e_k1=${E_K1:-6}
 e_k6=${E_K6:-4}
-e_k20=${E_K20:-3}
-e_sim=${E_SIM:-8}
-e_vtp=${E_VTP:-3}
+e_k20=${E_K20:-2}
+e_sim=${E_SIM:-12}
+e_vtp=${E_VTP:-2}
 # The ETH/UCY splits to run (all five for the tables; fewer for a quick check).
 splits=${SPLITS-eth hotel univ zara1 zara2}
 args="$*"
@@ -76,7 +77,8 @@ run_one() {
     fi
     mkdir -p "$(dirname "$dir")"
     local start=$SECONDS
-    if RAYON_NUM_THREADS=1 "$bin" train "$@" --out "$dir" --quiet "${resume[@]}" > "$dir.log" 2>&1; then
+    if RAYON_NUM_THREADS=1 "$bin" train "$@" --config scripts/reproduce.toml --out "$dir" --quiet \
+        "${resume[@]}" > "$dir.log" 2>&1; then
         echo "done   $name ($((SECONDS - start)) s)"
     else
         echo "FAILED $name (see $dir.log)" >&2
