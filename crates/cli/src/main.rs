@@ -4,6 +4,7 @@ mod bench;
 mod data;
 mod data_args;
 mod demo;
+mod distributed;
 mod eval;
 mod explain;
 mod figures;

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use rankformer::train::{Event, RunConfig, RunDir, TrainData, checkpoint, train};
+use rankformer::train::{Collective, Event, RunConfig, RunDir, TrainData, checkpoint, train_on};
 use trajdata::eth_ucy::Part;
 
 use crate::data_args::DataArgs;
@@ -50,6 +50,10 @@ pub struct TrainArgs {
     /// Log lines instead of a progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Data-parallel training as one rank of an `mpirun` job (needs a build with the `mpi`
+    /// feature and an explicit `--out`; docs/distributed.md).
+    #[arg(long)]
+    distributed: bool,
 }
 
 /// Simulated minutes per part when `train` runs with no data flags: 360 windows a part, a
@@ -178,6 +182,31 @@ fn check_file_agrees(path: &Path, run: &RunConfig) -> Result<(), String> {
 
 /// Runs `rankformer train`.
 pub fn run(args: &TrainArgs) -> Result<(), String> {
+    if !args.distributed {
+        return run_on(args, &rankformer::train::SingleProcess);
+    }
+    if args.out.is_none() {
+        return Err(
+            "--distributed needs --out <run dir> (every rank must name the same one)".into(),
+        );
+    }
+    let group = crate::distributed::join()?;
+    match run_on(args, &group) {
+        Ok(()) => Ok(()),
+        Err(message) => {
+            // One rank failing stops the job: the others would wait in the next all-reduce.
+            eprintln!(
+                "error: rank {} of {}: {message}",
+                group.rank(),
+                group.size()
+            );
+            group.abort(2)
+        }
+    }
+}
+
+/// Trains as one member of `group` (one process: [`SingleProcess`]).
+fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let out = match &args.out {
         Some(p) => p.clone(),
         None if args.resume => return Err("--resume needs --out <run dir>".into()),
@@ -197,7 +226,12 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         scene: data_args.scene_config()?,
     };
     let name = data_args.label();
-    let log = |s: String| println!("{s}");
+    let root = group.is_root();
+    let log = |s: String| {
+        if root {
+            println!("{s}")
+        }
+    };
     log(format!(
         "train on {name}: {} training / {} validation windows (loaded in {:.1} s) → {}",
         data.train.len(),
@@ -205,7 +239,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         load.elapsed().as_secs_f64(),
         out.display()
     ));
-    let bar = if args.quiet {
+    let bar = if args.quiet || !root {
         ProgressBar::hidden()
     } else {
         ProgressBar::new_spinner()
@@ -269,12 +303,21 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
             ))
         }),
     };
-    let summary = train(
+    if group.size() > 1 {
+        log(format!(
+            "distributed: {} ranks × {} threads; each takes its share of every {}-window batch",
+            group.size(),
+            rayon::current_num_threads(),
+            config.train.batch_scenes
+        ));
+    }
+    let summary = train_on(
         &config,
         &data,
         &RunDir::new(&out),
         args.resume,
         &mut on_event,
+        group,
     )
     .map_err(|e| e.to_string())?;
     bar.finish_and_clear();
@@ -292,11 +335,17 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         "steps": summary.steps,
         "seconds": summary.seconds,
         "threads": rayon::current_num_threads(),
+        "ranks": group.size(),
         "peak_rss_mib": peak_rss_mib(),
+        "session_steps": summary.session_steps,
+        "step_seconds": summary.step_seconds,
+        "allreduce_seconds": summary.reduce_seconds,
     });
-    let path = out.join("resources.json");
-    nn::fs::atomic_write(&path, resources.to_string().as_bytes())
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+    if root {
+        let path = out.join("resources.json");
+        nn::fs::atomic_write(&path, resources.to_string().as_bytes())
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
     log(format!("evaluate: rankformer eval --run {}", out.display()));
     Ok(())
 }

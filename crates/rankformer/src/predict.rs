@@ -103,6 +103,17 @@ pub fn evaluate(
     scene_config: &SceneConfig,
     batch_scenes: usize,
 ) -> Metrics {
+    accumulate(model, store, windows, scene_config, batch_scenes).finish()
+}
+
+/// The metric sums of [`evaluate`] before averaging (shards of a split add up).
+pub fn accumulate(
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    windows: &[Window],
+    scene_config: &SceneConfig,
+    batch_scenes: usize,
+) -> MetricsAccumulator {
     let mut acc = MetricsAccumulator::new();
     for w in predict_windows(
         model,
@@ -114,5 +125,5 @@ pub fn evaluate(
     ) {
         acc.add_window(&w.agents, &w.truths);
     }
-    acc.finish()
+    acc
 }

@@ -147,6 +147,41 @@ impl MetricsAccumulator {
     }
 
     /// The averages so far (zeros when nothing was added).
+    /// The running sums as numbers (`windows, targets, k, top-1 ADE, top-1 FDE, min ADE, min
+    /// FDE, joint ADE, joint FDE, top-1 hits`): what ranks add up when a validation is
+    /// sharded. [`from_sums`](Self::from_sums) takes them back.
+    pub fn sums(&self) -> [f64; 10] {
+        [
+            self.windows as f64,
+            self.targets as f64,
+            self.k as f64,
+            self.top1_ade,
+            self.top1_fde,
+            self.min_ade,
+            self.min_fde,
+            self.joint_ade,
+            self.joint_fde,
+            self.top1_hits as f64,
+        ]
+    }
+
+    /// An accumulator from [`sums`](Self::sums) added over shards; `k` is the largest of the
+    /// shards' (a shard with no window has none), passed separately since sums add it up.
+    pub fn from_sums(sums: [f64; 10], k: usize) -> Self {
+        Self {
+            windows: sums[0].round() as usize,
+            targets: sums[1].round() as usize,
+            k,
+            top1_ade: sums[3],
+            top1_fde: sums[4],
+            min_ade: sums[5],
+            min_fde: sums[6],
+            joint_ade: sums[7],
+            joint_fde: sums[8],
+            top1_hits: sums[9].round() as usize,
+        }
+    }
+
     pub fn finish(&self) -> Metrics {
         let n = self.targets.max(1) as f64;
         Metrics {

@@ -1,14 +1,16 @@
 //! Training: configuration, the resumable loop, checkpoints and the run directory.
 
 pub mod checkpoint;
+pub mod collective;
 mod config;
 mod error;
 mod run_dir;
 mod state;
 mod trainer;
 
+pub use collective::{Collective, SingleProcess};
 pub use config::{RunConfig, TrainConfig};
 pub use error::TrainError;
 pub use run_dir::RunDir;
 pub use state::{EpochRecord, TrainState};
-pub use trainer::{Event, TrainData, TrainSummary, train};
+pub use trainer::{Event, TrainData, TrainSummary, train, train_on};

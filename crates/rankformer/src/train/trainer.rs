@@ -13,6 +13,7 @@ use trajdata::scene::{SceneConfig, scene};
 use trajdata::window::Window;
 
 use super::checkpoint::{load_resumable, save_resumable, save_weights};
+use super::collective::{Collective, SingleProcess, share};
 use super::config::RunConfig;
 use super::error::TrainError;
 use super::run_dir::RunDir;
@@ -20,7 +21,7 @@ use super::state::{EpochRecord, TrainState};
 use crate::input::{Decode, ModelInput};
 use crate::loss::rankformer_loss;
 use crate::model::RankFormer;
-use crate::predict::evaluate;
+use crate::predict::{accumulate, evaluate};
 
 /// Steps timed to plan a time-budgeted run.
 const CALIBRATION_STEPS: u64 = 40;
@@ -91,6 +92,12 @@ pub struct TrainSummary {
     pub best: Option<(f64, u64)>,
     /// Wall seconds of training.
     pub seconds: f64,
+    /// Seconds this session spent in optimiser steps (forward, backward, all-reduce, update).
+    pub step_seconds: f64,
+    /// Of those, seconds in the gradient all-reduce (0 for one process).
+    pub reduce_seconds: f64,
+    /// Steps this session took.
+    pub session_steps: u64,
 }
 
 /// A per-step seed from the run seed (SplitMix64 finaliser).
@@ -105,6 +112,15 @@ fn mix(seed: u64, step: u64) -> u64 {
 struct Trainer<'a> {
     config: RunConfig,
     data: &'a TrainData,
+    /// The ranks training together (one process: [`SingleProcess`]).
+    group: &'a dyn Collective,
+    /// Target agents of each training window (each rank weighs its share of a batch by them).
+    target_counts: Vec<usize>,
+    step_seconds: f64,
+    reduce_seconds: f64,
+    session_steps: u64,
+    /// Rank 0's clock (run seconds) as of the latest step: every rank decides budgets on it.
+    root_clock: f64,
     dir: RunDir,
     model: RankFormer,
     store: ParamStore<f32>,
@@ -130,6 +146,25 @@ pub fn train(
     dir: &RunDir,
     resume: bool,
     on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<TrainSummary, TrainError> {
+    train_on(config, data, dir, resume, on_event, &SingleProcess)
+}
+
+/// [`train`] as one rank of a data-parallel group: every rank holds the whole model and all
+/// windows, takes its contiguous share of every global batch (the batch is the same whatever
+/// the number of ranks), and the gradients are summed over ranks with one call per step on
+/// a single flat buffer, weighted so the sum is the whole batch's gradient. Validation is
+/// sharded and its sums added. Only rank 0 writes files; every rank gets the same events.
+///
+/// # Errors
+/// As [`train`].
+pub fn train_on(
+    config: &RunConfig,
+    data: &TrainData,
+    dir: &RunDir,
+    resume: bool,
+    on_event: &mut dyn FnMut(Event<'_>),
+    group: &dyn Collective,
 ) -> Result<TrainSummary, TrainError> {
     config.train.validate().map_err(TrainError::Config)?;
     if data.train.is_empty() {
@@ -163,13 +198,16 @@ pub fn train(
             w.frames.len()
         )));
     }
-    let mut trainer = Trainer::start(config, data, dir, resume)?;
+    let mut trainer = Trainer::start(config, data, dir, resume, group)?;
     trainer.run(on_event)?;
     Ok(TrainSummary {
         steps: trainer.state.step,
         history: trainer.state.history.clone(),
         best: trainer.state.best,
         seconds: trainer.state.seconds,
+        step_seconds: trainer.step_seconds,
+        reduce_seconds: trainer.reduce_seconds,
+        session_steps: trainer.session_steps,
     })
 }
 
@@ -179,6 +217,7 @@ impl<'a> Trainer<'a> {
         data: &'a TrainData,
         dir: &RunDir,
         resume: bool,
+        group: &'a dyn Collective,
     ) -> Result<Self, TrainError> {
         let io = |path: std::path::PathBuf| move |source| TrainError::Io { path, source };
         std::fs::create_dir_all(dir.root()).map_err(io(dir.root().to_path_buf()))?;
@@ -230,11 +269,19 @@ impl<'a> Trainer<'a> {
             };
             (optimizer, state)
         };
-        nn::fs::atomic_write(&dir.config(), config.to_toml().as_bytes())
-            .map_err(io(dir.config()))?;
+        if group.is_root() {
+            nn::fs::atomic_write(&dir.config(), config.to_toml().as_bytes())
+                .map_err(io(dir.config()))?;
+        }
         Ok(Self {
             config: config.clone(),
             data,
+            group,
+            target_counts: data.train.iter().map(|w| w.targets().count()).collect(),
+            step_seconds: 0.0,
+            reduce_seconds: 0.0,
+            session_steps: 0,
+            root_clock: 0.0,
             dir: dir.clone(),
             model,
             store,
@@ -249,6 +296,25 @@ impl<'a> Trainer<'a> {
 
     fn seconds(&self) -> f64 {
         self.seconds_at_start + self.session_start.elapsed().as_secs_f64()
+    }
+
+    /// The run's seconds as every rank agrees on them (rank 0's, as of the latest step).
+    fn clock(&self) -> f64 {
+        if self.group.size() == 1 {
+            self.seconds()
+        } else {
+            self.root_clock
+        }
+    }
+
+    /// Rank 0's value of `v` on every rank (timings that plan a budget must agree).
+    fn agree(&self, v: f64) -> f64 {
+        if self.group.size() == 1 {
+            return v;
+        }
+        let mut buf = [if self.group.is_root() { v } else { 0.0 }];
+        self.group.sum_f64(&mut buf);
+        buf[0]
     }
 
     fn budget_seconds(&self) -> Option<f64> {
@@ -292,13 +358,14 @@ impl<'a> Trainer<'a> {
         let mut session_scenes = 0usize;
         let mut calibration_start: Option<(Instant, u64)> = None;
         let mut last_checkpoint = Instant::now();
-        let mut epoch_started = (self.seconds(), self.state.step);
+        self.root_clock = self.agree(self.seconds());
+        let mut epoch_started = (self.clock(), self.state.step);
         while !self.state.finished {
             let planned_done =
                 self.state.total_steps > 0 && self.state.step >= self.state.total_steps;
             let over_budget = self
                 .budget_seconds()
-                .is_some_and(|b| self.seconds() >= b * (1.0 - BUDGET_MARGIN / 2.0));
+                .is_some_and(|b| self.clock() >= b * (1.0 - BUDGET_MARGIN / 2.0));
             let epochs_done = self.state.epoch >= self.config.train.epochs;
             if planned_done || over_budget || epochs_done {
                 if over_budget && !planned_done {
@@ -332,6 +399,7 @@ impl<'a> Trainer<'a> {
                     && self.state.step - s0 >= CALIBRATION_STEPS
                 {
                     let per_step = t0.elapsed().as_secs_f64() / (self.state.step - s0) as f64;
+                    let per_step = self.agree(per_step);
                     self.plan(per_step);
                     on_event(Event::Planned {
                         total_steps: self.state.total_steps,
@@ -349,9 +417,10 @@ impl<'a> Trainer<'a> {
                     self.state.replanned = true;
                     let (t0, s0) = epoch_started;
                     let steps = (self.state.step - s0).max(1) as f64;
-                    let train_seconds = (self.seconds() - t0 - self.last_val_seconds).max(0.0);
+                    let val_seconds = self.agree(self.last_val_seconds);
+                    let train_seconds = (self.clock() - t0 - val_seconds).max(0.0);
                     let per_step =
-                        train_seconds / steps + self.last_val_seconds / self.steps_per_epoch as f64;
+                        train_seconds / steps + val_seconds / self.steps_per_epoch as f64;
                     self.replan(per_step);
                     on_event(Event::Planned {
                         total_steps: self.state.total_steps,
@@ -359,7 +428,7 @@ impl<'a> Trainer<'a> {
                         seconds_per_step: Some(per_step),
                     });
                 }
-                epoch_started = (self.seconds(), self.state.step);
+                epoch_started = (self.clock(), self.state.step);
                 self.save_last()?;
                 last_checkpoint = Instant::now();
             } else if last_checkpoint.elapsed().as_secs_f64()
@@ -376,9 +445,9 @@ impl<'a> Trainer<'a> {
     /// budget.
     fn plan(&mut self, seconds_per_step: f64) {
         let budget = self.budget_seconds().expect("planning needs a budget");
-        let val_seconds = self.time_validation_sample();
+        let val_seconds = self.agree(self.time_validation_sample());
         let per_step = seconds_per_step + val_seconds / self.steps_per_epoch as f64;
-        let left = (budget * (1.0 - BUDGET_MARGIN) - self.seconds() - val_seconds).max(0.0);
+        let left = (budget * (1.0 - BUDGET_MARGIN) - self.clock() - val_seconds).max(0.0);
         let more = (left / per_step).floor() as u64;
         let cap = self.config.train.epochs * self.steps_per_epoch;
         self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
@@ -387,7 +456,7 @@ impl<'a> Trainer<'a> {
     /// Re-plans from the measured cost of a whole epoch per step (validation included).
     fn replan(&mut self, seconds_per_step: f64) {
         let budget = self.budget_seconds().expect("planning needs a budget");
-        let left = (budget * (1.0 - BUDGET_MARGIN) - self.seconds()).max(0.0);
+        let left = (budget * (1.0 - BUDGET_MARGIN) - self.clock()).max(0.0);
         let more = (left / seconds_per_step.max(1e-9)).floor() as u64;
         let cap = self.config.train.epochs * self.steps_per_epoch;
         self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
@@ -414,43 +483,111 @@ impl<'a> Trainer<'a> {
         t0.elapsed().as_secs_f64() * val.len() as f64 / sample.len() as f64
     }
 
-    /// One optimiser step on the next batch; returns the windows it used.
+    /// One optimiser step on the next batch; returns the windows it used (the whole
+    /// batch's, over every rank).
     fn step(&mut self) -> Result<usize, TrainError> {
+        let started = Instant::now();
         let t = &self.config.train;
         let order = shuffled(self.data.train.len(), t.seed, self.state.epoch);
         let start = self.state.batch_in_epoch * t.batch_scenes;
         let indices = &order[start..(start + t.batch_scenes).min(order.len())];
         let step_seed = mix(t.seed, self.state.step);
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
-        let scenes: Vec<_> = indices
+        // Angles are drawn for the whole batch, in order, so a rank's share sees the angles
+        // one process would give it.
+        let angles: Vec<f64> = indices
             .iter()
-            .map(|&i| {
-                let angle = if t.rotate {
+            .map(|_| {
+                if t.rotate {
                     rotation_angle(&mut rng)
                 } else {
                     0.0
-                };
-                scene(&self.data.train[i], &self.data.scene, angle)
+                }
             })
             .collect();
-        let refs: Vec<_> = scenes.iter().collect();
-        let x = ModelInput::<f32>::from_batch_decoding(
-            &batch(&refs, t.max_agents),
-            Decode::Targets,
-            self.config.model.agent_frame,
-        );
+        let mine = share(indices.len(), self.group.rank(), self.group.size());
+        let batch_targets: usize = indices.iter().map(|&i| self.target_counts[i]).sum();
+        let local_targets: usize = indices[mine.clone()]
+            .iter()
+            .map(|&i| self.target_counts[i])
+            .sum();
         let eps = self.eps();
         let lr = self.schedule().at(self.state.step + 1);
-        let tape = Tape::new();
-        let p = self.store.bind(&tape, Mode::Train { seed: step_seed });
-        let loss = rankformer_loss(
-            &self.model.forward(&p, &x),
-            &x,
-            eps,
-            t.alpha,
-            t.traj_distance,
-        );
-        let total = loss.total.value().item() as f64;
+        // This rank's gradient of its share's mean loss, weighted by its share of the batch's
+        // targets: the sum over ranks is the gradient of the whole batch's mean loss.
+        let weight = local_targets as f64 / batch_targets.max(1) as f64;
+        let (mut grads, parts) = if mine.is_empty() {
+            let zeros = self
+                .store
+                .iter()
+                .map(|p| autograd::Tensor::zeros(p.value.shape()))
+                .collect();
+            (zeros, [0.0f64; 3])
+        } else {
+            let scenes: Vec<_> = indices[mine.clone()]
+                .iter()
+                .zip(&angles[mine])
+                .map(|(&i, &angle)| scene(&self.data.train[i], &self.data.scene, angle))
+                .collect();
+            let refs: Vec<_> = scenes.iter().collect();
+            let x = ModelInput::<f32>::from_batch_decoding(
+                &batch(&refs, t.max_agents),
+                Decode::Targets,
+                self.config.model.agent_frame,
+            );
+            let tape = Tape::new();
+            let p = self.store.bind(&tape, Mode::Train { seed: step_seed });
+            let loss = rankformer_loss(
+                &self.model.forward(&p, &x),
+                &x,
+                eps,
+                t.alpha,
+                t.traj_distance,
+            );
+            let total = loss.total.value().item() as f64;
+            let mut grads = p.gradients(&tape.backward(&loss.total));
+            drop(p);
+            if self.group.size() > 1 {
+                let w = weight as f32;
+                for g in &mut grads {
+                    g.data_mut().iter_mut().for_each(|x| *x *= w);
+                }
+            }
+            (
+                grads,
+                [
+                    total * weight,
+                    loss.traj as f64 * weight,
+                    loss.prob as f64 * weight,
+                ],
+            )
+        };
+        let [mut total, mut traj, mut prob] = parts;
+        if self.group.size() > 1 {
+            let reduce_start = Instant::now();
+            // One flat buffer: every gradient, then the loss parts.
+            let mut flat: Vec<f32> = Vec::with_capacity(self.store.num_elements() + 3);
+            for g in &grads {
+                flat.extend_from_slice(g.data());
+            }
+            flat.extend(parts.iter().map(|&v| v as f32));
+            // Rank 0's clock rides along, so budget decisions agree on every rank.
+            flat.push(if self.group.is_root() {
+                self.seconds() as f32
+            } else {
+                0.0
+            });
+            self.group.sum_f32(&mut flat);
+            let mut at = 0;
+            for g in &mut grads {
+                let n = g.numel();
+                g.data_mut().copy_from_slice(&flat[at..at + n]);
+                at += n;
+            }
+            [total, traj, prob] = [flat[at] as f64, flat[at + 1] as f64, flat[at + 2] as f64];
+            self.root_clock = flat[at + 3] as f64;
+            self.reduce_seconds += reduce_start.elapsed().as_secs_f64();
+        }
         let diverged = |what: String| TrainError::NonFinite {
             step: self.state.step + 1,
             epoch: self.state.epoch,
@@ -459,8 +596,6 @@ impl<'a> Trainer<'a> {
         if !total.is_finite() {
             return Err(diverged(format!("non-finite loss {total}")));
         }
-        let mut grads = p.gradients(&tape.backward(&loss.total));
-        drop(p);
         let norm = clip_grad_norm(&mut grads, t.clip_norm);
         if !norm.is_finite() {
             return Err(diverged(format!("non-finite gradient norm {norm}")));
@@ -470,22 +605,18 @@ impl<'a> Trainer<'a> {
         self.state.batch_in_epoch += 1;
         let sums = &mut self.state.epoch_sums;
         sums[0] += total;
-        sums[1] += loss.traj as f64;
-        sums[2] += loss.prob as f64;
+        sums[1] += traj;
+        sums[2] += prob;
         sums[3] += 1.0;
+        self.step_seconds += started.elapsed().as_secs_f64();
+        self.session_steps += 1;
         Ok(indices.len())
     }
 
     /// Validates, records the epoch, saves `best` if it improved and rewrites `metrics.csv`.
     fn end_epoch(&mut self, on_event: &mut dyn FnMut(Event<'_>)) -> Result<(), TrainError> {
         let val_start = Instant::now();
-        let m: Metrics = evaluate(
-            &self.model,
-            &self.store,
-            &self.data.val,
-            &self.data.scene,
-            self.config.train.eval_batch_scenes,
-        );
+        let m = self.validate();
         self.last_val_seconds = val_start.elapsed().as_secs_f64();
         let n = self.state.epoch_sums[3].max(1.0);
         let record = EpochRecord {
@@ -505,6 +636,8 @@ impl<'a> Trainer<'a> {
         let best = self.state.best.is_none_or(|(b, _)| m.top1_ade < b);
         if best {
             self.state.best = Some((m.top1_ade, self.state.epoch));
+        }
+        if best && self.group.is_root() {
             let val = serde_json::to_string(&m).expect("metrics serialise");
             save_weights(
                 &self.dir.best(),
@@ -521,9 +654,11 @@ impl<'a> Trainer<'a> {
         self.state.epoch += 1;
         self.state.batch_in_epoch = 0;
         self.state.epoch_sums = [0.0; 4];
-        let path = self.dir.metrics();
-        nn::fs::atomic_write(&path, self.state.metrics_csv().as_bytes())
-            .map_err(|source| TrainError::Io { path, source })?;
+        if self.group.is_root() {
+            let path = self.dir.metrics();
+            nn::fs::atomic_write(&path, self.state.metrics_csv().as_bytes())
+                .map_err(|source| TrainError::Io { path, source })?;
+        }
         on_event(Event::Epoch {
             record: self.state.history.last().expect("just pushed"),
             best,
@@ -531,8 +666,30 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
+    /// Validation metrics: each rank evaluates its share of the windows, the sums are added.
+    fn validate(&self) -> Metrics {
+        let val = &self.data.val;
+        let mine = share(val.len(), self.group.rank(), self.group.size());
+        let acc = accumulate(
+            &self.model,
+            &self.store,
+            &val[mine],
+            &self.data.scene,
+            self.config.train.eval_batch_scenes,
+        );
+        if self.group.size() == 1 {
+            return acc.finish();
+        }
+        let mut sums = acc.sums();
+        self.group.sum_f64(&mut sums);
+        trajdata::metrics::MetricsAccumulator::from_sums(sums, self.config.model.k).finish()
+    }
+
     fn save_last(&mut self) -> Result<(), TrainError> {
         self.state.seconds = self.seconds();
+        if !self.group.is_root() {
+            return Ok(());
+        }
         save_resumable(
             &self.dir.last(),
             &self.store,
