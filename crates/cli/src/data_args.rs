@@ -69,8 +69,9 @@ pub struct DataArgs {
     /// ute, synthetic: seconds per frame after resampling.
     #[arg(long, default_value_t = 0.5)]
     step: f64,
-    /// synthetic: simulation seed (val and test use seed + 1 and seed + 2).
-    #[arg(long, default_value_t = 0)]
+    /// synthetic: simulation seed (val and test use seed + 1 and seed + 2). Its own flag:
+    /// `train --seed` is the training seed.
+    #[arg(long = "sim-seed", id = "sim_seed", default_value_t = 0)]
     seed: u64,
     /// synthetic: simulated minutes per part.
     #[arg(long, default_value_t = 10.0)]

@@ -88,3 +88,15 @@ fn main() {
         std::process::exit(2);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// clap's own consistency check of every command (flags, defaults, conflicts). It does
+    /// not see two flattened fields with the same id (the simulator's seed once took
+    /// `train --seed`'s value): `cli_train.rs` checks that one end to end.
+    #[test]
+    fn the_command_line_is_well_formed() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}

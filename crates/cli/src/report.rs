@@ -526,7 +526,9 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
         "Made by `{}` and written by `rankformer report --runs {}`; do not edit by hand. \
          Every number is ours unless a column says *paper* (the claims of \
          `rankformer.tex`, copied, never re-measured). Runs use the thread count in the \
-         training table; the same seed and thread count give the same numbers.\n",
+         training table; the same seed and thread count give the same numbers. What was tried \
+         to get here, and why the model sits near constant velocity on top-1: \
+         [`training.md`](training.md).\n",
         args.command,
         args.runs.display()
     );

@@ -153,7 +153,7 @@ fn synthetic_dataset_needs_no_files_and_is_seeded() {
     );
     let (_, b, _) = run(bin().args(args));
     assert_eq!(a, b, "same seed, same numbers");
-    let (_, c, _) = run(bin().args(args).args(["--seed", "5"]));
+    let (_, c, _) = run(bin().args(args).args(["--sim-seed", "5"]));
     assert_ne!(a, c);
 }
 

@@ -262,3 +262,40 @@ fn all_splits_prints_the_five_split_table_with_the_average() {
     assert!(err.contains("hotel"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn seed_sets_the_training_seed_and_sim_seed_the_simulators() {
+    let dir = scratch("seed");
+    let config = config_file(&dir, "");
+    let read = |out: &Path| -> RunConfigView {
+        let text = std::fs::read_to_string(out.join("config.toml")).unwrap();
+        let v: toml::Table = text.parse().unwrap();
+        RunConfigView {
+            train_seed: v["train"]["seed"].as_integer().unwrap(),
+            sim_seed: v["data"]["seed"].as_integer().unwrap(),
+            metrics: metrics_without_time(out),
+        }
+    };
+    let mut runs = Vec::new();
+    for (i, extra) in [&["--seed", "11"][..], &["--seed", "12"], &["--seed", "11", "--sim-seed", "3"]]
+        .iter()
+        .enumerate()
+    {
+        let out = dir.join(format!("run{i}"));
+        let (code, _, err) = run(train_cmd(&config, &out).args(["--epochs", "1"]).args(*extra));
+        assert_eq!(code, 0, "{err}");
+        runs.push(read(&out));
+    }
+    assert_eq!((runs[0].train_seed, runs[0].sim_seed), (11, 0));
+    assert_eq!((runs[1].train_seed, runs[1].sim_seed), (12, 0));
+    assert_eq!((runs[2].train_seed, runs[2].sim_seed), (11, 3));
+    // Another training seed on the same data trains another model.
+    assert_ne!(runs[0].metrics, runs[1].metrics);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+struct RunConfigView {
+    train_seed: i64,
+    sim_seed: i64,
+    metrics: Vec<String>,
+}
