@@ -474,7 +474,10 @@ fn vehicle_table(doc: &mut String, title: &str, g: &Group) {
         "| linear | — | 1 | — | {:.2} | {:.2} |",
         g.linear.top1_ade, g.linear.top1_fde
     );
-    for (variant, r) in &g.runs {
+    // The paper's order: without spatial interactions first, then by K.
+    let mut order: Vec<(&String, &RunResult)> = g.runs.iter().collect();
+    order.sort_by_key(|(v, r)| (!v.contains("nospatial"), r.metrics.k));
+    for (variant, r) in order {
         let spatial = if variant.contains("nospatial") {
             "no"
         } else {

@@ -277,12 +277,18 @@ fn seed_sets_the_training_seed_and_sim_seed_the_simulators() {
         }
     };
     let mut runs = Vec::new();
-    for (i, extra) in [&["--seed", "11"][..], &["--seed", "12"], &["--seed", "11", "--sim-seed", "3"]]
-        .iter()
-        .enumerate()
+    for (i, extra) in [
+        &["--seed", "11"][..],
+        &["--seed", "12"],
+        &["--seed", "11", "--sim-seed", "3"],
+    ]
+    .iter()
+    .enumerate()
     {
         let out = dir.join(format!("run{i}"));
-        let (code, _, err) = run(train_cmd(&config, &out).args(["--epochs", "1"]).args(*extra));
+        let (code, _, err) = run(train_cmd(&config, &out)
+            .args(["--epochs", "1"])
+            .args(*extra));
         assert_eq!(code, 0, "{err}");
         runs.push(read(&out));
     }
