@@ -9,7 +9,7 @@ use rankformer::SpatialLayer;
 use rankformer::explain::{Explanation, explain_window};
 use trajdata::window::Window;
 
-use crate::data_args::{DataArgs, PartArg, part};
+use crate::data_args::{DataArgs, part};
 use crate::figures::scene::{AgentDrawing, Arrow, SceneDrawing, scenes_svg};
 
 /// Options of `rankformer explain`.
@@ -17,15 +17,8 @@ use crate::figures::scene::{AgentDrawing, Arrow, SceneDrawing, scenes_svg};
 pub struct ExplainArgs {
     #[command(flatten)]
     data: DataArgs,
-    /// The checkpoint to explain.
-    #[arg(long, conflicts_with = "run")]
-    checkpoint: Option<PathBuf>,
-    /// A run directory: its best checkpoint and, unless data flags are given, its data.
-    #[arg(long)]
-    run: Option<PathBuf>,
-    /// Which part of the split the window comes from.
-    #[arg(long, value_enum, default_value_t = PartArg::Test)]
-    part: PartArg,
+    #[command(flatten)]
+    source: crate::model_data::ModelSource,
     /// The window: its index in the part (as `predict` orders them) or `file:start_frame`.
     #[arg(long)]
     window: String,
@@ -141,8 +134,8 @@ pub fn run(args: &ExplainArgs) -> Result<(), String> {
             args.threshold
         ));
     }
-    let ckpt = crate::model_data::checkpoint_of(args.checkpoint.as_deref(), args.run.as_deref())?;
-    let m = crate::model_data::load(&ckpt, &args.data, args.run.is_some())?;
+    let m = args.source.load(&args.data)?;
+    let ckpt = m.checkpoint.clone();
     let cfg = &m.loaded.config.model;
     if let SpatialLayer::Encoder(l) = layer
         && l >= cfg.enc_layers
@@ -160,7 +153,7 @@ pub fn run(args: &ExplainArgs) -> Result<(), String> {
             cfg.obs - 1
         ));
     }
-    let which = part(args.part);
+    let which = part(args.source.part);
     let windows = m.data.windows(which)?;
     let w = &windows[find_window(&windows, &args.window)?];
     let ex = explain_window(

@@ -6,7 +6,7 @@ use rankformer::train::checkpoint::{LoadedModel, load_model};
 use trajdata::scene::SceneConfig;
 use trajdata::window::WindowConfig;
 
-use crate::data_args::DataArgs;
+use crate::data_args::{DataArgs, PartArg};
 
 /// A loaded model with the data settings that fit it.
 pub struct ModelOnData {
@@ -22,12 +22,30 @@ pub struct ModelOnData {
     pub scene: SceneConfig,
 }
 
-/// Which checkpoint a command reads: `--checkpoint <file>` or `--run <dir>` (its best).
-pub fn checkpoint_of(checkpoint: Option<&Path>, run: Option<&Path>) -> Result<PathBuf, String> {
-    match (checkpoint, run) {
-        (Some(c), _) => Ok(c.to_path_buf()),
-        (None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
-        (None, None) => Err("pass --checkpoint <file> or --run <dir>".into()),
+/// The model a command runs and the part of the split it reads: the flags `predict` and
+/// `explain` share.
+#[derive(clap::Args)]
+pub struct ModelSource {
+    /// The checkpoint to run (its config comes from the file's metadata).
+    #[arg(long, conflicts_with = "run")]
+    pub checkpoint: Option<PathBuf>,
+    /// A run directory: its best checkpoint and, unless data flags are given, its data.
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Which part of the split to read.
+    #[arg(long, value_enum, default_value_t = PartArg::Test)]
+    pub part: PartArg,
+}
+
+impl ModelSource {
+    /// Loads the named checkpoint with the data that fits it (see [`load`]).
+    pub fn load(&self, flags: &DataArgs) -> Result<ModelOnData, String> {
+        let ckpt = match (&self.checkpoint, &self.run) {
+            (Some(c), _) => c.clone(),
+            (None, Some(r)) => rankformer::train::RunDir::new(r).best(),
+            (None, None) => return Err("pass --checkpoint <file> or --run <dir>".into()),
+        };
+        load(&ckpt, flags, self.run.is_some())
     }
 }
 

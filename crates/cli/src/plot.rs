@@ -95,17 +95,7 @@ fn read_predictions(path: &Path) -> Result<Predictions, String> {
             .position(|h| h == name)
             .ok_or_else(|| format!("{}: no `{name}` column", path.display()))
     };
-    let cols = [
-        "file",
-        "start_frame",
-        "agent_id",
-        "mode",
-        "prob",
-        "step",
-        "x",
-        "y",
-    ]
-    .map(col);
+    let cols = crate::predict::CSV_HEADER.map(col);
     let [file, start, agent, mode, prob, _, x, y] = match cols {
         [Ok(a), Ok(b), Ok(c), Ok(d), Ok(e), Ok(f), Ok(g), Ok(h)] => [a, b, c, d, e, f, g, h],
         other => return Err(other.into_iter().find_map(Result::err).unwrap_or_default()),

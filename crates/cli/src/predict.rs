@@ -9,22 +9,15 @@ use rankformer::predict::{WindowPrediction, predict_windows};
 use serde::Serialize;
 use trajdata::window::Window;
 
-use crate::data_args::{DataArgs, PartArg, part};
+use crate::data_args::{DataArgs, part};
 
 /// Options of `rankformer predict`.
 #[derive(Args)]
 pub struct PredictArgs {
     #[command(flatten)]
     data: DataArgs,
-    /// The checkpoint to run (its config comes from the file's metadata).
-    #[arg(long, conflicts_with = "run")]
-    checkpoint: Option<PathBuf>,
-    /// A run directory: its best checkpoint and, unless data flags are given, its data.
-    #[arg(long)]
-    run: Option<PathBuf>,
-    /// Which part of the split to predict.
-    #[arg(long, value_enum, default_value_t = PartArg::Test)]
-    part: PartArg,
+    #[command(flatten)]
+    source: crate::model_data::ModelSource,
     /// Output file (written atomically).
     #[arg(long)]
     out: PathBuf,
@@ -146,9 +139,8 @@ fn csv_bytes(windows: &[Window], preds: &[WindowPrediction]) -> Result<Vec<u8>, 
 
 /// Runs `rankformer predict`.
 pub fn run(args: &PredictArgs) -> Result<(), String> {
-    let ckpt = crate::model_data::checkpoint_of(args.checkpoint.as_deref(), args.run.as_deref())?;
-    let m = crate::model_data::load(&ckpt, &args.data, args.run.is_some())?;
-    let which = part(args.part);
+    let m = args.source.load(&args.data)?;
+    let which = part(args.source.part);
     let windows = m.data.windows(which)?;
     if windows.is_empty() {
         return Err(format!(
