@@ -305,7 +305,7 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     };
     if group.size() > 1 {
         log(format!(
-            "distributed: {} ranks × {} threads; each takes its share of every {}-window batch",
+            "distributed: {} ranks × {} threads; each takes a cost-balanced share of every {}-window batch",
             group.size(),
             rayon::current_num_threads(),
             config.train.batch_scenes

@@ -32,26 +32,3 @@ impl Collective for SingleProcess {
     fn sum_f32(&self, _buf: &mut [f32]) {}
     fn sum_f64(&self, _buf: &mut [f64]) {}
 }
-
-/// This rank's contiguous share of `0..n` items among `size` ranks (the first `n % size`
-/// ranks take one more).
-pub fn share(n: usize, rank: usize, size: usize) -> std::ops::Range<usize> {
-    let (base, extra) = (n / size, n % size);
-    let start = rank * base + rank.min(extra);
-    start..start + base + usize::from(rank < extra)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::share;
-
-    #[test]
-    fn shares_cover_every_item_once_in_order() {
-        for n in 0..20 {
-            for size in 1..6 {
-                let all: Vec<usize> = (0..size).flat_map(|r| share(n, r, size)).collect();
-                assert_eq!(all, (0..n).collect::<Vec<_>>(), "n {n} size {size}");
-            }
-        }
-    }
-}

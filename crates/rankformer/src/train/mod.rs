@@ -1,5 +1,6 @@
 //! Training: configuration, the resumable loop, checkpoints and the run directory.
 
+pub mod balance;
 pub mod checkpoint;
 pub mod collective;
 mod config;

@@ -12,8 +12,9 @@ use trajdata::metrics::Metrics;
 use trajdata::scene::{SceneConfig, scene};
 use trajdata::window::Window;
 
+use super::balance::{balance, contiguous_share, window_cost};
 use super::checkpoint::{load_resumable, save_resumable, save_weights};
-use super::collective::{Collective, SingleProcess, share};
+use super::collective::{Collective, SingleProcess};
 use super::config::RunConfig;
 use super::error::TrainError;
 use super::run_dir::RunDir;
@@ -116,6 +117,10 @@ struct Trainer<'a> {
     group: &'a dyn Collective,
     /// Target agents of each training window (each rank weighs its share of a batch by them).
     target_counts: Vec<usize>,
+    /// Estimated work of each training window (a batch is split among ranks by it).
+    train_costs: Vec<u64>,
+    /// Estimated work of each validation window (validation is split by it).
+    val_costs: Vec<u64>,
     step_seconds: f64,
     reduce_seconds: f64,
     session_steps: u64,
@@ -151,8 +156,8 @@ pub fn train(
 }
 
 /// [`train`] as one rank of a data-parallel group: every rank holds the whole model and all
-/// windows, takes its contiguous share of every global batch (the batch is the same whatever
-/// the number of ranks), and the gradients are summed over ranks with one call per step on
+/// windows, takes its share of every global batch, balanced by estimated cost (the batch is
+/// the same whatever the number of ranks), and the gradients are summed over ranks with one call per step on
 /// a single flat buffer, weighted so the sum is the whole batch's gradient. Validation is
 /// sharded and its sums added. Only rank 0 writes files; every rank gets the same events.
 ///
@@ -278,6 +283,16 @@ impl<'a> Trainer<'a> {
             data,
             group,
             target_counts: data.train.iter().map(|w| w.targets().count()).collect(),
+            train_costs: data
+                .train
+                .iter()
+                .map(|w| window_cost(w, &config.model, config.train.max_agents))
+                .collect(),
+            val_costs: data
+                .val
+                .iter()
+                .map(|w| window_cost(w, &config.model, None))
+                .collect(),
             step_seconds: 0.0,
             reduce_seconds: 0.0,
             session_steps: 0,
@@ -505,12 +520,16 @@ impl<'a> Trainer<'a> {
                 }
             })
             .collect();
-        let mine = share(indices.len(), self.group.rank(), self.group.size());
+        // This rank's windows of the batch (in batch order), balanced by estimated cost.
+        let costs: Vec<u64> = indices.iter().map(|&i| self.train_costs[i]).collect();
+        let mine: Vec<usize> = balance(&costs, self.group.size())
+            .into_iter()
+            .enumerate()
+            .filter(|&(_, r)| r == self.group.rank())
+            .map(|(at, _)| at)
+            .collect();
         let batch_targets: usize = indices.iter().map(|&i| self.target_counts[i]).sum();
-        let local_targets: usize = indices[mine.clone()]
-            .iter()
-            .map(|&i| self.target_counts[i])
-            .sum();
+        let local_targets: usize = mine.iter().map(|&at| self.target_counts[indices[at]]).sum();
         let eps = self.eps();
         let lr = self.schedule().at(self.state.step + 1);
         // This rank's gradient of its share's mean loss, weighted by its share of the batch's
@@ -524,10 +543,9 @@ impl<'a> Trainer<'a> {
                 .collect();
             (zeros, [0.0f64; 3])
         } else {
-            let scenes: Vec<_> = indices[mine.clone()]
+            let scenes: Vec<_> = mine
                 .iter()
-                .zip(&angles[mine])
-                .map(|(&i, &angle)| scene(&self.data.train[i], &self.data.scene, angle))
+                .map(|&at| scene(&self.data.train[indices[at]], &self.data.scene, angles[at]))
                 .collect();
             let refs: Vec<_> = scenes.iter().collect();
             let x = ModelInput::<f32>::from_batch_decoding(
@@ -669,7 +687,7 @@ impl<'a> Trainer<'a> {
     /// Validation metrics: each rank evaluates its share of the windows, the sums are added.
     fn validate(&self) -> Metrics {
         let val = &self.data.val;
-        let mine = share(val.len(), self.group.rank(), self.group.size());
+        let mine = contiguous_share(&self.val_costs, self.group.rank(), self.group.size());
         let acc = accumulate(
             &self.model,
             &self.store,
