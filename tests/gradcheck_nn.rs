@@ -258,11 +258,11 @@ mod gradcheck {
         }
     }
 
-    /// A pair large enough (Lq·Lk·d ≥ 16k) for the fused kernel's GEMM path, with a
-    /// per-head bias broadcast over the batch, a key-padding mask and one fully masked row.
-    fn gemm_sized_case() -> (Vec<Tensor<f64>>, Tensor<bool>) {
+    /// A pair of `[2, 2, lq|lk, dh]` blocks with a per-head bias broadcast over the batch, a
+    /// key-padding mask and one fully masked row (batch 1, query 5).
+    fn sized_case(lq: usize, lk: usize, dh: usize) -> (Vec<Tensor<f64>>, Tensor<bool>) {
         let mut r = rng(7);
-        let (b, h, lq, lk, dh) = (2, 2, 33, 40, 16);
+        let (b, h) = (2, 2);
         let inputs = vec![
             Tensor::randn(&[b, h, lq, dh], 1.0, &mut r),
             Tensor::randn(&[b, h, lk, dh], 1.0, &mut r),
@@ -276,9 +276,19 @@ mod gradcheck {
         (inputs, mask)
     }
 
+    /// The fused kernel's three paths: faer GEMMs with per-row exp (≥ 32 keys), faer GEMMs
+    /// with one exp over the block (17–31 keys), and the small register-blocked path (≤ 16
+    /// keys; with dh a multiple of its lane count, and not).
+    const PATHS: [(usize, usize, usize); 4] = [(33, 40, 16), (9, 20, 16), (12, 12, 16), (8, 7, 5)];
+
     #[test]
-    fn fused_attention_gemm_path() {
-        let (inputs, mask) = gemm_sized_case();
+    fn fused_attention_on_every_kernel_path() {
+        for (lq, lk, dh) in PATHS {
+            fused_attention_gradcheck(sized_case(lq, lk, dh));
+        }
+    }
+
+    fn fused_attention_gradcheck((inputs, mask): (Vec<Tensor<f64>>, Tensor<bool>)) {
         let config = autograd::gradcheck::GradCheckConfig {
             max_elements_per_input: Some(40),
             ..Default::default()
@@ -292,8 +302,13 @@ mod gradcheck {
     }
 
     #[test]
-    fn fused_gemm_path_matches_composed_in_f32() {
-        let (inputs, mask) = gemm_sized_case();
+    fn fused_matches_composed_in_f32_on_every_kernel_path() {
+        for (lq, lk, dh) in PATHS {
+            fused_path_matches_composed(sized_case(lq, lk, dh), dh);
+        }
+    }
+
+    fn fused_path_matches_composed((inputs, mask): (Vec<Tensor<f64>>, Tensor<bool>), dh: usize) {
         fused_vs_composed_f32(&inputs, Some(&mask)).unwrap();
         let tape = Tape::<f32>::no_grad();
         let v: Vec<Var<f32>> = inputs.iter().map(|t| tape.constant(to_f32(t))).collect();
@@ -306,7 +321,7 @@ mod gradcheck {
         // The fully masked query row (batch 1, row 5) is zero in every head.
         let out = &a[0];
         for h in 0..2 {
-            for d in 0..16 {
+            for d in 0..dh {
                 assert_eq!(out.at(&[1, h, 5, d]), 0.0);
             }
         }

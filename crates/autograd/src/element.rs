@@ -65,6 +65,9 @@ pub trait Float:
         }
         sum
     }
+    /// `self · a + b` with one rounding (a fused multiply-add instruction where the target
+    /// has one, as it does under this workspace's `target-cpu=native` on any FMA machine).
+    fn fused_mul_add(self, a: Self, b: Self) -> Self;
     /// Natural logarithm.
     fn ln(self) -> Self;
     /// Square root.
@@ -118,6 +121,10 @@ macro_rules! impl_float {
             #[inline]
             fn exp(self) -> Self {
                 <$t>::exp(self)
+            }
+            #[inline]
+            fn fused_mul_add(self, a: Self, b: Self) -> Self {
+                <$t>::mul_add(self, a, b)
             }
             #[inline]
             fn ln(self) -> Self {

@@ -10,8 +10,9 @@
 //! `dQ = scale·dS K`, `dK = scale·dSᵀ Q` (four more GEMMs) and `dB = dS`, summed over the
 //! axes the bias was broadcast along. (batch, head) pairs are spread over the rayon pool with
 //! one scratch per thread; each pair writes only its own slices, so results do not depend on
-//! the thread count. (A row-at-a-time loop kernel and a register-tile kernel were measured
-//! slower than faer's small GEMMs and removed; docs/benchmarks.md.)
+//! the thread count. Pairs with at most `small::LANES` keys (the model's temporal and decoder
+//! attention) compute their products with [`small`]'s register-blocked loops instead of faer,
+//! whose small-matrix path spends most of its time packing such blocks (docs/benchmarks.md).
 
 use autograd::kernels::reduce::{sum_slice, sum_to_shape};
 use autograd::shape::broadcast_strides;
@@ -20,7 +21,7 @@ use faer::linalg::matmul::matmul as faer_matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-use super::{AttentionOutput, check_shapes};
+use super::{AttentionOutput, check_shapes, small};
 
 /// Dot product with eight independent accumulators (vectorises; fixed order).
 #[inline]
@@ -99,22 +100,56 @@ struct Problem<'a, T> {
     scale: T,
 }
 
-/// Per-thread scratch: two `[Lq, Lk]` blocks (scores/probabilities and their gradient).
+/// Per-thread scratch: two `[Lq, Lk]` blocks (scores/probabilities and their gradient),
+/// and for the small path ([`small`], at most `LANES` keys) the packed operands.
 struct Scratch<T> {
     block: Vec<T>,
     block2: Vec<T>,
     row_scale: Vec<T>,
+    /// Small path: `Kᵀ` and `Vᵀ` padded to `LANES` columns (`[dh, LANES]`; the padding
+    /// lanes stay zero: a scratch serves one call, so one shape).
+    kt: Vec<T>,
+    vt: Vec<T>,
+    /// Small path: K, V, Q and dO with rows padded to a multiple of `LANES`.
+    kp: Vec<T>,
+    vp: Vec<T>,
+    qp: Vec<T>,
+    dop: Vec<T>,
+    /// Small path: `Pᵀ` and `dSᵀ` (`[Lk, Lq]`).
+    pt: Vec<T>,
+    dst: Vec<T>,
 }
 
 impl<T: Float> Scratch<T> {
     fn new(dims: [usize; 5]) -> Self {
-        let [_, _, lq, lk, _] = dims;
+        let [_, _, lq, lk, dh] = dims;
+        let z = |n: usize| vec![T::ZERO; if uses_small_path(lk) { n } else { 0 }];
+        // Row copies are only needed when dh is not a multiple of the lane count.
+        let dhp = if small::padded(dh) == dh {
+            0
+        } else {
+            small::padded(dh)
+        };
         Self {
             block: vec![T::ZERO; lq * lk],
             block2: vec![T::ZERO; lq * lk],
             row_scale: vec![T::ZERO; lq],
+            kt: z(dh * small::LANES),
+            vt: z(dh * small::LANES),
+            kp: z(lk * dhp),
+            vp: z(lk * dhp),
+            qp: z(lq * dhp),
+            dop: z(lq * dhp),
+            pt: z(lk * lq),
+            dst: z(lk * lq),
         }
     }
+}
+
+/// Whether pairs with `lk` keys take the small path ([`small`]) instead of faer GEMMs.
+#[inline]
+fn uses_small_path(lk: usize) -> bool {
+    lk <= small::LANES
 }
 
 /// One scratch per rayon thread, allocated once per call (not once per work item: rayon
@@ -383,9 +418,15 @@ fn forward_pair<T: Float>(
     w: &mut [T],
 ) {
     let [_, _, lq, lk, dh] = problem.dims;
-    let (_, _, vs) = problem.blocks(bh);
+    let (qs, ks, vs) = problem.blocks(bh);
+    let is_small = uses_small_path(lk);
     let p = &mut sc.block;
-    problem.gemm_scores(bh, p);
+    if is_small {
+        small::transpose_padded(ks, lk, dh, &mut sc.kt);
+        small::a_bt(qs, lq, dh, &sc.kt, lk, problem.scale, p);
+    } else {
+        problem.gemm_scores(bh, p);
+    }
     let inv = &mut sc.row_scale;
     if lk < SHORT_ROW {
         // Short rows: shift every row by its maximum, one exp over the whole block (full
@@ -424,7 +465,12 @@ fn forward_pair<T: Float>(
     for i in 0..lq {
         stats[2 * i + 1] = inv[i];
     }
-    gemm(out, lq, dh, mat(p, lq, lk), mat(vs, lk, dh), T::ONE, false);
+    if is_small {
+        let vp = small::padded_rows(vs, lk, dh, &mut sc.vp);
+        small::c_b(p, lq, lk, vp, dh, T::ONE, out);
+    } else {
+        gemm(out, lq, dh, mat(p, lq, lk), mat(vs, lk, dh), T::ONE, false);
+    }
     for (o, &s) in out.chunks_exact_mut(dh).zip(inv.iter()) {
         o.iter_mut().for_each(|x| *x *= s);
     }
@@ -459,8 +505,14 @@ fn backward_pair<T: Float>(
     let (qs, ks, vs) = problem.blocks(bh);
     let dos = &go[bh * lq * dh..][..lq * dh];
     let os = &out[bh * lq * dh..][..lq * dh];
+    let is_small = uses_small_path(lk);
     let (p, dsb) = (&mut sc.block, &mut sc.block2);
-    problem.gemm_scores(bh, p);
+    if is_small {
+        small::transpose_padded(ks, lk, dh, &mut sc.kt);
+        small::a_bt(qs, lq, dh, &sc.kt, lk, problem.scale, p);
+    } else {
+        problem.gemm_scores(bh, p);
+    }
     for (i, row) in p.chunks_exact_mut(lk).enumerate() {
         let max = stats[2 * (bh * lq + i)];
         if max == T::NEG_INFINITY {
@@ -476,20 +528,40 @@ fn backward_pair<T: Float>(
         let inv = stats[2 * (bh * lq + i) + 1];
         row.iter_mut().for_each(|x| *x *= inv);
     }
-    gemm(
-        dsb,
-        lq,
-        lk,
-        mat(dos, lq, dh),
-        mat(vs, lk, dh).transpose(),
-        T::ONE,
-        false,
-    );
+    if is_small {
+        small::transpose_padded(vs, lk, dh, &mut sc.vt);
+        small::a_bt(dos, lq, dh, &sc.vt, lk, T::ONE, dsb);
+    } else {
+        gemm(
+            dsb,
+            lq,
+            lk,
+            mat(dos, lq, dh),
+            mat(vs, lk, dh).transpose(),
+            T::ONE,
+            false,
+        );
+    }
     for (i, (dsr, pr)) in dsb.chunks_exact_mut(lk).zip(p.chunks_exact(lk)).enumerate() {
         let d_i = dot(&dos[i * dh..][..dh], &os[i * dh..][..dh]);
         dsr.iter_mut()
             .zip(pr)
             .for_each(|(x, &pj)| *x = pj * (*x - d_i));
+    }
+    if is_small {
+        // dV = Pᵀ dO, dQ = scale·dS K, dK = scale·dSᵀ Q on the small path.
+        small::transpose(p, lq, lk, &mut sc.pt);
+        small::transpose(dsb, lq, lk, &mut sc.dst);
+        let dop = small::padded_rows(dos, lq, dh, &mut sc.dop);
+        small::c_b(&sc.pt, lk, lq, dop, dh, T::ONE, dv);
+        let kp = small::padded_rows(ks, lk, dh, &mut sc.kp);
+        small::c_b(dsb, lq, lk, kp, dh, problem.scale, dq);
+        let qp = small::padded_rows(qs, lq, dh, &mut sc.qp);
+        small::c_b(&sc.dst, lk, lq, qp, dh, problem.scale, dk);
+        if !ds.is_empty() {
+            ds.copy_from_slice(dsb);
+        }
+        return;
     }
     gemm(
         dv,

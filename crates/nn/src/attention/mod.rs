@@ -9,6 +9,7 @@
 
 pub mod composed;
 pub mod fused;
+mod small;
 
 use autograd::{Float, Tensor, Var};
 use serde::{Deserialize, Serialize};
