@@ -31,6 +31,12 @@ pub struct EvalArgs {
     /// splits): the five-split table with the average.
     #[arg(long, requires = "run")]
     all_splits: bool,
+    /// Evaluate every target alone: each test window is split into one window per target
+    /// with its neighbours removed. The difference from a normal evaluation is what the
+    /// model draws from the other agents (none for a `--no-spatial` model; the baselines
+    /// never use them). Joint metrics then equal per-agent ones.
+    #[arg(long)]
+    isolate: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = EvalFormat::Table)]
     format: EvalFormat,
@@ -70,6 +76,8 @@ struct SplitReport {
     #[serde(flatten)]
     main: EvalRecord,
     baselines: Vec<EvalRecord>,
+    /// Every target was evaluated alone (`--isolate`).
+    isolated: bool,
 }
 
 /// Runs `rankformer eval`.
@@ -80,20 +88,21 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
         for split in trajdata::eth_ucy::SPLITS {
             let dir = root.join(split);
             let ckpt = rankformer::train::RunDir::new(&dir).best();
-            reports.push(model_report(&ckpt, &args.data, true)?);
+            reports.push(model_report(&ckpt, &args.data, true, args.isolate)?);
         }
         return print_all(&reports, args.format);
     }
     let report = match (&args.checkpoint, &args.run, args.baseline) {
-        (Some(ckpt), _, _) => model_report(ckpt, &args.data, false)?,
+        (Some(ckpt), _, _) => model_report(ckpt, &args.data, false, args.isolate)?,
         (None, Some(run), _) => model_report(
             &rankformer::train::RunDir::new(run).best(),
             &args.data,
             true,
+            args.isolate,
         )?,
         (None, None, Some(b)) => {
             let config = args.data.config()?;
-            let windows = args.data.windows(Part::Test)?;
+            let windows = maybe_isolated(args.data.windows(Part::Test)?, args.isolate);
             let baseline = match b {
                 BaselineArg::Cv => Baseline::Cv,
                 BaselineArg::Linear => Baseline::Linear,
@@ -101,6 +110,7 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
             SplitReport {
                 main: baseline_record(&args.data, &config, baseline, &windows),
                 baselines: Vec::new(),
+                isolated: args.isolate,
             }
         }
         (None, None, None) => {
@@ -126,11 +136,25 @@ fn baseline_record(
     }
 }
 
+/// The windows as they are, or (with `isolate`) one window per target holding it alone.
+fn maybe_isolated(windows: Vec<Window>, isolate: bool) -> Vec<Window> {
+    if !isolate {
+        return windows;
+    }
+    windows.iter().flat_map(Window::isolated_targets).collect()
+}
+
 /// Evaluates a checkpoint on the test part, with CV and linear beside it. With
-/// `data_from_run`, the data flags default to the run's own.
-fn model_report(ckpt: &Path, flags: &DataArgs, data_from_run: bool) -> Result<SplitReport, String> {
+/// `data_from_run`, the data flags default to the run's own; with `isolate`, every target
+/// is evaluated alone.
+fn model_report(
+    ckpt: &Path,
+    flags: &DataArgs,
+    data_from_run: bool,
+    isolate: bool,
+) -> Result<SplitReport, String> {
     let m = crate::model_data::load(ckpt, flags, data_from_run)?;
-    let windows = m.data.windows(Part::Test)?;
+    let windows = maybe_isolated(m.data.windows(Part::Test)?, isolate);
     if windows.is_empty() {
         return Err(format!("{}: the test part has no window", m.data.label()));
     }
@@ -152,6 +176,7 @@ fn model_report(ckpt: &Path, flags: &DataArgs, data_from_run: bool) -> Result<Sp
             .into_iter()
             .map(|b| baseline_record(&m.data, &m.windows, b, &windows))
             .collect(),
+        isolated: isolate,
     })
 }
 
@@ -214,8 +239,16 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
         EvalFormat::Table => {
             let m = &report.main.metrics;
             println!(
-                "{} test (protocol {}, {} windows, {} targets; metres):",
-                report.main.split, report.main.protocol, m.windows, m.targets
+                "{} test (protocol {}, {} windows, {} targets{}; metres):",
+                report.main.split,
+                report.main.protocol,
+                m.windows,
+                m.targets,
+                if report.isolated {
+                    ", each target alone"
+                } else {
+                    ""
+                }
             );
             println!(
                 "  {:<12} {:>9} {:>9} {:>9} {:>9}",

@@ -118,6 +118,18 @@ impl Window {
     pub fn targets(&self) -> impl Iterator<Item = &WindowAgent> {
         self.agents.iter().filter(|a| a.target)
     }
+
+    /// One window per target agent holding that agent alone (its neighbours removed): the
+    /// same targets, scored the same way, but with no one to interact with. Comparing a
+    /// model's metrics on these with its metrics on the full windows measures what the
+    /// neighbours contribute.
+    pub fn isolated_targets(&self) -> impl Iterator<Item = Window> + '_ {
+        self.targets().map(|a| Window {
+            file: self.file.clone(),
+            frames: self.frames.clone(),
+            agents: vec![a.clone()],
+        })
+    }
 }
 
 /// Cuts one recording into windows.
