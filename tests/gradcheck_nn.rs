@@ -134,6 +134,18 @@ mod gradcheck {
         }
 
         #[test]
+        fn fused_packed_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
+            let heads = inputs[0].shape()[1];
+            let packed = packed_inputs(&inputs);
+            gradcheck(|v| fused::attention_packed(&v[0], &v[1], heads, Some(&v[2]), Some(&mask), false).out, &packed)?;
+        }
+
+        #[test]
+        fn fused_packed_equals_fused_split((inputs, mask, _) in attention_case(), use_bias in any::<bool>()) {
+            packed_vs_split(&inputs, use_bias, &mask).map_err(TestCaseError::fail)?;
+        }
+
+        #[test]
         fn composed_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
             gradcheck(|v| composed::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out, &inputs)?;
         }
@@ -143,6 +155,115 @@ mod gradcheck {
             let inputs = if use_bias { &inputs[..] } else { &inputs[..3] };
             fused_vs_composed_f32(inputs, use_mask.then_some(&mask)).map_err(TestCaseError::fail)?;
         }
+    }
+
+    /// `[q, k, v, bias]` with split heads → `[q, kv, bias]` in the projections' layout:
+    /// `q` `[b, lq, h·dh]`, `kv` `[b, lk, 2·h·dh]` (each token's keys, then its values).
+    fn packed_inputs(inputs: &[Tensor<f64>]) -> Vec<Tensor<f64>> {
+        let (q, k, v) = (&inputs[0], &inputs[1], &inputs[2]);
+        let [b, h, lq, dh] = q.shape().try_into().unwrap();
+        let lk = k.shape()[2];
+        let qp = Tensor::from_fn(&[b, lq, h * dh], |i| {
+            let (bi, t, c) = (i / (lq * h * dh), i / (h * dh) % lq, i % (h * dh));
+            q.at(&[bi, c / dh, t, c % dh])
+        });
+        let kv = Tensor::from_fn(&[b, lk, 2 * h * dh], |i| {
+            let (bi, t, c) = (
+                i / (lk * 2 * h * dh),
+                i / (2 * h * dh) % lk,
+                i % (2 * h * dh),
+            );
+            let (src, c) = if c < h * dh { (k, c) } else { (v, c - h * dh) };
+            src.at(&[bi, c / dh, t, c % dh])
+        });
+        vec![qp, kv, inputs[3].clone()]
+    }
+
+    /// The packed layout computes exactly what the split layout does: outputs (heads
+    /// merged), probabilities and every gradient, to rounding of the same arithmetic.
+    fn packed_vs_split(
+        inputs: &[Tensor<f64>],
+        use_bias: bool,
+        mask: &Tensor<bool>,
+    ) -> Result<(), String> {
+        let (b, h, lq, dh) = (
+            inputs[0].shape()[0],
+            inputs[0].shape()[1],
+            inputs[0].shape()[2],
+            inputs[0].shape()[3],
+        );
+        let lk = inputs[1].shape()[2];
+        let packed = packed_inputs(inputs);
+        let tape = Tape::<f64>::new();
+        let split: Vec<Var<f64>> = inputs.iter().map(|t| tape.leaf(t.clone())).collect();
+        let pk: Vec<Var<f64>> = packed.iter().map(|t| tape.leaf(t.clone())).collect();
+        let a = fused::attention(
+            &split[0],
+            &split[1],
+            &split[2],
+            use_bias.then_some(&split[3]),
+            Some(mask),
+            true,
+        );
+        let c = fused::attention_packed(
+            &pk[0],
+            &pk[1],
+            h,
+            use_bias.then_some(&pk[2]),
+            Some(mask),
+            true,
+        );
+        let merged = a.out.permute(&[0, 2, 1, 3]).reshape(&[b, lq, h * dh]);
+        let w = Tensor::from_fn(merged.shape(), |i| ((i * 7) % 5) as f64 - 2.0);
+        let loss = merged
+            .mul(&tape.constant(w.clone()))
+            .sum_all()
+            .add(&c.out.mul(&tape.constant(w)).sum_all());
+        let grads = tape.backward(&loss);
+        let close = |x: &Tensor<f64>, y: &Tensor<f64>, what: &str| {
+            let scale = y.data().iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let diff = x.max_abs_diff(y);
+            if diff > 1e-12 * scale {
+                Err(format!("{what}: packed and split differ by {diff}"))
+            } else {
+                Ok(())
+            }
+        };
+        close(c.out.value(), merged.value(), "output")?;
+        close(
+            c.weights.as_ref().unwrap(),
+            a.weights.as_ref().unwrap(),
+            "probabilities",
+        )?;
+        let gq = grads.get_or_zeros(&split[0]);
+        let gq_packed = Tensor::from_fn(&[b, lq, h * dh], |i| {
+            let (bi, t, c) = (i / (lq * h * dh), i / (h * dh) % lq, i % (h * dh));
+            gq.at(&[bi, c / dh, t, c % dh])
+        });
+        close(&grads.get_or_zeros(&pk[0]), &gq_packed, "dq")?;
+        let (gk, gv) = (grads.get_or_zeros(&split[1]), grads.get_or_zeros(&split[2]));
+        let gkv_packed = Tensor::from_fn(&[b, lk, 2 * h * dh], |i| {
+            let (bi, t, c) = (
+                i / (lk * 2 * h * dh),
+                i / (2 * h * dh) % lk,
+                i % (2 * h * dh),
+            );
+            let (src, c) = if c < h * dh {
+                (&gk, c)
+            } else {
+                (&gv, c - h * dh)
+            };
+            src.at(&[bi, c / dh, t, c % dh])
+        });
+        close(&grads.get_or_zeros(&pk[1]), &gkv_packed, "dkv")?;
+        if use_bias {
+            close(
+                &grads.get_or_zeros(&pk[2]),
+                &grads.get_or_zeros(&split[3]),
+                "dbias",
+            )?;
+        }
+        Ok(())
     }
 
     fn to_f32(t: &Tensor<f64>) -> Tensor<f32> {
@@ -288,6 +409,14 @@ mod gradcheck {
         }
     }
 
+    #[test]
+    fn packed_layout_equals_split_on_every_kernel_path() {
+        for (lq, lk, dh) in PATHS {
+            let (inputs, mask) = sized_case(lq, lk, dh);
+            packed_vs_split(&inputs, true, &mask).unwrap();
+        }
+    }
+
     fn fused_attention_gradcheck((inputs, mask): (Vec<Tensor<f64>>, Tensor<bool>)) {
         let config = autograd::gradcheck::GradCheckConfig {
             max_elements_per_input: Some(40),
@@ -324,6 +453,91 @@ mod gradcheck {
             for d in 0..dh {
                 assert_eq!(out.at(&[1, h, 5, d]), 0.0);
             }
+        }
+    }
+
+    /// Multi-head attention with the fused kernel (which reads heads in the projections'
+    /// layout) and with the composed reference (which splits heads out): the same outputs,
+    /// parameter gradients and, on a token grid, the same traced probabilities and value
+    /// norms, in f32.
+    #[test]
+    fn multi_head_attention_kernels_agree_in_f32() {
+        use nn::{GridAttentionOutput, TokenGrid};
+        let (n, l, d, heads) = (3, 5, 32, 2);
+        let mut r = rng(11);
+        let x = Tensor::<f32>::randn(&[n, l, d], 1.0, &mut r);
+        let bias = Tensor::<f32>::randn(&[n, heads, l, l], 0.5, &mut r);
+        let padding = Tensor::from_fn(&[n, l], |i| i % 7 == 3);
+        // Grid: tokens 0..11 placed in 3 sequences of 5 cells, the rest of the cells empty.
+        let rows = 11;
+        let row_cells: Vec<usize> = (0..rows).map(|t| t + t / 4).collect();
+        let mut cell_rows = vec![0; n * l];
+        let mut empty = vec![true; n * l];
+        for (t, &c) in row_cells.iter().enumerate() {
+            cell_rows[c] = t;
+            empty[c] = false;
+        }
+        let grid = TokenGrid {
+            n,
+            len: l,
+            cell_rows,
+            row_cells,
+        };
+        let grid_padding = Tensor::from_vec(empty, &[n, l]);
+        let tokens = Tensor::<f32>::randn(&[rows, d], 1.0, &mut r);
+        let run = |kernel: AttentionKernel| {
+            let mut store = ParamStore::<f32>::new();
+            let mut mha = MultiHeadAttention::new(
+                &mut store,
+                "attn",
+                d,
+                heads,
+                AttentionKernel::Fused,
+                &mut rng(5),
+            );
+            mha.set_kernel(kernel);
+            let tape = Tape::<f32>::new();
+            let p = store.bind(&tape, Mode::Eval);
+            let (xv, bv, tv) = (
+                tape.leaf(x.clone()),
+                tape.leaf(bias.clone()),
+                tape.leaf(tokens.clone()),
+            );
+            let a = mha.forward(
+                &p,
+                &xv,
+                AttentionArgs {
+                    bias: Some(&bv),
+                    key_padding: Some(&padding),
+                    return_weights: true,
+                    ..Default::default()
+                },
+            );
+            let GridAttentionOutput { out, trace } =
+                mha.forward_grid(&p, &tv, &grid, Some(&bv), &grid_padding, true);
+            let loss = a.out.sum_all().add(&out.mul(&out).sum_all());
+            let grads = p.gradients(&tape.backward(&loss));
+            let trace = trace.unwrap();
+            let mut all = vec![
+                a.out.value().clone(),
+                a.weights.unwrap(),
+                out.value().clone(),
+                trace.weights,
+                trace.value_norms,
+            ];
+            all.extend(grads);
+            all
+        };
+        let (fused, composed) = (run(AttentionKernel::Fused), run(AttentionKernel::Composed));
+        assert_eq!(fused.len(), composed.len());
+        for (i, (x, y)) in fused.iter().zip(&composed).enumerate() {
+            assert_eq!(x.shape(), y.shape(), "item {i}");
+            let scale = y.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+            let diff = x.max_abs_diff(y) as f32;
+            assert!(
+                diff <= 1e-5 * scale,
+                "item {i}: kernels differ by {diff} (scale {scale})"
+            );
         }
     }
 

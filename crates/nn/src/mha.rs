@@ -4,7 +4,7 @@
 use autograd::{Float, Tensor, Var};
 use rand::Rng;
 
-use crate::attention::{AttentionKernel, AttentionOutput, attention};
+use crate::attention::{AttentionKernel, AttentionOutput, attention, fused};
 use crate::init::Init;
 use crate::linear::Linear;
 use crate::params::{Binding, ParamStore};
@@ -150,18 +150,6 @@ impl MultiHeadAttention {
         );
         let (n, lq, lk) = (xs[0], xs[1], ms[1]);
         let (h, dh) = (self.heads, self.dim / self.heads);
-        let q = self
-            .q
-            .forward(p, x)
-            .reshape(&[n, lq, h, dh])
-            .permute(&[0, 2, 1, 3]);
-        let kv = self
-            .kv
-            .forward(p, memory)
-            .reshape(&[n, lk, 2, h, dh])
-            .permute(&[2, 0, 3, 1, 4]);
-        let k = kv.narrow(0, 0, 1).reshape(&[n, h, lk, dh]);
-        let v = kv.narrow(0, 1, 1).reshape(&[n, h, lk, dh]);
         let mask = args.key_padding.map(|m| {
             assert_eq!(
                 m.shape(),
@@ -171,6 +159,20 @@ impl MultiHeadAttention {
             );
             m.reshape(&[n, 1, 1, lk])
         });
+        let (q, kv) = (self.q.forward(p, x), self.kv.forward(p, memory));
+        if self.kernel == AttentionKernel::Fused {
+            // The fused kernel reads heads where the projections wrote them.
+            let core =
+                fused::attention_packed(&q, &kv, h, args.bias, mask.as_ref(), args.return_weights);
+            return AttentionOutput {
+                out: self.o.forward(p, &core.out),
+                weights: core.weights,
+            };
+        }
+        let q = q.reshape(&[n, lq, h, dh]).permute(&[0, 2, 1, 3]);
+        let kv = kv.reshape(&[n, lk, 2, h, dh]).permute(&[2, 0, 3, 1, 4]);
+        let k = kv.narrow(0, 0, 1).reshape(&[n, h, lk, dh]);
+        let v = kv.narrow(0, 1, 1).reshape(&[n, h, lk, dh]);
         let core = attention(
             self.kernel,
             &q,
@@ -220,21 +222,36 @@ impl MultiHeadAttention {
             key_padding.shape()
         );
         let (h, dh) = (self.heads, self.dim / self.heads);
+        let mask = key_padding.reshape(&[n, 1, 1, l]);
         let q = self
             .q
             .forward(p, x)
             .index_select(0, &grid.cell_rows)
-            .reshape(&[n, l, h, dh])
-            .permute(&[0, 2, 1, 3]);
+            .reshape(&[n, l, self.dim]);
         let kv = self
             .kv
             .forward(p, x)
             .index_select(0, &grid.cell_rows)
-            .reshape(&[n, l, 2, h, dh])
-            .permute(&[2, 0, 3, 1, 4]);
+            .reshape(&[n, l, 2 * self.dim]);
+        if self.kernel == AttentionKernel::Fused {
+            let core = fused::attention_packed(&q, &kv, h, bias, Some(&mask), trace);
+            let trace = core.weights.map(|weights| AttentionTrace {
+                weights,
+                value_norms: packed_value_norms(kv.value(), h),
+            });
+            let merged = core
+                .out
+                .reshape(&[n * l, self.dim])
+                .index_select(0, &grid.row_cells);
+            return GridAttentionOutput {
+                out: self.o.forward(p, &merged),
+                trace,
+            };
+        }
+        let q = q.reshape(&[n, l, h, dh]).permute(&[0, 2, 1, 3]);
+        let kv = kv.reshape(&[n, l, 2, h, dh]).permute(&[2, 0, 3, 1, 4]);
         let k = kv.narrow(0, 0, 1).reshape(&[n, h, l, dh]);
         let v = kv.narrow(0, 1, 1).reshape(&[n, h, l, dh]);
-        let mask = key_padding.reshape(&[n, 1, 1, l]);
         let core = attention(self.kernel, &q, &k, &v, bias, Some(&mask), trace);
         let trace = core.weights.map(|weights| AttentionTrace {
             weights,
@@ -250,6 +267,23 @@ impl MultiHeadAttention {
             trace,
         }
     }
+}
+
+/// `||v||` per head of packed keys and values `[n, L, 2 · heads · d_head]` (values in the
+/// second half of each row): `[n, heads, L]`, as [`value_norms`] gives for split heads.
+fn packed_value_norms<T: Float>(kv: &Tensor<T>, heads: usize) -> Tensor<T> {
+    let s = kv.shape();
+    let (n, l, width) = (s[0], s[1], s[2] / 2);
+    let dh = width / heads;
+    let data = kv.data();
+    Tensor::from_fn(&[n, heads, l], |i| {
+        let (b, h, j) = (i / (heads * l), i / l % heads, i % l);
+        let at = (b * l + j) * 2 * width + width + h * dh;
+        data[at..at + dh]
+            .iter()
+            .fold(T::ZERO, |acc, &x| acc + x * x)
+            .sqrt()
+    })
 }
 
 /// `||v||` over the last axis of `[n, heads, L, d_head]` values: `[n, heads, L]`.

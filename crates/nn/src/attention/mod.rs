@@ -9,6 +9,8 @@
 
 pub mod composed;
 pub mod fused;
+mod pair;
+mod rows;
 mod small;
 
 use autograd::{Float, Tensor, Var};

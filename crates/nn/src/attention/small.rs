@@ -14,6 +14,8 @@
 
 use autograd::Float;
 
+use super::rows::Rows;
+
 /// Vector width of the small path: key blocks up to this many keys take it.
 pub const LANES: usize = 16;
 
@@ -22,52 +24,45 @@ pub fn padded(width: usize) -> usize {
     width.div_ceil(LANES) * LANES
 }
 
-/// Writes `src` (`rows × cols`, row-major, `rows ≤ LANES`) transposed into `dst`
-/// (`cols × LANES`): `dst[c·LANES + r] = src[r·cols + c]`. Lanes `r ≥ rows` are left as they
-/// are: the caller keeps them zero (a scratch used for one shape is zeroed once).
-pub fn transpose_padded<T: Float>(src: &[T], rows: usize, cols: usize, dst: &mut [T]) {
-    assert!(rows <= LANES && dst.len() >= cols * LANES && src.len() >= rows * cols);
+/// Writes `src` (`rows ≤ LANES`) transposed into `dst` (`cols × LANES`):
+/// `dst[c·LANES + r] = src[r][c]`. Lanes `r ≥ rows` are left as they are: the caller keeps
+/// them zero (a scratch used for one shape is zeroed once).
+pub fn transpose_padded<T: Float>(src: Rows<'_, T>, dst: &mut [T]) {
+    let (rows, cols) = (src.rows, src.cols);
+    assert!(rows <= LANES && dst.len() >= cols * LANES);
     if cols == LANES {
         // The model's head width: constant store offsets, no per-element bounds checks.
         let dst: &mut [T; LANES * LANES] = (&mut dst[..LANES * LANES])
             .try_into()
             .expect("LANES² block");
-        let src = &src[..rows * LANES];
+        let (raw, stride) = (src.raw(), src.stride);
         for (c, out) in dst.chunks_exact_mut(LANES).enumerate() {
             for (r, o) in out.iter_mut().take(rows).enumerate() {
-                *o = src[r * LANES + c];
+                *o = raw[r * stride + c];
             }
         }
         return;
     }
-    for (r, row) in src.chunks_exact(cols).take(rows).enumerate() {
-        for (c, &x) in row.iter().enumerate() {
+    for r in 0..rows {
+        for (c, &x) in src.row(r).iter().enumerate() {
             dst[c * LANES + r] = x;
         }
     }
 }
 
-/// `src` (`rows × cols`) with rows padded to a multiple of [`LANES`]: `src` itself when
-/// `cols` already is one, else a copy in `dst` (padding columns zero).
-pub fn padded_rows<'a, T: Float>(
-    src: &'a [T],
-    rows: usize,
-    cols: usize,
-    dst: &'a mut [T],
-) -> &'a [T] {
+/// `src` with rows padded to a multiple of [`LANES`] elements: `src` itself when its width
+/// already is one, else a copy in `dst` (padding columns zero, rows `padded(cols)` apart).
+pub fn padded_rows<'a, T: Float>(src: Rows<'a, T>, dst: &'a mut [T]) -> Rows<'a, T> {
+    let (rows, cols) = (src.rows, src.cols);
     let width = padded(cols);
     if width == cols {
-        return &src[..rows * cols];
+        return src;
     }
-    for (out, row) in dst
-        .chunks_exact_mut(width)
-        .take(rows)
-        .zip(src.chunks_exact(cols))
-    {
-        out[..cols].copy_from_slice(row);
+    for (r, out) in dst.chunks_exact_mut(width).take(rows).enumerate() {
+        out[..cols].copy_from_slice(src.row(r));
         out[cols..].fill(T::ZERO);
     }
-    &dst[..rows * width]
+    Rows::new(&dst[..rows * width], rows, width, width)
 }
 
 /// Writes `src` (`rows × cols`) transposed into `dst` (`cols × rows`).
@@ -101,25 +96,15 @@ fn store<T: Float>(dst: &mut [T], acc: &[T; LANES], alpha: T) {
     }
 }
 
-/// `out[i·n + j] = alpha · Σ_c a[i·inner + c] · bt[c·LANES + j]` for `i < rows`, `j < n`
-/// (`n ≤ LANES`; `bt` from [`transpose_padded`]).
-pub fn a_bt<T: Float>(
-    a: &[T],
-    rows: usize,
-    inner: usize,
-    bt: &[T],
-    n: usize,
-    alpha: T,
-    out: &mut [T],
-) {
+/// `out[i·n + j] = alpha · Σ_c a[i][c] · bt[c·LANES + j]` for `i < a.rows`, `j < n`
+/// (`n ≤ LANES`; `bt` from [`transpose_padded`], `a.cols` rows of it).
+pub fn a_bt<T: Float>(a: Rows<'_, T>, bt: &[T], n: usize, alpha: T, out: &mut [T]) {
     debug_assert!(n <= LANES);
+    let (rows, inner) = (a.rows, a.cols);
     let bt = &bt[..inner * LANES];
     let mut i = 0;
     while i + 4 <= rows {
-        let r0 = &a[i * inner..][..inner];
-        let r1 = &a[(i + 1) * inner..][..inner];
-        let r2 = &a[(i + 2) * inner..][..inner];
-        let r3 = &a[(i + 3) * inner..][..inner];
+        let (r0, r1, r2, r3) = (a.row(i), a.row(i + 1), a.row(i + 2), a.row(i + 3));
         let (mut c0, mut c1, mut c2, mut c3) = (
             [T::ZERO; LANES],
             [T::ZERO; LANES],
@@ -140,9 +125,8 @@ pub fn a_bt<T: Float>(
         i += 4;
     }
     while i < rows {
-        let r0 = &a[i * inner..][..inner];
         let mut c0 = [T::ZERO; LANES];
-        for (c, &x) in r0.iter().enumerate() {
+        for (c, &x) in a.row(i).iter().enumerate() {
             axpy(&mut c0, x, chunk(bt, c * LANES));
         }
         store(&mut out[i * n..][..n], &c0, alpha);
@@ -150,20 +134,22 @@ pub fn a_bt<T: Float>(
     }
 }
 
-/// `out[i·cols + c] = alpha · Σ_j coef[i·n + j] · b[j·padded(cols) + c]` for `i < rows`,
-/// `c < cols` (`b` from [`padded_rows`], `n` rows of it).
+/// `out[i·cols + c] = alpha · Σ_j coef[i·n + j] · b[j][c]` for `i < rows`, `c < cols`,
+/// `j < n = b.rows` (`b` from [`padded_rows`]: its width a multiple of [`LANES`], of which
+/// the first `cols` are written).
 pub fn c_b<T: Float>(
     coef: &[T],
     rows: usize,
-    n: usize,
-    b: &[T],
+    b: Rows<'_, T>,
     cols: usize,
     alpha: T,
     out: &mut [T],
 ) {
-    let width = padded(cols);
-    let b = &b[..n * width];
+    let (n, width, stride) = (b.rows, b.cols, b.stride);
+    debug_assert!(width % LANES == 0 && width >= cols);
+    let b = b.raw();
     for c0 in (0..width).step_by(LANES) {
+        // `c0 < cols`: the width is `cols` rounded up to a multiple of LANES.
         let w = LANES.min(cols - c0);
         let mut i = 0;
         while i + 4 <= rows {
@@ -178,7 +164,7 @@ pub fn c_b<T: Float>(
                 [T::ZERO; LANES],
             );
             for j in 0..n {
-                let row = chunk(b, j * width + c0);
+                let row = chunk(b, j * stride + c0);
                 axpy(&mut a0, r0[j], row);
                 axpy(&mut a1, r1[j], row);
                 axpy(&mut a2, r2[j], row);
@@ -194,7 +180,7 @@ pub fn c_b<T: Float>(
             let r0 = &coef[i * n..][..n];
             let mut a0 = [T::ZERO; LANES];
             for (j, &x) in r0.iter().enumerate() {
-                axpy(&mut a0, x, chunk(b, j * width + c0));
+                axpy(&mut a0, x, chunk(b, j * stride + c0));
             }
             store(&mut out[i * cols + c0..][..w], &a0, alpha);
             i += 1;
@@ -206,18 +192,6 @@ pub fn c_b<T: Float>(
 mod tests {
     use super::*;
 
-    fn naive_a_bt(a: &[f64], b: &[f64], rows: usize, inner: usize, n: usize) -> Vec<f64> {
-        let mut out = vec![0.0; rows * n];
-        for i in 0..rows {
-            for j in 0..n {
-                out[i * n + j] = (0..inner)
-                    .map(|c| a[i * inner + c] * b[j * inner + c])
-                    .sum();
-            }
-        }
-        out
-    }
-
     fn values(len: usize, seed: usize) -> Vec<f64> {
         (0..len)
             .map(|i| (((i + seed) * 7919) % 101) as f64 / 50.0 - 1.0)
@@ -226,33 +200,51 @@ mod tests {
 
     #[test]
     fn a_bt_matches_the_definition() {
-        for (rows, inner, n) in [(1, 1, 1), (5, 3, 7), (12, 16, 12), (9, 20, 16), (4, 17, 2)] {
-            let (a, b) = (values(rows * inner, 1), values(n * inner, 2));
+        for (rows, inner, n, stride) in [
+            (1, 1, 1, 1),
+            (5, 3, 7, 4),
+            (12, 16, 12, 64),
+            (9, 20, 16, 20),
+            (4, 17, 2, 30),
+        ] {
+            let (a, b) = (values(rows * stride, 1), values(n * inner, 2));
+            let a_rows = Rows::new(&a, rows, inner, stride);
             let mut bt = vec![0.0; inner * LANES];
-            transpose_padded(&b, n, inner, &mut bt);
+            transpose_padded(Rows::new(&b, n, inner, inner), &mut bt);
             let mut out = vec![0.0; rows * n];
-            a_bt(&a, rows, inner, &bt, n, 0.5, &mut out);
-            let want = naive_a_bt(&a, &b, rows, inner, n);
-            for (o, w) in out.iter().zip(&want) {
-                assert!(
-                    (o - 0.5 * w).abs() < 1e-12,
-                    "{rows}×{inner}×{n}: {o} vs {w}"
-                );
+            a_bt(a_rows, &bt, n, 0.5, &mut out);
+            for i in 0..rows {
+                for j in 0..n {
+                    let want: f64 = (0..inner)
+                        .map(|c| a[i * stride + c] * b[j * inner + c])
+                        .sum();
+                    let got = out[i * n + j];
+                    assert!(
+                        (got - 0.5 * want).abs() < 1e-12,
+                        "{rows}×{inner}×{n}: {got} vs {want}"
+                    );
+                }
             }
         }
     }
 
     #[test]
     fn c_b_matches_the_definition() {
-        for (rows, n, cols) in [(1, 1, 1), (5, 3, 7), (12, 12, 16), (9, 16, 20), (6, 2, 33)] {
-            let (coef, b) = (values(rows * n, 3), values(n * cols, 4));
+        for (rows, n, cols, stride) in [
+            (1, 1, 1, 1),
+            (5, 3, 7, 9),
+            (12, 12, 16, 128),
+            (9, 16, 20, 20),
+            (6, 2, 33, 40),
+        ] {
+            let (coef, b) = (values(rows * n, 3), values(n * stride, 4));
             let mut scratch = vec![9.0; n * padded(cols)];
-            let bp = padded_rows(&b, n, cols, &mut scratch);
+            let bp = padded_rows(Rows::new(&b, n, cols, stride), &mut scratch);
             let mut out = vec![0.0; rows * cols];
-            c_b(&coef, rows, n, bp, cols, 2.0, &mut out);
+            c_b(&coef, rows, bp, cols, 2.0, &mut out);
             for i in 0..rows {
                 for c in 0..cols {
-                    let want: f64 = (0..n).map(|j| coef[i * n + j] * b[j * cols + c]).sum();
+                    let want: f64 = (0..n).map(|j| coef[i * n + j] * b[j * stride + c]).sum();
                     let got = out[i * cols + c];
                     assert!((got - 2.0 * want).abs() < 1e-12, "{rows}×{n}×{cols}");
                 }

@@ -1,0 +1,436 @@
+//! The fused kernel's work on one (batch, head) pair: forward and backward of
+//! `softmax(scale · Q Kᵀ + B, mask) V` for that pair's rows, wherever they live
+//! ([`Place`]), into contiguous per-pair outputs.
+//!
+//! Forward: `S = scale·Q Kᵀ` into a per-thread scratch block; per row, bias, mask and
+//! maximum in one pass; then the exponentials and row sums — for short rows (< 32 keys) one
+//! vectorised exp over the whole block, for long rows a fused exp-and-sum per row — and
+//! `O = P V`, each output row scaled by its `1/sum` afterwards. Only the output and two
+//! numbers per row (maximum and `1/sum`) are saved. Backward recomputes
+//! `P = exp(S − max)·inv` instead of storing every probability matrix, then `dP = dO Vᵀ`,
+//! `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`
+//! and `dB = dS`. Pairs with at most `small::LANES` keys (the model's temporal and decoder
+//! attention) compute the products with [`small`]'s register-blocked loops, longer ones
+//! with faer, whose small-matrix path spends most of its time packing such short blocks
+//! (docs/benchmarks.md).
+
+use autograd::Float;
+use autograd::kernels::reduce::sum_slice;
+use autograd::shape::broadcast_strides;
+use faer::linalg::matmul::matmul as faer_matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use super::rows::Rows;
+use super::small;
+
+/// Dot product with eight independent accumulators (vectorises; fixed order).
+#[inline]
+fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+    let mut acc = [T::ZERO; 8];
+    let mut ca = a.chunks_exact(8);
+    let mut cb = b.chunks_exact(8);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut tail = T::ZERO;
+    for (&x, &y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// Maximum of a row with eight independent lanes (vectorises); `-inf` if empty.
+#[inline]
+fn row_max<T: Float>(s: &[T]) -> T {
+    let mut acc = [T::NEG_INFINITY; 8];
+    let mut chunks = s.chunks_exact(8);
+    for c in &mut chunks {
+        for l in 0..8 {
+            acc[l] = acc[l].max(c[l]);
+        }
+    }
+    let tail = chunks
+        .remainder()
+        .iter()
+        .copied()
+        .fold(T::NEG_INFINITY, T::max);
+    let a = [
+        acc[0].max(acc[4]),
+        acc[1].max(acc[5]),
+        acc[2].max(acc[6]),
+        acc[3].max(acc[7]),
+    ];
+    a[0].max(a[2]).max(a[1].max(a[3])).max(tail)
+}
+
+/// Where the bias and the mask of pair `(b, h)`, row `i`, column `j` live.
+#[derive(Clone)]
+pub struct Broadcast {
+    strides: Vec<usize>,
+}
+
+impl Broadcast {
+    /// Strides of a tensor of `shape` broadcast to `full` (`[batch, heads, Lq, Lk]`).
+    pub fn new(shape: &[usize], full: &[usize; 4]) -> Self {
+        Self {
+            strides: broadcast_strides(shape, full),
+        }
+    }
+
+    #[inline]
+    fn row(&self, b: usize, h: usize, i: usize) -> usize {
+        b * self.strides[0] + h * self.strides[1] + i * self.strides[2]
+    }
+
+    #[inline]
+    fn col(&self) -> usize {
+        self.strides[3]
+    }
+}
+
+/// Where one operand's rows of pair `(b, h)` start, and how far apart rows are (elements).
+#[derive(Clone, Copy, Debug)]
+pub struct Place {
+    base: usize,
+    batch: usize,
+    head: usize,
+    /// Elements from one row to the next.
+    pub row: usize,
+}
+
+impl Place {
+    /// Heads split out: `[batch, heads, len, d_head]`.
+    pub fn split(heads: usize, len: usize, d_head: usize) -> Self {
+        Self {
+            base: 0,
+            batch: heads * len * d_head,
+            head: len * d_head,
+            row: d_head,
+        }
+    }
+
+    /// Heads packed in each token's row, as a projection writes them: token `i` of batch
+    /// item `b` is `row` elements wide, and head `h` sits at `base + h·d_head` in it.
+    pub fn packed(base: usize, len: usize, row: usize, d_head: usize) -> Self {
+        Self {
+            base,
+            batch: len * row,
+            head: d_head,
+            row,
+        }
+    }
+
+    /// Offset of pair `(b, h)`'s first row.
+    #[inline]
+    pub fn at(&self, b: usize, h: usize) -> usize {
+        self.base + b * self.batch + h * self.head
+    }
+}
+
+/// Everything the pairs read.
+pub struct Problem<'a, T> {
+    pub q: &'a [T],
+    pub k: &'a [T],
+    pub v: &'a [T],
+    /// Where `q` (and the output `o`, and its gradient) rows are.
+    pub q_at: Place,
+    pub k_at: Place,
+    pub v_at: Place,
+    pub bias: Option<(&'a [T], &'a Broadcast)>,
+    pub mask: Option<(&'a [bool], &'a Broadcast)>,
+    /// `[batch, heads, Lq, Lk, d_head]`.
+    pub dims: [usize; 5],
+    pub scale: T,
+}
+
+/// Per-thread scratch: two `[Lq, Lk]` blocks (scores/probabilities and their gradient),
+/// and for the small path the packed operands.
+pub struct PairScratch<T> {
+    block: Vec<T>,
+    block2: Vec<T>,
+    row_scale: Vec<T>,
+    /// Small path: `Kᵀ` and `Vᵀ` padded to `LANES` columns (`[dh, LANES]`; the padding
+    /// lanes stay zero: a scratch serves one call, so one shape).
+    kt: Vec<T>,
+    vt: Vec<T>,
+    /// Small path: K, V, Q and dO with rows padded to a multiple of `LANES`.
+    kp: Vec<T>,
+    vp: Vec<T>,
+    qp: Vec<T>,
+    dop: Vec<T>,
+    /// Small path: `Pᵀ` and `dSᵀ` (`[Lk, Lq]`).
+    pt: Vec<T>,
+    dst: Vec<T>,
+}
+
+impl<T: Float> PairScratch<T> {
+    /// Scratch for pairs of `dims` (`[batch, heads, Lq, Lk, d_head]`).
+    pub fn new(dims: [usize; 5]) -> Self {
+        let [_, _, lq, lk, dh] = dims;
+        let z = |n: usize| vec![T::ZERO; if uses_small_path(lk) { n } else { 0 }];
+        // Row copies are only needed when dh is not a multiple of the lane count.
+        let dhp = if small::padded(dh) == dh {
+            0
+        } else {
+            small::padded(dh)
+        };
+        Self {
+            block: vec![T::ZERO; lq * lk],
+            block2: vec![T::ZERO; lq * lk],
+            row_scale: vec![T::ZERO; lq],
+            kt: z(dh * small::LANES),
+            vt: z(dh * small::LANES),
+            kp: z(lk * dhp),
+            vp: z(lk * dhp),
+            qp: z(lq * dhp),
+            dop: z(lq * dhp),
+            pt: z(lk * lq),
+            dst: z(lk * lq),
+        }
+    }
+}
+
+/// Whether pairs with `lk` keys take the small path ([`small`]) instead of faer GEMMs.
+#[inline]
+fn uses_small_path(lk: usize) -> bool {
+    lk <= small::LANES
+}
+
+/// Rows shorter than this take the whole-block exp path in forward.
+const SHORT_ROW: usize = 32;
+
+/// `dst (rows × cols, contiguous) = alpha · lhs · rhs` on one thread.
+#[inline]
+fn gemm<T: Float>(
+    dst: &mut [T],
+    rows: usize,
+    cols: usize,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    alpha: T,
+) {
+    let dst = MatMut::from_row_major_slice_mut(dst, rows, cols);
+    faer_matmul(dst, Accum::Replace, lhs, rhs, alpha, Par::Seq);
+}
+
+/// A contiguous row-major block as a faer view.
+#[inline]
+fn mat<T: Float>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice(data, rows, cols)
+}
+
+impl<'a, T: Float> Problem<'a, T> {
+    /// Pair `(b, h)`'s query, key and value rows.
+    #[inline]
+    fn blocks(&self, b: usize, h: usize) -> (Rows<'a, T>, Rows<'a, T>, Rows<'a, T>) {
+        let [_, _, lq, lk, dh] = self.dims;
+        (
+            Rows::new(&self.q[self.q_at.at(b, h)..], lq, dh, self.q_at.row),
+            Rows::new(&self.k[self.k_at.at(b, h)..], lk, dh, self.k_at.row),
+            Rows::new(&self.v[self.v_at.at(b, h)..], lk, dh, self.v_at.row),
+        )
+    }
+
+    /// Pair `(b, h)`'s rows of a tensor laid out like `q` (the output and its gradient).
+    #[inline]
+    fn like_q(&self, data: &'a [T], b: usize, h: usize) -> Rows<'a, T> {
+        let [_, _, lq, _, dh] = self.dims;
+        Rows::new(&data[self.q_at.at(b, h)..], lq, dh, self.q_at.row)
+    }
+
+    /// Adds the bias to a row of scaled scores, sets masked entries to `-inf` and returns the
+    /// row maximum.
+    #[inline]
+    fn adjust_row(&self, b: usize, h: usize, i: usize, s: &mut [T]) -> T {
+        let lk = self.dims[3];
+        if let Some((bias, at)) = self.bias {
+            let (base, step) = (at.row(b, h, i), at.col());
+            if step == 1 {
+                s.iter_mut()
+                    .zip(&bias[base..base + lk])
+                    .for_each(|(x, &b)| *x += b);
+            } else {
+                s.iter_mut()
+                    .enumerate()
+                    .for_each(|(j, x)| *x += bias[base + j * step]);
+            }
+        }
+        if let Some((mask, at)) = self.mask {
+            let (base, step) = (at.row(b, h, i), at.col());
+            for (j, x) in s.iter_mut().enumerate() {
+                if mask[base + j * step] {
+                    *x = T::NEG_INFINITY;
+                }
+            }
+        }
+        row_max(s)
+    }
+
+    /// `S = scale · Q Kᵀ` for pair `(b, h)` into `s` (`[Lq, Lk]`).
+    fn scores(&self, b: usize, h: usize, sc_kt: &mut [T], s: &mut [T]) {
+        let lk = self.dims[3];
+        let (qs, ks, _) = self.blocks(b, h);
+        if uses_small_path(lk) {
+            small::transpose_padded(ks, sc_kt);
+            small::a_bt(qs, sc_kt, lk, self.scale, s);
+        } else {
+            gemm(s, qs.rows, lk, qs.mat(), ks.mat().transpose(), self.scale);
+        }
+    }
+}
+
+/// Forward of pair `(b, h)`: the output rows into `out` (`[Lq, dh]`, contiguous), the row
+/// statistics into `stats` (`[Lq, 2]`) and, if `w` is not empty, the probabilities into `w`.
+pub fn forward_pair<T: Float>(
+    problem: &Problem<'_, T>,
+    sc: &mut PairScratch<T>,
+    (b, h): (usize, usize),
+    out: &mut [T],
+    stats: &mut [T],
+    w: &mut [T],
+) {
+    let [_, _, lq, lk, dh] = problem.dims;
+    let (_, _, vs) = problem.blocks(b, h);
+    let p = &mut sc.block;
+    problem.scores(b, h, &mut sc.kt, p);
+    let inv = &mut sc.row_scale;
+    if lk < SHORT_ROW {
+        // Short rows: shift every row by its maximum, one exp over the whole block (full
+        // vector lanes instead of a padded tail per row), then the row sums.
+        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+            let max = problem.adjust_row(b, h, i, row);
+            stats[2 * i] = max;
+            if max == T::NEG_INFINITY {
+                row.fill(T::NEG_INFINITY);
+            } else {
+                row.iter_mut().for_each(|x| *x -= max);
+            }
+        }
+        T::exp_slice(p);
+        for (i, row) in p.chunks_exact(lk).enumerate() {
+            inv[i] = if stats[2 * i] == T::NEG_INFINITY {
+                T::ZERO
+            } else {
+                T::ONE / sum_slice(row)
+            };
+        }
+    } else {
+        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+            let max = problem.adjust_row(b, h, i, row);
+            stats[2 * i] = max;
+            if max == T::NEG_INFINITY {
+                row.fill(T::ZERO);
+                inv[i] = T::ZERO;
+                continue;
+            }
+            // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
+            // (narrower) output rows after the product instead of to every probability.
+            inv[i] = T::ONE / T::exp_shift_sum(row, max);
+        }
+    }
+    for i in 0..lq {
+        stats[2 * i + 1] = inv[i];
+    }
+    if uses_small_path(lk) {
+        let vp = small::padded_rows(vs, &mut sc.vp);
+        small::c_b(p, lq, vp, dh, T::ONE, out);
+    } else {
+        gemm(out, lq, dh, mat(p, lq, lk), vs.mat(), T::ONE);
+    }
+    for (o, &s) in out.chunks_exact_mut(dh).zip(inv.iter()) {
+        o.iter_mut().for_each(|x| *x *= s);
+    }
+    if !w.is_empty() {
+        for ((wr, pr), &s) in w
+            .chunks_exact_mut(lk)
+            .zip(p.chunks_exact(lk))
+            .zip(inv.iter())
+        {
+            wr.iter_mut().zip(pr).for_each(|(w, &p)| *w = p * s);
+        }
+    }
+}
+
+/// The per-pair gradient outputs, each contiguous: `dq` `[Lq, dh]`, `dk` and `dv`
+/// `[Lk, dh]`, and `ds` `[Lq, Lk]` (empty when the bias needs no gradient).
+pub struct PairGrads<'g, T> {
+    pub dq: &'g mut [T],
+    pub dk: &'g mut [T],
+    pub dv: &'g mut [T],
+    pub ds: &'g mut [T],
+}
+
+/// Backward of pair `(b, h)` from the output `out` and its gradient `go` (both laid out like
+/// `q`) and the forward's row statistics of the pair (`[Lq, 2]`).
+pub fn backward_pair<T: Float>(
+    problem: &Problem<'_, T>,
+    sc: &mut PairScratch<T>,
+    (b, h): (usize, usize),
+    (go, out): (&[T], &[T]),
+    stats: &[T],
+    grads: PairGrads<'_, T>,
+) {
+    let [_, _, lq, lk, dh] = problem.dims;
+    let (qs, ks, vs) = problem.blocks(b, h);
+    let dos = problem.like_q(go, b, h);
+    let os = problem.like_q(out, b, h);
+    let is_small = uses_small_path(lk);
+    let (p, dsb) = (&mut sc.block, &mut sc.block2);
+    problem.scores(b, h, &mut sc.kt, p);
+    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+        let max = stats[2 * i];
+        if max == T::NEG_INFINITY {
+            row.fill(T::NEG_INFINITY);
+            continue;
+        }
+        problem.adjust_row(b, h, i, row);
+        row.iter_mut().for_each(|x| *x -= max);
+    }
+    // P = exp(S − max) · inv over the whole block at once (fully masked rows give 0).
+    T::exp_slice(p);
+    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+        let inv = stats[2 * i + 1];
+        row.iter_mut().for_each(|x| *x *= inv);
+    }
+    // dP = dO Vᵀ.
+    if is_small {
+        small::transpose_padded(vs, &mut sc.vt);
+        small::a_bt(dos, &sc.vt, lk, T::ONE, dsb);
+    } else {
+        gemm(dsb, lq, lk, dos.mat(), vs.mat().transpose(), T::ONE);
+    }
+    for (i, (dsr, pr)) in dsb.chunks_exact_mut(lk).zip(p.chunks_exact(lk)).enumerate() {
+        let d_i = dot(dos.row(i), os.row(i));
+        dsr.iter_mut()
+            .zip(pr)
+            .for_each(|(x, &pj)| *x = pj * (*x - d_i));
+    }
+    let PairGrads { dq, dk, dv, ds } = grads;
+    if is_small {
+        // dV = Pᵀ dO, dQ = scale·dS K, dK = scale·dSᵀ Q on the small path.
+        small::transpose(p, lq, lk, &mut sc.pt);
+        small::transpose(dsb, lq, lk, &mut sc.dst);
+        let dop = small::padded_rows(dos, &mut sc.dop);
+        small::c_b(&sc.pt, lk, dop, dh, T::ONE, dv);
+        let kp = small::padded_rows(ks, &mut sc.kp);
+        small::c_b(dsb, lq, kp, dh, problem.scale, dq);
+        let qp = small::padded_rows(qs, &mut sc.qp);
+        small::c_b(&sc.dst, lk, qp, dh, problem.scale, dk);
+    } else {
+        gemm(dv, lk, dh, mat(p, lq, lk).transpose(), dos.mat(), T::ONE);
+        gemm(dq, lq, dh, mat(dsb, lq, lk), ks.mat(), problem.scale);
+        gemm(
+            dk,
+            lk,
+            dh,
+            mat(dsb, lq, lk).transpose(),
+            qs.mat(),
+            problem.scale,
+        );
+    }
+    if !ds.is_empty() {
+        ds.copy_from_slice(dsb);
+    }
+}
