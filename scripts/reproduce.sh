@@ -23,7 +23,7 @@ jobs=2
 e_k1=${E_K1:-6}
 e_k6=${E_K6:-4}
 e_k20=${E_K20:-2}
-e_sim=${E_SIM:-12}
+e_sim=${E_SIM:-60}
 e_vtp=${E_VTP:-2}
 # The ETH/UCY splits to run (all five for the tables; fewer for a quick check).
 splits=${SPLITS-eth hotel univ zara1 zara2}

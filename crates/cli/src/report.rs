@@ -504,6 +504,40 @@ fn vehicle_table(doc: &mut String, title: &str, g: &Group) {
         }
     }
     let _ = writeln!(doc);
+    spatial_effect(doc, g);
+}
+
+/// For each K run both with and without spatial interactions: the top-1 change that
+/// switching them on makes.
+fn spatial_effect(doc: &mut String, g: &Group) {
+    let mut lines = Vec::new();
+    for (variant, on) in &g.runs {
+        if variant.contains("nospatial") {
+            continue;
+        }
+        let Some(off) = g.runs.get(&format!("{variant}-nospatial")) else {
+            continue;
+        };
+        let (a, b) = (&on.metrics, &off.metrics);
+        let change = |x: f64, y: f64| 100.0 * (x / y - 1.0);
+        lines.push(format!(
+            "K={}: top-1 ADE {:.3} with against {:.3} without ({:+.1}%), FDE {:.3} against {:.3} ({:+.1}%)",
+            a.k,
+            a.top1_ade,
+            b.top1_ade,
+            change(a.top1_ade, b.top1_ade),
+            a.top1_fde,
+            b.top1_fde,
+            change(a.top1_fde, b.top1_fde)
+        ));
+    }
+    if !lines.is_empty() {
+        let _ = writeln!(
+            doc,
+            "Spatial interactions on against off: {}.\n",
+            lines.join("; ")
+        );
+    }
 }
 
 /// Runs `rankformer report`.
