@@ -2,6 +2,7 @@
 
 use rayon::prelude::*;
 
+use super::reduce::sum_slice;
 use super::{PARALLEL_CHUNK, PARALLEL_MIN_ELEMENTS};
 use crate::element::Float;
 use crate::tensor::Tensor;
@@ -51,8 +52,8 @@ pub fn layer_norm<T: Float>(
     let (g, b, src) = (gamma.data(), beta.data(), x.data());
     let inv_d = T::ONE / T::from_usize(d);
     let row = |y: &mut [T], xh: &mut [T], x: &[T]| -> T {
-        let mean = x.iter().copied().sum::<T>() * inv_d;
-        let var = x.iter().map(|&v| (v - mean) * (v - mean)).sum::<T>() * inv_d;
+        let mean = sum_slice(x) * inv_d;
+        let var = sum_squared_deviations(x, mean) * inv_d;
         let rs = T::ONE / (var + eps).sqrt();
         for j in 0..d {
             xh[j] = (x[j] - mean) * rs;
@@ -104,15 +105,8 @@ pub fn layer_norm_backward<T: Float>(
     let (gm, xh, gd) = (gamma.data(), saved.xhat.data(), g.data());
     let inv_d = T::ONE / T::from_usize(d);
     let row = |dx: &mut [T], xh: &[T], gr: &[T], rs: T| {
-        let mut mean_g = T::ZERO;
-        let mut mean_gx = T::ZERO;
-        for j in 0..d {
-            let gh = gr[j] * gm[j];
-            mean_g += gh;
-            mean_gx += gh * xh[j];
-        }
-        mean_g *= inv_d;
-        mean_gx *= inv_d;
+        let (sum_g, sum_gx) = gain_sums(gr, gm, xh);
+        let (mean_g, mean_gx) = (sum_g * inv_d, sum_gx * inv_d);
         for j in 0..d {
             dx[j] = rs * (gr[j] * gm[j] - mean_g - xh[j] * mean_gx);
         }
@@ -180,4 +174,58 @@ mod tests {
             assert!(mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-12);
         }
     }
+}
+
+/// Eight accumulators combined in a fixed order.
+#[inline]
+fn combine<T: Float>(acc: &[T; 8]) -> T {
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+/// `Σ (x − mean)²` with eight independent accumulators (vectorises; a single running sum
+/// would serialise on the add latency, the bulk of a 64-wide row's normalisation).
+fn sum_squared_deviations<T: Float>(x: &[T], mean: T) -> T {
+    let mut acc = [T::ZERO; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for l in 0..8 {
+            let v = c[l] - mean;
+            acc[l] += v * v;
+        }
+    }
+    let tail: T = chunks
+        .remainder()
+        .iter()
+        .map(|&v| (v - mean) * (v - mean))
+        .sum();
+    combine(&acc) + tail
+}
+
+/// `(Σ_j g_j γ_j, Σ_j g_j γ_j x̂_j)` over a row, eight accumulators each.
+fn gain_sums<T: Float>(g: &[T], gamma: &[T], xhat: &[T]) -> (T, T) {
+    let (mut a, mut b) = ([T::ZERO; 8], [T::ZERO; 8]);
+    let (mut gc, mut mc, mut xc) = (
+        g.chunks_exact(8),
+        gamma.chunks_exact(8),
+        xhat.chunks_exact(8),
+    );
+    for ((gs, ms), xs) in (&mut gc).zip(&mut mc).zip(&mut xc) {
+        for l in 0..8 {
+            let gh = gs[l] * ms[l];
+            a[l] += gh;
+            b[l] += gh * xs[l];
+        }
+    }
+    let (mut ta, mut tb) = (T::ZERO, T::ZERO);
+    for ((&gv, &mv), &xv) in gc
+        .remainder()
+        .iter()
+        .zip(mc.remainder())
+        .zip(xc.remainder())
+    {
+        let gh = gv * mv;
+        ta += gh;
+        tb += gh * xv;
+    }
+    (combine(&a) + ta, combine(&b) + tb)
 }
