@@ -159,23 +159,6 @@ pub fn layer_norm_backward<T: Float>(
     )
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn normalises_rows() {
-        let x = Tensor::<f64>::from_vec(vec![1.0, 2.0, 3.0, 4.0, -2.0, 0.0, 2.0, 4.0], &[2, 4]);
-        let (y, _) = layer_norm(&x, &Tensor::ones(&[4]), &Tensor::zeros(&[4]), 0.0);
-        for r in 0..2 {
-            let row = &y.data()[r * 4..(r + 1) * 4];
-            let mean: f64 = row.iter().sum::<f64>() / 4.0;
-            let var: f64 = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
-            assert!(mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-12);
-        }
-    }
-}
-
 /// Eight accumulators combined in a fixed order.
 #[inline]
 fn combine<T: Float>(acc: &[T; 8]) -> T {
@@ -228,4 +211,21 @@ fn gain_sums<T: Float>(g: &[T], gamma: &[T], xhat: &[T]) -> (T, T) {
         tb += gh * xv;
     }
     (combine(&a) + ta, combine(&b) + tb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normalises_rows() {
+        let x = Tensor::<f64>::from_vec(vec![1.0, 2.0, 3.0, 4.0, -2.0, 0.0, 2.0, 4.0], &[2, 4]);
+        let (y, _) = layer_norm(&x, &Tensor::ones(&[4]), &Tensor::zeros(&[4]), 0.0);
+        for r in 0..2 {
+            let row = &y.data()[r * 4..(r + 1) * 4];
+            let mean: f64 = row.iter().sum::<f64>() / 4.0;
+            let var: f64 = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
+            assert!(mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-12);
+        }
+    }
 }
