@@ -1,13 +1,11 @@
 //! The CLI's dataset commands on small files this test writes itself.
 
+mod common;
+
+use common::bin;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
-    c.env_remove("RANKFORMER_DATA");
-    c
-}
 
 /// A split `toy` whose test part holds `text` in `scene.txt`.
 fn toy_root(tag: &str, text: &str) -> PathBuf {

@@ -3,21 +3,12 @@
 //! the other agents present at that frame, so with two agents present each has one link of
 //! impact exactly 1, and with three present and no threshold there are six links.
 
+mod common;
+
+use common::{bin, scratch};
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
-    c.env_remove("RANKFORMER_DATA");
-    c
-}
-
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rankformer-explain-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn run(cmd: &mut Command) -> (i32, String) {
     let out = cmd.output().unwrap();

@@ -5,7 +5,11 @@
 //! Built only with the `mpi` feature (`.ci/run` installs Open MPI and runs it).
 #![cfg(feature = "mpi")]
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::scratch;
+
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -28,13 +32,6 @@ batch_scenes = 4
 warmup_steps = 2
 checkpoint_seconds = 0.0
 "#;
-
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rankformer-mpi-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn train_args(config: &Path, out: &Path) -> Vec<String> {
     let mut a: Vec<String> = [

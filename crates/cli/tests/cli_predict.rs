@@ -2,70 +2,15 @@
 //! independent few-line computation from the CSV and the exported raw data gets exactly
 //! `rankformer eval`'s figures. The JSON format carries the same numbers.
 
+mod common;
+
+use common::{SIM, bin, ok, scratch, train_tiny};
+
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
-    c.env_remove("RANKFORMER_DATA");
-    c
-}
-
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rankformer-predict-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-const TINY: &str = r#"
-[model]
-d_model = 32
-heads = 2
-ffn = 64
-enc_layers = 1
-dec_layers = 1
-k = 3
-bias_hidden = 8
-
-[train]
-seed = 3
-epochs = 2
-batch_scenes = 4
-warmup_steps = 5
-"#;
-
-/// The simulator's data flags (what the model trains and predicts on).
-const SIM: [&str; 4] = ["--dataset", "synthetic", "--sim-minutes", "4"];
 /// Observed frames of the simulator's vehicle chunks (5 s at 0.5 s a frame).
 const OBS: usize = 10;
-
-fn ok(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
-
-/// Trains the tiny model once; returns the run directory.
-fn trained(dir: &Path) -> PathBuf {
-    let config = dir.join("tiny.toml");
-    std::fs::write(&config, TINY).unwrap();
-    let run = dir.join("run");
-    ok(bin()
-        .arg("train")
-        .args(SIM)
-        .arg("--quiet")
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&run));
-    run
-}
 
 /// Raw positions `(file, frame, agent) -> (x, y)` and each file's sorted distinct frames.
 type Raw = (
@@ -160,7 +105,7 @@ fn recompute(preds: &Predictions, raw: &Raw) -> [f64; 4] {
 #[test]
 fn metrics_recomputed_from_the_csv_and_raw_data_match_eval() {
     let dir = scratch("csv");
-    let run = trained(&dir);
+    let run = train_tiny(&dir, "run", &[]);
     ok(bin()
         .args(["data", "export"])
         .args(SIM)

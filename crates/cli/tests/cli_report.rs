@@ -2,24 +2,11 @@
 //! mean ± sd over seeds), the vehicle table and the training table, each figure matching
 //! what `rankformer eval` prints for that run.
 
+mod common;
+
+use common::{bin, ok};
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
-    c.env_remove("RANKFORMER_DATA");
-    c
-}
-
-fn ok(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
 
 const TINY: &str = r#"
 [model]

@@ -1,22 +1,13 @@
 //! `rankformer train` and `rankformer eval --run` end to end on the built-in simulator:
 //! exact resume after SIGKILL, divergence and contradiction errors, the eval table.
 
+mod common;
+
+use common::{bin, scratch};
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rankformer"));
-    c.env_remove("RANKFORMER_DATA");
-    c
-}
-
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rankformer-train-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 /// A small model and short epochs: every step checkpointed so a kill lands mid-epoch.
 const TINY: &str = r#"

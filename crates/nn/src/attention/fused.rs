@@ -15,7 +15,7 @@ use autograd::{CustomOp, Float, Tensor, Var};
 use rayon::prelude::*;
 
 use super::pair::{Broadcast, PairGrads, PairScratch, Place, Problem, backward_pair, forward_pair};
-use super::{AttentionOutput, check_shapes};
+use super::{AttentionOutput, check_bias_and_mask, check_shapes};
 
 /// One scratch per rayon thread, allocated once per call (not once per work item: rayon
 /// splits work into many more items than threads, and fresh buffers cost page faults).
@@ -302,20 +302,19 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
     }
 }
 
-/// Records the op on the tape and packages the output.
-#[allow(clippy::too_many_arguments)]
-fn finish<T: Float>(
+/// Runs the forward pass over `inputs` and records the op on the tape (`operands`: the
+/// layout's tensors, the bias appended); the output has the shape of the first operand.
+fn record<T: Float>(
     operands: Vec<&Var<T>>,
     inputs: Inputs<T>,
     bias: Option<&Var<T>>,
     mask: Option<&Tensor<bool>>,
     dims: [usize; 5],
-    out_shape: &[usize],
-    (out, stats, weights): (Vec<T>, Vec<T>, Vec<T>),
     return_weights: bool,
 ) -> AttentionOutput<T> {
     let [batch, heads, lq, lk, _] = dims;
-    let out = Tensor::from_vec(out, out_shape);
+    let (out, stats, weights) = run_forward(&inputs, dims, bias, mask, return_weights);
+    let out = Tensor::from_vec(out, operands[0].shape());
     let op = FusedAttention {
         inputs,
         bias: bias.map(|b| b.value().clone()),
@@ -352,17 +351,7 @@ pub fn attention<T: Float>(
         k: k.value().clone(),
         v: v.value().clone(),
     };
-    let result = run_forward(&inputs, dims, bias, mask, return_weights);
-    finish(
-        vec![q, k, v],
-        inputs,
-        bias,
-        mask,
-        dims,
-        q.shape(),
-        result,
-        return_weights,
-    )
+    record(vec![q, k, v], inputs, bias, mask, dims, return_weights)
 }
 
 /// Fused attention on the projections' own layout: `q` `[batch, Lq, heads · d_head]`,
@@ -397,36 +386,12 @@ pub fn attention_packed<T: Float>(
          [batch, Lk, 2·heads·d_head] with {heads} heads"
     );
     let dims = [qs[0], heads, qs[1], ks[1], qs[2] / heads];
-    let full = [qs[0], heads, qs[1], ks[1]];
-    if let Some(b) = bias {
-        assert!(
-            autograd::shape::broadcasts_to(b.shape(), &full),
-            "attention_packed: bias {:?} does not broadcast to {full:?}",
-            b.shape()
-        );
-    }
-    if let Some(m) = mask {
-        assert!(
-            autograd::shape::broadcasts_to(m.shape(), &full),
-            "attention_packed: mask {:?} does not broadcast to {full:?}",
-            m.shape()
-        );
-    }
+    check_bias_and_mask("attention_packed", bias, mask, [qs[0], heads, qs[1], ks[1]]);
     let inputs = Inputs::Packed {
         q: q.value().clone(),
         kv: kv.value().clone(),
     };
-    let result = run_forward(&inputs, dims, bias, mask, return_weights);
-    finish(
-        vec![q, kv],
-        inputs,
-        bias,
-        mask,
-        dims,
-        q.shape(),
-        result,
-        return_weights,
-    )
+    record(vec![q, kv], inputs, bias, mask, dims, return_weights)
 }
 
 /// The forward pass over `inputs`.

@@ -75,20 +75,31 @@ pub(crate) fn check_shapes<T: Float>(
         "attention: q {qs:?}, k {ks:?} and v {vs:?} disagree"
     );
     assert!(qs[3] > 0, "attention: head width of q {qs:?} is zero");
-    let full = [qs[0], qs[1], qs[2], ks[2]];
+    check_bias_and_mask("attention", bias, mask, [qs[0], qs[1], qs[2], ks[2]]);
+    [qs[0], qs[1], qs[2], ks[2], qs[3]]
+}
+
+/// Checks that the bias and the mask broadcast to `full` (`[batch, heads, Lq, Lk]`); `op`
+/// names the caller in the panic message.
+#[track_caller]
+pub(crate) fn check_bias_and_mask<T: Float>(
+    op: &str,
+    bias: Option<&Var<T>>,
+    mask: Option<&Tensor<bool>>,
+    full: [usize; 4],
+) {
     if let Some(b) = bias {
         assert!(
             autograd::shape::broadcasts_to(b.shape(), &full),
-            "attention: bias {:?} does not broadcast to {full:?}",
+            "{op}: bias {:?} does not broadcast to {full:?}",
             b.shape()
         );
     }
     if let Some(m) = mask {
         assert!(
             autograd::shape::broadcasts_to(m.shape(), &full),
-            "attention: mask {:?} does not broadcast to {full:?}",
+            "{op}: mask {:?} does not broadcast to {full:?}",
             m.shape()
         );
     }
-    [qs[0], qs[1], qs[2], ks[2], qs[3]]
 }
