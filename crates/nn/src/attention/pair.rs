@@ -68,7 +68,8 @@ fn row_max<T: Float>(s: &[T]) -> T {
 /// Where the bias and the mask of pair `(b, h)`, row `i`, column `j` live.
 #[derive(Clone)]
 pub struct Broadcast {
-    strides: Vec<usize>,
+    /// Element strides over `[batch, heads, Lq, Lk]` (0 along broadcast axes).
+    pub strides: Vec<usize>,
 }
 
 impl Broadcast {
@@ -240,12 +241,32 @@ impl<'a, T: Float> Problem<'a, T> {
         Rows::new(&data[self.q_at.at(b, h)..], lq, dh, self.q_at.row)
     }
 
-    /// Adds the bias to a row of scaled scores, sets masked entries to `-inf` and returns the
-    /// row maximum.
+    /// Adds the bias to the whole `[Lq, Lk]` score block of pair `(b, h)` when the pair's
+    /// bias is one contiguous block (a full `[batch, heads, Lq, Lk]` bias, as the model's
+    /// `b_ij` and `c_kl` are): one vectorised pass instead of one per row. Returns whether
+    /// it did; if not, [`Self::adjust_row`] adds the bias row by row.
     #[inline]
-    fn adjust_row(&self, b: usize, h: usize, i: usize, s: &mut [T]) -> T {
+    fn add_bias_block(&self, b: usize, h: usize, s: &mut [T]) -> bool {
+        let [_, _, lq, lk, _] = self.dims;
+        let Some((bias, at)) = self.bias else {
+            return false;
+        };
+        if at.col() != 1 || (lq > 1 && at.strides[2] != lk) {
+            return false;
+        }
+        let base = at.row(b, h, 0);
+        s.iter_mut()
+            .zip(&bias[base..base + lq * lk])
+            .for_each(|(x, &v)| *x += v);
+        true
+    }
+
+    /// Adds the bias to a row of scaled scores (unless `bias_done`), sets masked entries to
+    /// `-inf` and returns the row maximum.
+    #[inline(always)]
+    fn adjust_row(&self, b: usize, h: usize, i: usize, s: &mut [T], bias_done: bool) -> T {
         let lk = self.dims[3];
-        if let Some((bias, at)) = self.bias {
+        if let Some((bias, at)) = self.bias.filter(|_| !bias_done) {
             let (base, step) = (at.row(b, h, i), at.col());
             if step == 1 {
                 s.iter_mut()
@@ -295,12 +316,13 @@ pub fn forward_pair<T: Float>(
     let (_, _, vs) = problem.blocks(b, h);
     let p = &mut sc.block;
     problem.scores(b, h, &mut sc.kt, p);
+    let bias_done = problem.add_bias_block(b, h, p);
     let inv = &mut sc.row_scale;
     if lk < SHORT_ROW {
         // Short rows: shift every row by its maximum, one exp over the whole block (full
         // vector lanes instead of a padded tail per row), then the row sums.
         for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-            let max = problem.adjust_row(b, h, i, row);
+            let max = problem.adjust_row(b, h, i, row, bias_done);
             stats[2 * i] = max;
             if max == T::NEG_INFINITY {
                 row.fill(T::NEG_INFINITY);
@@ -318,7 +340,7 @@ pub fn forward_pair<T: Float>(
         }
     } else {
         for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-            let max = problem.adjust_row(b, h, i, row);
+            let max = problem.adjust_row(b, h, i, row, bias_done);
             stats[2 * i] = max;
             if max == T::NEG_INFINITY {
                 row.fill(T::ZERO);
@@ -379,13 +401,14 @@ pub fn backward_pair<T: Float>(
     let is_small = uses_small_path(lk);
     let (p, dsb) = (&mut sc.block, &mut sc.block2);
     problem.scores(b, h, &mut sc.kt, p);
+    let bias_done = problem.add_bias_block(b, h, p);
     for (i, row) in p.chunks_exact_mut(lk).enumerate() {
         let max = stats[2 * i];
         if max == T::NEG_INFINITY {
             row.fill(T::NEG_INFINITY);
             continue;
         }
-        problem.adjust_row(b, h, i, row);
+        problem.adjust_row(b, h, i, row, bias_done);
         row.iter_mut().for_each(|x| *x -= max);
     }
     // P = exp(S − max) · inv over the whole block at once (fully masked rows give 0).
