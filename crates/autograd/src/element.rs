@@ -179,16 +179,20 @@ fn exp_f32(v: f32) -> f32 {
     // Round to nearest by the 1.5·2²³ trick: `round` would be a libm call that blocks
     // vectorisation.
     const SHIFTER: f32 = 12_582_912.0;
+    // Fused multiply-adds throughout (one instruction and one rounding each under this
+    // workspace's `target-cpu=native`): a third fewer operations than separate `*` and `+`.
     let c = v.clamp(LO, HI);
-    let k = c * LOG2E + SHIFTER;
+    let k = c.mul_add(LOG2E, SHIFTER);
     let n = k - SHIFTER;
-    let r = c - n * LN2_HI - n * LN2_LO;
+    let r = n.mul_add(-LN2_LO, n.mul_add(-LN2_HI, c));
     let r2 = r * r;
-    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
-        + 1.666_666_5e-1)
-        * r
-        + 0.5;
-    let e = p * r2 + r + 1.0;
+    let p = 1.987_569_1e-4f32
+        .mul_add(r, 1.398_199_9e-3)
+        .mul_add(r, 8.333_452e-3)
+        .mul_add(r, 4.166_579_6e-2)
+        .mul_add(r, 1.666_666_5e-1)
+        .mul_add(r, 0.5);
+    let e = p.mul_add(r2, r) + 1.0;
     // 2^n from the integer sitting in k's low mantissa bits (k = 1.5·2²³ + n), in integer
     // lanes: an `as i32` cast would be a saturating scalar conversion per lane.
     let scale = f32::from_bits(k.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127) << 23);
