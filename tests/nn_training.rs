@@ -52,6 +52,30 @@ fn temp_path(name: &str) -> std::path::PathBuf {
 }
 
 #[test]
+fn the_same_weights_and_metadata_always_give_the_same_file() {
+    // The metadata passes through a HashMap inside `safetensors`, whose order differs per map:
+    // several keys and several saves would expose any order left in the header.
+    let (store, _) = block_model(3);
+    let meta: BTreeMap<String, String> = (0..6)
+        .map(|i| (format!("key.{i}"), format!("value {i}")))
+        .collect();
+    let first = temp_path("same-a.safetensors");
+    save_safetensors(&store, &first, &meta).unwrap();
+    let want = std::fs::read(&first).unwrap();
+    for round in 0..5 {
+        let again = temp_path(&format!("same-{round}.safetensors"));
+        save_safetensors(&store, &again, &meta).unwrap();
+        assert_eq!(
+            std::fs::read(&again).unwrap(),
+            want,
+            "save {round} wrote other bytes"
+        );
+    }
+    let (mut other, _) = block_model(4);
+    assert_eq!(load_safetensors(&mut other, &first).unwrap(), meta);
+}
+
+#[test]
 fn save_load_round_trip_reproduces_outputs_bit_for_bit() {
     let (store, blocks) = block_model(1);
     let x = Tensor::randn(&[3, 5, 16], 1.0, &mut ChaCha8Rng::seed_from_u64(9));

@@ -121,10 +121,40 @@ pub fn save_tensors(
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
+    let buffer = with_sorted_header(buffer);
     atomic_write(path, &buffer).map_err(|source| WeightsError::Io {
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// `safetensors::serialize` takes the metadata as a `HashMap`, whose iteration order changes
+/// from one process to the next, so the same weights could give different bytes. This
+/// rewrites the header (same length, padded with spaces as the format allows) with every
+/// object's keys sorted: the same tensors and metadata always give the same file.
+fn with_sorted_header(mut buffer: Vec<u8>) -> Vec<u8> {
+    fn sorted(value: serde_json::Value) -> serde_json::Value {
+        match value {
+            serde_json::Value::Object(map) => {
+                let ordered: BTreeMap<String, serde_json::Value> =
+                    map.into_iter().map(|(k, v)| (k, sorted(v))).collect();
+                serde_json::Value::Object(ordered.into_iter().collect())
+            }
+            other => other,
+        }
+    }
+    let len = u64::from_le_bytes(buffer[..8].try_into().expect("8-byte length")) as usize;
+    let header: serde_json::Value =
+        serde_json::from_slice(&buffer[8..8 + len]).expect("safetensors writes a JSON header");
+    let mut canonical = serde_json::to_vec(&sorted(header)).expect("a JSON value serialises");
+    assert!(
+        canonical.len() <= len,
+        "re-serialised safetensors header grew from {len} to {} bytes",
+        canonical.len()
+    );
+    canonical.resize(len, b' ');
+    buffer[8..8 + len].copy_from_slice(&canonical);
+    buffer
 }
 
 /// Every tensor of a safetensors file (all must be f32 and finite) and its metadata.
