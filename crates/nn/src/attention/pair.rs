@@ -132,17 +132,25 @@ impl Place {
 
 /// Everything the pairs read.
 pub struct Problem<'a, T> {
+    /// The buffer holding every pair's query rows.
     pub q: &'a [T],
+    /// The buffer holding every pair's key rows.
     pub k: &'a [T],
+    /// The buffer holding every pair's value rows (may be `k`'s, packed after the keys).
     pub v: &'a [T],
     /// Where `q` (and the output `o`, and its gradient) rows are.
     pub q_at: Place,
+    /// Where the key rows are in `k`.
     pub k_at: Place,
+    /// Where the value rows are in `v`.
     pub v_at: Place,
+    /// The additive bias and how it broadcasts to `[batch, heads, Lq, Lk]`.
     pub bias: Option<(&'a [T], &'a Broadcast)>,
+    /// The exclusion mask (`true` = excluded) and how it broadcasts.
     pub mask: Option<(&'a [bool], &'a Broadcast)>,
     /// `[batch, heads, Lq, Lk, d_head]`.
     pub dims: [usize; 5],
+    /// `1/√d_head`.
     pub scale: T,
 }
 
@@ -378,9 +386,13 @@ pub fn forward_pair<T: Float>(
 /// The per-pair gradient outputs, each contiguous: `dq` `[Lq, dh]`, `dk` and `dv`
 /// `[Lk, dh]`, and `ds` `[Lq, Lk]` (empty when the bias needs no gradient).
 pub struct PairGrads<'g, T> {
+    /// `∂L/∂Q` of the pair.
     pub dq: &'g mut [T],
+    /// `∂L/∂K` of the pair.
     pub dk: &'g mut [T],
+    /// `∂L/∂V` of the pair.
     pub dv: &'g mut [T],
+    /// `∂L/∂S` (the bias gradient before broadcast reduction), or empty.
     pub ds: &'g mut [T],
 }
 
