@@ -3,23 +3,14 @@
 
 mod common;
 
-use common::{bin, scratch};
+use common::{TINY_MODEL, bin, scratch};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// A small model and short epochs: every step checkpointed so a kill lands mid-epoch.
-const TINY: &str = r#"
-[model]
-d_model = 32
-heads = 2
-ffn = 64
-enc_layers = 1
-dec_layers = 1
-k = 3
-bias_hidden = 8
-
+/// Short epochs for the tiny model: every step checkpointed so a kill lands mid-epoch.
+const TRAIN: &str = r#"
 [train]
 seed = 7
 epochs = 3
@@ -31,7 +22,7 @@ checkpoint_seconds = 0.0
 
 fn config_file(dir: &Path, extra: &str) -> PathBuf {
     let path = dir.join("tiny.toml");
-    std::fs::write(&path, format!("{TINY}{extra}")).unwrap();
+    std::fs::write(&path, format!("{TINY_MODEL}{TRAIN}{extra}")).unwrap();
     path
 }
 

@@ -20,8 +20,8 @@ pub fn scratch(tag: &str) -> PathBuf {
     dir
 }
 
-/// A model small enough to train in seconds.
-pub const TINY: &str = r#"
+/// A model small enough to train in seconds: the `[model]` table.
+pub const TINY_MODEL: &str = r#"
 [model]
 d_model = 32
 heads = 2
@@ -30,7 +30,10 @@ enc_layers = 1
 dec_layers = 1
 k = 3
 bias_hidden = 8
+"#;
 
+/// The `[train]` table of [`train_tiny`]'s runs.
+pub const TINY_TRAIN: &str = r#"
 [train]
 seed = 3
 epochs = 2
@@ -52,10 +55,11 @@ pub fn ok(cmd: &mut Command) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
-/// Trains [`TINY`] (plus `extra` flags) on the simulator into `<dir>/<name>`; returns the run.
+/// Trains the tiny model ([`TINY_MODEL`], [`TINY_TRAIN`]; plus `extra` flags) on the
+/// simulator into `<dir>/<name>`; returns the run.
 pub fn train_tiny(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
     let config = dir.join("tiny.toml");
-    std::fs::write(&config, TINY).unwrap();
+    std::fs::write(&config, format!("{TINY_MODEL}{TINY_TRAIN}")).unwrap();
     let run = dir.join(name);
     ok(bin()
         .arg("train")

@@ -68,8 +68,7 @@ fn row_max<T: Float>(s: &[T]) -> T {
 /// Where the bias and the mask of pair `(b, h)`, row `i`, column `j` live.
 #[derive(Clone)]
 pub struct Broadcast {
-    /// Element strides over `[batch, heads, Lq, Lk]` (0 along broadcast axes).
-    pub strides: Vec<usize>,
+    strides: Vec<usize>,
 }
 
 impl Broadcast {
@@ -88,6 +87,12 @@ impl Broadcast {
     #[inline]
     fn col(&self) -> usize {
         self.strides[3]
+    }
+
+    /// Whether each pair's `[lq, lk]` block is one contiguous row-major run.
+    #[inline]
+    fn pair_blocks_contiguous(&self, lq: usize, lk: usize) -> bool {
+        self.col() == 1 && (lq <= 1 || self.strides[2] == lk)
     }
 }
 
@@ -259,7 +264,7 @@ impl<'a, T: Float> Problem<'a, T> {
         let Some((bias, at)) = self.bias else {
             return false;
         };
-        if at.col() != 1 || (lq > 1 && at.strides[2] != lk) {
+        if !at.pair_blocks_contiguous(lq, lk) {
             return false;
         }
         let base = at.row(b, h, 0);

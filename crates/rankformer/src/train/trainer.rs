@@ -157,9 +157,10 @@ pub fn train(
 
 /// [`train`] as one rank of a data-parallel group: every rank holds the whole model and all
 /// windows, takes its share of every global batch, balanced by estimated cost (the batch is
-/// the same whatever the number of ranks), and the gradients are summed over ranks with one call per step on
-/// a single flat buffer, weighted so the sum is the whole batch's gradient. Validation is
-/// sharded and its sums added. Only rank 0 writes files; every rank gets the same events.
+/// the same whatever the number of ranks), and the gradients are summed over ranks with one
+/// call per step on a single flat buffer, weighted so the sum is the whole batch's gradient.
+/// Validation is sharded and its sums added. Only rank 0 writes files; every rank gets the
+/// same events.
 ///
 /// # Errors
 /// As [`train`].
