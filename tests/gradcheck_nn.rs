@@ -397,10 +397,20 @@ mod gradcheck {
         (inputs, mask)
     }
 
-    /// The fused kernel's three paths: faer GEMMs with per-row exp (≥ 32 keys), faer GEMMs
-    /// with one exp over the block (17–31 keys), and the small register-blocked path (≤ 16
-    /// keys; with dh a multiple of its lane count, and not).
-    const PATHS: [(usize, usize, usize); 4] = [(33, 40, 16), (9, 20, 16), (12, 12, 16), (8, 7, 5)];
+    /// The fused kernel's paths (`(Lq, Lk, d_head)`): faer GEMMs with per-row exp (≥ 32 keys)
+    /// and with one exp over the block (17–31 keys); the small register-blocked path (≤ 16
+    /// keys; with d_head a multiple of its lane count, and not); and in f32 at d_head 16
+    /// with ≤ 64 keys the AVX-512 path (where the CPU has it: long and short rows, at its
+    /// 64-key limit, and one key past it, which is faer's again).
+    const PATHS: [(usize, usize, usize); 7] = [
+        (33, 40, 16),
+        (9, 20, 16),
+        (12, 12, 16),
+        (8, 7, 5),
+        (6, 64, 16),
+        (7, 65, 16),
+        (9, 20, 8),
+    ];
 
     #[test]
     fn fused_attention_on_every_kernel_path() {

@@ -14,6 +14,7 @@ use autograd::kernels::reduce::sum_to_shape;
 use autograd::{CustomOp, Float, Tensor, Var};
 use rayon::prelude::*;
 
+use super::output::Output;
 use super::pair::{Broadcast, PairGrads, PairScratch, Place, Problem, backward_pair, forward_pair};
 use super::{AttentionOutput, check_bias_and_mask, check_shapes};
 
@@ -67,15 +68,6 @@ impl<T: Float> ScratchPool<T> {
 fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, stride: usize) {
     for (j, r) in rows.chunks_exact(dh).enumerate() {
         dst[offset + j * stride..][..dh].copy_from_slice(r);
-    }
-}
-
-/// Chunks of `data` of `size` (or `count` empty slices when `data` is empty).
-fn chunks_or_empty<T>(data: &mut [T], size: usize, count: usize) -> Vec<&mut [T]> {
-    if data.is_empty() || size == 0 {
-        (0..count).map(|_| &mut [][..]).collect()
-    } else {
-        data.chunks_mut(size).collect()
     }
 }
 
@@ -146,18 +138,18 @@ fn forward_all<T: Float>(
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let [batch, heads, lq, lk, dh] = problem.dims;
     let pairs = batch * heads;
-    let mut out = vec![T::ZERO; pairs * lq * dh];
-    let mut stats = vec![T::ZERO; pairs * lq * 2];
-    let mut weights = vec![T::ZERO; if return_weights { pairs * lq * lk } else { 0 }];
+    let mut out = Output::new(pairs * lq * dh);
+    let mut stats = Output::new(pairs * lq * 2);
+    let mut weights = Output::new(if return_weights { pairs * lq * lk } else { 0 });
     let pool = ScratchPool::new(problem.dims, packed);
     // A work item: one pair (split layout) or one batch item's heads (packed).
     let (items, per_item) = if packed { (batch, heads) } else { (pairs, 1) };
-    let weight_chunks = chunks_or_empty(&mut weights, per_item * lq * lk, items);
-    out.par_chunks_mut((per_item * lq * dh).max(1))
-        .zip(stats.par_chunks_mut((per_item * 2 * lq).max(1)))
-        .zip(weight_chunks.into_par_iter())
+    out.chunks(per_item * lq * dh, items)
+        .zip(stats.chunks(per_item * 2 * lq, items))
+        .zip(weights.chunks(per_item * lq * lk, items))
         .enumerate()
         .for_each(|(item, ((out, stats), w))| {
+            let (out, stats, w) = (out.zeroed(), stats.zeroed(), w.zeroed());
             let mut guard = pool.get();
             let sc = &mut *guard;
             for hh in 0..per_item {
@@ -180,7 +172,7 @@ fn forward_all<T: Float>(
                 }
             }
         });
-    (out, stats, weights)
+    (out.into_vec(), stats.into_vec(), weights.into_vec())
 }
 
 /// What backward needs.
@@ -221,19 +213,19 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
         let pairs = batch * heads;
         let (go, out, stats) = (g.data(), self.out.data(), &self.stats);
         let pool = ScratchPool::new(self.dims, packed);
-        let mut dq = vec![T::ZERO; pairs * lq * dh];
-        let mut ds_full = vec![T::ZERO; if want_bias { pairs * lq * lk } else { 0 }];
+        let mut dq = Output::new(pairs * lq * dh);
+        let mut ds_full = Output::new(if want_bias { pairs * lq * lk } else { 0 });
         let mut grads: Vec<Option<Tensor<T>>> = if packed {
             // One work item per batch item: its heads in turn, each pair's dq, dk, dv rows
             // copied into place from the thread's scratch.
-            let mut dkv = vec![T::ZERO; pairs * lk * 2 * dh];
-            let ds_chunks = chunks_or_empty(&mut ds_full, heads * lq * lk, batch);
-            dq.par_chunks_mut((heads * lq * dh).max(1))
-                .zip(dkv.par_chunks_mut((heads * lk * 2 * dh).max(1)))
+            let mut dkv = Output::new(pairs * lk * 2 * dh);
+            dq.chunks(heads * lq * dh, batch)
+                .zip(dkv.chunks(heads * lk * 2 * dh, batch))
+                .zip(ds_full.chunks(heads * lq * lk, batch))
                 .zip(stats.par_chunks((heads * 2 * lq).max(1)))
-                .zip(ds_chunks.into_par_iter())
                 .enumerate()
-                .for_each(|(b, (((dq, dkv), stats), ds))| {
+                .for_each(|(b, (((dq, dkv), ds), stats))| {
+                    let (dq, dkv, ds) = (dq.zeroed(), dkv.zeroed(), ds.zeroed());
                     let mut guard = pool.get();
                     let Scratch {
                         pair,
@@ -261,6 +253,7 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
                         scatter_rows(rows_v, dh, dkv, width + h * dh, 2 * width);
                     }
                 });
+            let (dq, dkv) = (dq.into_vec(), dkv.into_vec());
             let Inputs::Packed { q, kv } = &self.inputs else {
                 unreachable!("packed")
             };
@@ -269,21 +262,26 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
                 needs[1].then(|| Tensor::from_vec(dkv, kv.shape())),
             ]
         } else {
-            let mut dk = vec![T::ZERO; pairs * lk * dh];
-            let mut dv = vec![T::ZERO; pairs * lk * dh];
-            let ds_chunks = chunks_or_empty(&mut ds_full, lq * lk, pairs);
-            dq.par_chunks_mut((lq * dh).max(1))
-                .zip(dk.par_chunks_mut((lk * dh).max(1)))
-                .zip(dv.par_chunks_mut((lk * dh).max(1)))
-                .zip(ds_chunks.into_par_iter())
+            let mut dk = Output::new(pairs * lk * dh);
+            let mut dv = Output::new(pairs * lk * dh);
+            dq.chunks(lq * dh, pairs)
+                .zip(dk.chunks(lk * dh, pairs))
+                .zip(dv.chunks(lk * dh, pairs))
+                .zip(ds_full.chunks(lq * lk, pairs))
                 .enumerate()
                 .for_each(|(bh, (((dq, dk), dv), ds))| {
+                    let grads = PairGrads {
+                        dq: dq.zeroed(),
+                        dk: dk.zeroed(),
+                        dv: dv.zeroed(),
+                        ds: ds.zeroed(),
+                    };
                     let mut guard = pool.get();
                     let stats = &stats[bh * 2 * lq..][..2 * lq];
-                    let grads = PairGrads { dq, dk, dv, ds };
                     let pair = (bh / heads, bh % heads);
                     backward_pair(&problem, &mut guard.pair, pair, (go, out), stats, grads);
                 });
+            let (dq, dk, dv) = (dq.into_vec(), dk.into_vec(), dv.into_vec());
             let Inputs::Split { q, k, .. } = &self.inputs else {
                 unreachable!("split")
             };
@@ -293,6 +291,7 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
                 needs[2].then(|| Tensor::from_vec(dv, k.shape())),
             ]
         };
+        let ds_full = ds_full.into_vec();
         if let Some(b) = &self.bias {
             grads.push(
                 want_bias.then(|| sum_to_shape(&Tensor::from_vec(ds_full, &full), b.shape())),

@@ -7,8 +7,11 @@
 //! Two implementations compute the same function: [`fused`], the hand-written kernel used
 //! for training, and [`composed`], built from engine primitives and kept as the reference.
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 pub mod composed;
 pub mod fused;
+mod output;
 mod pair;
 mod rows;
 mod small;

@@ -9,9 +9,11 @@
 //! numbers per row (maximum and `1/sum`) are saved. Backward recomputes
 //! `P = exp(S − max)·inv` instead of storing every probability matrix, then `dP = dO Vᵀ`,
 //! `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`
-//! and `dB = dS`. Pairs with at most `small::LANES` keys (the model's temporal and decoder
-//! attention) compute the products with [`small`]'s register-blocked loops, longer ones
-//! with faer, whose small-matrix path spends most of its time packing such short blocks
+//! and `dB = dS`. Which code computes the products is the pair's [`Path`]: in f32 at the
+//! model's head width (16) with up to 64 keys (the model's temporal, decoder and spatial
+//! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them; otherwise
+//! pairs with at most `small::LANES` keys take [`small`]'s register-blocked loops and longer
+//! ones faer, whose small-matrix path spends most of its time packing such short blocks
 //! (docs/benchmarks.md).
 
 use autograd::Float;
@@ -22,6 +24,61 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::rows::Rows;
 use super::small;
+
+/// Which code computes a pair's products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Path {
+    /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, a CPU with AVX-512F.
+    Avx512,
+    /// [`small`]: at most `small::LANES` keys.
+    Small,
+    /// faer GEMMs.
+    Faer,
+}
+
+impl Path {
+    /// The path for pairs of `lk` keys and `dh`-wide heads in `T`.
+    #[inline]
+    fn of<T: Float>(lk: usize, dh: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if is_f32::<T>()
+            && dh == super::avx512::WIDTH
+            && lk <= super::avx512::MAX_KEYS
+            && super::avx512::available()
+        {
+            return Path::Avx512;
+        }
+        if lk <= small::LANES {
+            Path::Small
+        } else {
+            Path::Faer
+        }
+    }
+}
+
+/// Whether `T` is `f32`.
+#[inline]
+fn is_f32<T: Float>() -> bool {
+    std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
+}
+
+/// `x` as `f32`s (the caller's [`Path::Avx512`] established that `T` is `f32`).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn f32s<T: Float>(x: &[T]) -> &[f32] {
+    assert!(is_f32::<T>(), "f32s: element type is not f32");
+    // SAFETY: T is f32 (checked), so the slice is a slice of f32.
+    unsafe { &*(x as *const [T] as *const [f32]) }
+}
+
+/// `x` as mutable `f32`s (as [`f32s`]).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn f32s_mut<T: Float>(x: &mut [T]) -> &mut [f32] {
+    assert!(is_f32::<T>(), "f32s_mut: element type is not f32");
+    // SAFETY: T is f32 (checked), so the slice is a slice of f32.
+    unsafe { &mut *(x as *mut [T] as *mut [f32]) }
+}
 
 /// Dot product with eight independent accumulators (vectorises; fixed order).
 #[inline]
@@ -87,6 +144,13 @@ impl Broadcast {
     #[inline]
     fn col(&self) -> usize {
         self.strides[3]
+    }
+
+    /// Whether every query row of a pair reads the same mask or bias row (a key-padding
+    /// mask, broadcast over the query axis).
+    #[inline]
+    fn rows_repeat(&self) -> bool {
+        self.strides[2] == 0
     }
 
     /// Whether each pair's `[lq, lk]` block is one contiguous row-major run.
@@ -183,7 +247,17 @@ impl<T: Float> PairScratch<T> {
     /// Scratch for pairs of `dims` (`[batch, heads, Lq, Lk, d_head]`).
     pub fn new(dims: [usize; 5]) -> Self {
         let [_, _, lq, lk, dh] = dims;
-        let z = |n: usize| vec![T::ZERO; if uses_small_path(lk) { n } else { 0 }];
+        let path = Path::of::<T>(lk, dh);
+        let z = |n: usize| vec![T::ZERO; if path == Path::Small { n } else { 0 }];
+        // The AVX-512 path's panels of Kᵀ and Vᵀ: `[padded(Lk) / 16, 16, 16]`.
+        let panels = |n: usize| {
+            let len = if path == Path::Avx512 {
+                lk.div_ceil(16) * 256
+            } else {
+                n
+            };
+            vec![T::ZERO; if path == Path::Faer { 0 } else { len }]
+        };
         // Row copies are only needed when dh is not a multiple of the lane count.
         let dhp = if small::padded(dh) == dh {
             0
@@ -194,8 +268,8 @@ impl<T: Float> PairScratch<T> {
             block: vec![T::ZERO; lq * lk],
             block2: vec![T::ZERO; lq * lk],
             row_scale: vec![T::ZERO; lq],
-            kt: z(dh * small::LANES),
-            vt: z(dh * small::LANES),
+            kt: panels(dh * small::LANES),
+            vt: panels(dh * small::LANES),
             kp: z(lk * dhp),
             vp: z(lk * dhp),
             qp: z(lq * dhp),
@@ -204,12 +278,6 @@ impl<T: Float> PairScratch<T> {
             dst: z(lk * lq),
         }
     }
-}
-
-/// Whether pairs with `lk` keys take the small path ([`small`]) instead of faer GEMMs.
-#[inline]
-fn uses_small_path(lk: usize) -> bool {
-    lk <= small::LANES
 }
 
 /// Rows shorter than this take the whole-block exp path in forward.
@@ -227,6 +295,61 @@ fn gemm<T: Float>(
 ) {
     let dst = MatMut::from_row_major_slice_mut(dst, rows, cols);
     faer_matmul(dst, Accum::Replace, lhs, rhs, alpha, Par::Seq);
+}
+
+/// `out = alpha · a bᵀ` (`[a.rows, b.rows]`, contiguous) on `path`; `bt` is the scratch
+/// for `b` transposed (the small paths').
+#[inline]
+fn a_bt<T: Float>(
+    path: Path,
+    a: Rows<'_, T>,
+    b: Rows<'_, T>,
+    alpha: T,
+    bt: &mut [T],
+    out: &mut [T],
+) {
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx512 => {
+            let (bt, out) = (f32s_mut(bt), f32s_mut(out));
+            let alpha = f32s(std::slice::from_ref(&alpha))[0];
+            // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
+            unsafe {
+                super::avx512::transpose_panels(f32s(b.raw()), b.rows, b.stride, bt);
+                super::avx512::a_bt(f32s(a.raw()), a.rows, a.stride, bt, b.rows, alpha, out);
+            }
+        }
+        Path::Small => {
+            small::transpose_padded(b, bt);
+            small::a_bt(a, bt, b.rows, alpha, out);
+        }
+        _ => gemm(out, a.rows, b.rows, a.mat(), b.mat().transpose(), alpha),
+    }
+}
+
+/// `out = alpha · coef b` (`coef` `[rows, b.rows]`), or `alpha · coefᵀ b` if `transposed`
+/// (`coef` `[b.rows, rows]`), on the AVX-512 path; `out` is `[rows, 16]`, contiguous.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn avx512_c_b<T: Float>(
+    transposed: bool,
+    coef: &[T],
+    rows: usize,
+    b: Rows<'_, T>,
+    alpha: T,
+    out: &mut [T],
+) {
+    let (coef, out) = (f32s(coef), f32s_mut(out));
+    let alpha = f32s(std::slice::from_ref(&alpha))[0];
+    let b = (f32s(b.raw()), b.rows, b.stride);
+    // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
+    unsafe {
+        if transposed {
+            super::avx512::ct_b(coef, rows, b, alpha, out);
+        } else {
+            super::avx512::c_b(coef, rows, b, alpha, out);
+        }
+    }
 }
 
 /// A contiguous row-major block as a faer view.
@@ -302,16 +425,92 @@ impl<'a, T: Float> Problem<'a, T> {
         row_max(s)
     }
 
+    /// The keys excluded for every query row of pair `(b, h)` as bits (key `j` = bit `j`),
+    /// when the pair's softmax can run fused on the AVX-512 path: `path` is it, rows are long
+    /// (32–64 keys), the bias (if any) is already added (`bias_done`) and the mask (if any)
+    /// is the same for every query row (a key-padding mask, as the model's). `None` sends
+    /// the pair down the generic code.
+    #[inline]
+    fn fused_softmax_keys(
+        &self,
+        path: Path,
+        (b, h): (usize, usize),
+        bias_done: bool,
+    ) -> Option<u64> {
+        let [_, _, lq, lk, _] = self.dims;
+        // Short rows (the model's 8 and 12 keys) are faster with the generic code's one exp
+        // over the whole block than with a row's horizontal maximum and sum.
+        if path != Path::Avx512 || (self.bias.is_some() && !bias_done) || lk < SHORT_ROW {
+            return None;
+        }
+        let Some((mask, at)) = self.mask else {
+            return Some(0);
+        };
+        if lq > 1 && !at.rows_repeat() {
+            return None;
+        }
+        let (base, step) = (at.row(b, h, 0), at.col());
+        Some(
+            (0..lk)
+                .filter(|&j| mask[base + j * step])
+                .fold(0, |bits, j| bits | 1 << j),
+        )
+    }
+
+    /// Softmax numerators of pair `(b, h)`'s scores `p` (bias added if `bias_done`): per row
+    /// the maximum into `stats[2i]`, `p` replaced by `e^(s − max)` and `inv[i] = 1/Σ` (a
+    /// row with every key masked: zeros, `-inf` and 0).
+    fn numerators(
+        &self,
+        b: usize,
+        h: usize,
+        bias_done: bool,
+        p: &mut [T],
+        stats: &mut [T],
+        inv: &mut [T],
+    ) {
+        let lk = self.dims[3];
+        if lk < SHORT_ROW {
+            // Short rows: shift every row by its maximum, one exp over the whole block (full
+            // vector lanes instead of a padded tail per row), then the row sums.
+            for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+                let max = self.adjust_row(b, h, i, row, bias_done);
+                stats[2 * i] = max;
+                if max == T::NEG_INFINITY {
+                    row.fill(T::NEG_INFINITY);
+                } else {
+                    row.iter_mut().for_each(|x| *x -= max);
+                }
+            }
+            T::exp_slice(p);
+            for (i, row) in p.chunks_exact(lk).enumerate() {
+                inv[i] = if stats[2 * i] == T::NEG_INFINITY {
+                    T::ZERO
+                } else {
+                    T::ONE / sum_slice(row)
+                };
+            }
+        } else {
+            for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+                let max = self.adjust_row(b, h, i, row, bias_done);
+                stats[2 * i] = max;
+                if max == T::NEG_INFINITY {
+                    row.fill(T::ZERO);
+                    inv[i] = T::ZERO;
+                    continue;
+                }
+                // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
+                // (narrower) output rows after the product instead of to every probability.
+                inv[i] = T::ONE / T::exp_shift_sum(row, max);
+            }
+        }
+    }
+
     /// `S = scale · Q Kᵀ` for pair `(b, h)` into `s` (`[Lq, Lk]`).
     fn scores(&self, b: usize, h: usize, sc_kt: &mut [T], s: &mut [T]) {
-        let lk = self.dims[3];
+        let [_, _, _, lk, dh] = self.dims;
         let (qs, ks, _) = self.blocks(b, h);
-        if uses_small_path(lk) {
-            small::transpose_padded(ks, sc_kt);
-            small::a_bt(qs, sc_kt, lk, self.scale, s);
-        } else {
-            gemm(s, qs.rows, lk, qs.mat(), ks.mat().transpose(), self.scale);
-        }
+        a_bt(Path::of::<T>(lk, dh), qs, ks, self.scale, sc_kt, s);
     }
 }
 
@@ -331,48 +530,30 @@ pub fn forward_pair<T: Float>(
     problem.scores(b, h, &mut sc.kt, p);
     let bias_done = problem.add_bias_block(b, h, p);
     let inv = &mut sc.row_scale;
-    if lk < SHORT_ROW {
-        // Short rows: shift every row by its maximum, one exp over the whole block (full
-        // vector lanes instead of a padded tail per row), then the row sums.
-        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-            let max = problem.adjust_row(b, h, i, row, bias_done);
-            stats[2 * i] = max;
-            if max == T::NEG_INFINITY {
-                row.fill(T::NEG_INFINITY);
-            } else {
-                row.iter_mut().for_each(|x| *x -= max);
-            }
+    let path = Path::of::<T>(lk, dh);
+    if let Some(excluded) = problem.fused_softmax_keys(path, (b, h), bias_done) {
+        // SAFETY: Path::Avx512 (required by `fused_softmax_keys`) means the CPU has AVX-512F.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            super::avx512::softmax_rows(f32s_mut(p), lq, lk, excluded, f32s_mut(stats));
         }
-        T::exp_slice(p);
-        for (i, row) in p.chunks_exact(lk).enumerate() {
-            inv[i] = if stats[2 * i] == T::NEG_INFINITY {
-                T::ZERO
-            } else {
-                T::ONE / sum_slice(row)
-            };
+        for i in 0..lq {
+            inv[i] = stats[2 * i + 1];
         }
     } else {
-        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-            let max = problem.adjust_row(b, h, i, row, bias_done);
-            stats[2 * i] = max;
-            if max == T::NEG_INFINITY {
-                row.fill(T::ZERO);
-                inv[i] = T::ZERO;
-                continue;
-            }
-            // Unnormalised numerators and their sum in one pass; the 1/sum is applied to the
-            // (narrower) output rows after the product instead of to every probability.
-            inv[i] = T::ONE / T::exp_shift_sum(row, max);
-        }
+        problem.numerators(b, h, bias_done, p, stats, inv);
     }
     for i in 0..lq {
         stats[2 * i + 1] = inv[i];
     }
-    if uses_small_path(lk) {
-        let vp = small::padded_rows(vs, &mut sc.vp);
-        small::c_b(p, lq, vp, dh, T::ONE, out);
-    } else {
-        gemm(out, lq, dh, mat(p, lq, lk), vs.mat(), T::ONE);
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx512 => avx512_c_b(false, p, lq, vs, T::ONE, out),
+        Path::Small => {
+            let vp = small::padded_rows(vs, &mut sc.vp);
+            small::c_b(p, lq, vp, dh, T::ONE, out);
+        }
+        _ => gemm(out, lq, dh, mat(p, lq, lk), vs.mat(), T::ONE),
     }
     for (o, &s) in out.chunks_exact_mut(dh).zip(inv.iter()) {
         o.iter_mut().for_each(|x| *x *= s);
@@ -415,40 +596,55 @@ pub fn backward_pair<T: Float>(
     let (qs, ks, vs) = problem.blocks(b, h);
     let dos = problem.like_q(go, b, h);
     let os = problem.like_q(out, b, h);
-    let is_small = uses_small_path(lk);
-    let (p, dsb) = (&mut sc.block, &mut sc.block2);
+    let path = Path::of::<T>(lk, dh);
+    let PairGrads { dq, dk, dv, ds } = grads;
+    // dS is written straight into the bias gradient when there is one.
+    let (p, dsb) = if ds.is_empty() {
+        (&mut sc.block, &mut sc.block2[..])
+    } else {
+        (&mut sc.block, ds)
+    };
     problem.scores(b, h, &mut sc.kt, p);
     let bias_done = problem.add_bias_block(b, h, p);
-    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-        let max = stats[2 * i];
-        if max == T::NEG_INFINITY {
-            row.fill(T::NEG_INFINITY);
-            continue;
+    if let Some(excluded) = problem.fused_softmax_keys(path, (b, h), bias_done) {
+        // SAFETY: Path::Avx512 (required by `fused_softmax_keys`) means the CPU has AVX-512F.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            super::avx512::probabilities(f32s_mut(p), lq, lk, excluded, f32s(stats));
         }
-        problem.adjust_row(b, h, i, row, bias_done);
-        row.iter_mut().for_each(|x| *x -= max);
-    }
-    // P = exp(S − max) · inv over the whole block at once (fully masked rows give 0).
-    T::exp_slice(p);
-    for (i, row) in p.chunks_exact_mut(lk).enumerate() {
-        let inv = stats[2 * i + 1];
-        row.iter_mut().for_each(|x| *x *= inv);
+    } else {
+        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+            let max = stats[2 * i];
+            if max == T::NEG_INFINITY {
+                row.fill(T::NEG_INFINITY);
+                continue;
+            }
+            problem.adjust_row(b, h, i, row, bias_done);
+            row.iter_mut().for_each(|x| *x -= max);
+        }
+        // P = exp(S − max) · inv over the whole block at once (fully masked rows give 0).
+        T::exp_slice(p);
+        for (i, row) in p.chunks_exact_mut(lk).enumerate() {
+            let inv = stats[2 * i + 1];
+            row.iter_mut().for_each(|x| *x *= inv);
+        }
     }
     // dP = dO Vᵀ.
-    if is_small {
-        small::transpose_padded(vs, &mut sc.vt);
-        small::a_bt(dos, &sc.vt, lk, T::ONE, dsb);
-    } else {
-        gemm(dsb, lq, lk, dos.mat(), vs.mat().transpose(), T::ONE);
-    }
+    a_bt(path, dos, vs, T::ONE, &mut sc.vt, dsb);
     for (i, (dsr, pr)) in dsb.chunks_exact_mut(lk).zip(p.chunks_exact(lk)).enumerate() {
         let d_i = dot(dos.row(i), os.row(i));
         dsr.iter_mut()
             .zip(pr)
             .for_each(|(x, &pj)| *x = pj * (*x - d_i));
     }
-    let PairGrads { dq, dk, dv, ds } = grads;
-    if is_small {
+    #[cfg(target_arch = "x86_64")]
+    if path == Path::Avx512 {
+        avx512_c_b(true, p, lk, dos, T::ONE, dv);
+        avx512_c_b(false, dsb, lq, ks, problem.scale, dq);
+        avx512_c_b(true, dsb, lk, qs, problem.scale, dk);
+        return;
+    }
+    if path == Path::Small {
         // dV = Pᵀ dO, dQ = scale·dS K, dK = scale·dSᵀ Q on the small path.
         small::transpose(p, lq, lk, &mut sc.pt);
         small::transpose(dsb, lq, lk, &mut sc.dst);
@@ -469,8 +665,5 @@ pub fn backward_pair<T: Float>(
             qs.mat(),
             problem.scale,
         );
-    }
-    if !ds.is_empty() {
-        ds.copy_from_slice(dsb);
     }
 }

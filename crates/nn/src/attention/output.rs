@@ -1,0 +1,144 @@
+//! Output buffers that the worker threads initialise, chunk by chunk, right before they write
+//! them: a `vec![0; n]` of the kernel's outputs (the bias gradient of spatial attention is
+//! 1.3 MB) would be zeroed by the calling thread alone while the pool waits, and the zeros
+//! would leave the cache before the workers overwrite them.
+
+use std::mem::MaybeUninit;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use autograd::Float;
+use rayon::iter::Either;
+use rayon::prelude::*;
+
+/// `len` elements, none initialised yet; every chunk handed out by [`Self::chunks`] must go
+/// through [`Chunk::zeroed`] before [`Self::into_vec`] (checked: a chunk dropped without it
+/// marks the buffer, and `into_vec` panics; the normal path touches no shared state).
+pub struct Output<T> {
+    data: Vec<MaybeUninit<T>>,
+    handed_out: bool,
+    missed: AtomicBool,
+}
+
+/// One chunk of an [`Output`], not yet initialised.
+pub struct Chunk<'a, T> {
+    data: &'a mut [MaybeUninit<T>],
+    missed: &'a AtomicBool,
+}
+
+impl<T: Float> Output<T> {
+    /// A buffer of `len` uninitialised elements.
+    pub fn new(len: usize) -> Self {
+        let mut data = Vec::with_capacity(len);
+        // SAFETY: MaybeUninit needs no initialisation; the capacity is `len`.
+        unsafe { data.set_len(len) };
+        Self {
+            data,
+            handed_out: false,
+            missed: AtomicBool::new(false),
+        }
+    }
+
+    /// The buffer cut into chunks of `size` (the last may be shorter), or `count` empty chunks
+    /// when the buffer is empty (an output nobody asked for), as a parallel iterator (built
+    /// by the workers as they go, not up front). Every chunk must be taken: zipped with other
+    /// iterators of `count` items and driven to the end.
+    ///
+    /// # Panics
+    /// If a non-empty buffer does not make exactly `count` chunks of `size`.
+    pub fn chunks(
+        &mut self,
+        size: usize,
+        count: usize,
+    ) -> impl IndexedParallelIterator<Item = Chunk<'_, T>> {
+        assert!(
+            self.data.is_empty() || (size > 0 && self.data.len().div_ceil(size) == count),
+            "Output::chunks: {} elements do not make {count} chunks of {size}",
+            self.data.len()
+        );
+        self.handed_out = true;
+        let missed = &self.missed;
+        if self.data.is_empty() || size == 0 {
+            Either::Left(rayon::iter::repeat_n((), count).map(move |()| Chunk {
+                data: &mut [],
+                missed,
+            }))
+        } else {
+            Either::Right(
+                self.data
+                    .par_chunks_mut(size)
+                    .map(move |data| Chunk { data, missed }),
+            )
+        }
+    }
+
+    /// The initialised elements.
+    ///
+    /// # Panics
+    /// If some chunk was never initialised (a bug in the caller; checked, not assumed).
+    pub fn into_vec(self) -> Vec<T> {
+        assert!(
+            (self.handed_out || self.data.is_empty()) && !self.missed.load(Ordering::Acquire),
+            "Output::into_vec: some chunks were never initialised"
+        );
+        let mut data = std::mem::ManuallyDrop::new(self.data);
+        let (ptr, len, cap) = (data.as_mut_ptr(), data.len(), data.capacity());
+        // SAFETY: every chunk was handed out and none dropped unwritten (checked above), so
+        // every element was written; MaybeUninit<T> has T's layout.
+        unsafe { Vec::from_raw_parts(ptr.cast::<T>(), len, cap) }
+    }
+}
+
+impl<'a, T: Float> Chunk<'a, T> {
+    /// The chunk, zeroed (in the calling worker's cache) and ready to be written.
+    pub fn zeroed(mut self) -> &'a mut [T] {
+        let data = std::mem::take(&mut self.data);
+        for x in data.iter_mut() {
+            x.write(T::ZERO);
+        }
+        // SAFETY: every element was just written.
+        unsafe { &mut *(data as *mut [MaybeUninit<T>] as *mut [T]) }
+    }
+}
+
+impl<T> Drop for Chunk<'_, T> {
+    fn drop(&mut self) {
+        // Still holding elements: this chunk was never zeroed.
+        if !self.data.is_empty() {
+            self.missed.store(true, Ordering::Release);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chunks_cover_the_buffer_and_come_back_as_written() {
+        let mut out = Output::<f64>::new(10);
+        out.chunks(4, 3).enumerate().for_each(|(i, chunk)| {
+            let c = chunk.zeroed();
+            assert!(c.iter().all(|&x| x == 0.0));
+            c.iter_mut().for_each(|x| *x = i as f64);
+        });
+        assert_eq!(
+            out.into_vec(),
+            [0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0]
+        );
+        let mut empty = Output::<f32>::new(0);
+        assert_eq!(empty.chunks(4, 3).count(), 3);
+        assert!(empty.into_vec().is_empty());
+    }
+
+    #[test]
+    #[should_panic(expected = "never initialised")]
+    fn an_untouched_chunk_is_caught() {
+        let mut out = Output::<f32>::new(8);
+        out.chunks(4, 2).enumerate().for_each(|(i, chunk)| {
+            if i == 0 {
+                chunk.zeroed();
+            }
+        });
+        out.into_vec();
+    }
+}
