@@ -10,10 +10,11 @@
 //!   accumulators (up to 64 keys in registers);
 //! - [`c_b`] / [`ct_b`]: `O = α C B` and `O = α Cᵀ B`, eight output rows at a time (eight
 //!   independent fused multiply-add chains), each coefficient one broadcast;
-//! - [`softmax_rows`] / [`probabilities`]: a score row (up to 64 keys, four vectors) masked,
-//!   shifted by its maximum, exponentiated and summed without leaving registers (the generic
-//!   code makes three passes over the row), with an exp that performs the same operations
-//!   in the same order as autograd's scalar `f32` exp, so it gives the same bits.
+//! - [`scores_softmax`] / [`scores_probabilities`]: `QKᵀ` with the softmax in its epilogue —
+//!   scale, bias, mask, row maximum, exp and row sum while a row's (up to four) score
+//!   vectors are still in registers (the generic code makes four passes over the block), with
+//!   an exp that performs the same operations in the same order as autograd's scalar `f32`
+//!   exp, so it gives the same bits.
 //!
 //! Every output element is a sum in a fixed order (over the inner index, ascending), so
 //! results do not depend on the thread count. The caller checks [`available`] first.
@@ -179,20 +180,7 @@ fn a_bt_block<const R: usize, const NP: usize>(
     alpha: f32,
     out: &mut [f32],
 ) {
-    let mut acc = [[_mm512_setzero_ps(); NP]; R];
-    let (ap, bp) = (a.as_ptr(), panels.as_ptr());
-    for c in 0..WIDTH {
-        // SAFETY: panel p's row c is inside `panels`; row i + r's element c inside `a`.
-        let b: [__m512; NP] = std::array::from_fn(|p| unsafe {
-            _mm512_loadu_ps(bp.add(p * WIDTH * WIDTH + c * WIDTH))
-        });
-        for (r, acc) in acc.iter_mut().enumerate() {
-            let x = _mm512_set1_ps(unsafe { *ap.add((i + r) * stride + c) });
-            for p in 0..NP {
-                acc[p] = _mm512_fmadd_ps(x, b[p], acc[p]);
-            }
-        }
-    }
+    let acc = dot_block::<R, NP>(a, i, stride, panels);
     let scale = _mm512_set1_ps(alpha);
     for (r, acc) in acc.iter().enumerate() {
         for (p, &v) in acc.iter().enumerate() {
@@ -207,6 +195,33 @@ fn a_bt_block<const R: usize, const NP: usize>(
             };
         }
     }
+}
+
+/// `Σ_c a[(i + r)·stride + c] · panel_p[c]` for `r < R`, `p < NP`: `R` rows of `A Bᵀ`, left
+/// in registers (the caller checked every bound).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn dot_block<const R: usize, const NP: usize>(
+    a: &[f32],
+    i: usize,
+    stride: usize,
+    panels: &[f32],
+) -> [[__m512; NP]; R] {
+    let mut acc = [[_mm512_setzero_ps(); NP]; R];
+    let (ap, bp) = (a.as_ptr(), panels.as_ptr());
+    for c in 0..WIDTH {
+        // SAFETY: panel p's row c is inside `panels`; row i + r's element c inside `a`.
+        let b: [__m512; NP] = std::array::from_fn(|p| unsafe {
+            _mm512_loadu_ps(bp.add(p * WIDTH * WIDTH + c * WIDTH))
+        });
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let x = _mm512_set1_ps(unsafe { *ap.add((i + r) * stride + c) });
+            for p in 0..NP {
+                acc[p] = _mm512_fmadd_ps(x, b[p], acc[p]);
+            }
+        }
+    }
+    acc
 }
 
 /// `out[i·16 + c] = alpha · Σ_j coef[i·n + j] · b[j·stride + c]` for `i < rows`, `j < n`,
@@ -364,83 +379,223 @@ fn sum16(v: __m512) -> f32 {
     _mm512_cvtss_f32(v)
 }
 
-/// Row `i`'s up to four score vectors, lanes past `n` or in `excluded` (bit `j` = key `j`)
-/// set to `-inf`, and the mask of lanes inside the row per vector.
+/// What the fused score kernels add to `α Q Kᵀ`: the pair's bias block (`[rows, n]`,
+/// contiguous) if any, and the keys excluded for every row (bit `j` = key `j`).
+#[derive(Clone, Copy)]
+pub struct ScoreTerms<'a> {
+    /// `1/√d_head`.
+    pub alpha: f32,
+    /// The pair's `[rows, n]` bias block.
+    pub bias: Option<&'a [f32]>,
+    /// Keys no query may attend to.
+    pub excluded: u64,
+}
+
+/// Row `i`'s scores from its accumulators: `α·acc + bias`, lanes past `n` or excluded set to
+/// `-inf`; and the mask of lanes inside the row per vector.
 #[inline]
 #[target_feature(enable = "avx512f")]
-fn load_row(s: &[f32], i: usize, n: usize, excluded: u64) -> ([__m512; 4], [__mmask16; 4]) {
-    let mut x = [_mm512_set1_ps(f32::NEG_INFINITY); 4];
-    let mut inside = [0 as __mmask16; 4];
-    for p in 0..n.div_ceil(WIDTH) {
+fn score_row<const NP: usize>(
+    acc: &[__m512; NP],
+    i: usize,
+    n: usize,
+    terms: &ScoreTerms<'_>,
+) -> ([__m512; NP], [__mmask16; NP]) {
+    let alpha = _mm512_set1_ps(terms.alpha);
+    let mut x = [_mm512_setzero_ps(); NP];
+    let mut inside = [0 as __mmask16; NP];
+    for p in 0..NP {
         inside[p] = lanes(n - p * WIDTH);
-        let keep = inside[p] & !((excluded >> (p * WIDTH)) as __mmask16);
-        // SAFETY: the lanes of `inside[p]` are columns < n of row i (the caller checked).
-        x[p] = unsafe { _mm512_mask_loadu_ps(x[p], keep, s.as_ptr().add(i * n + p * WIDTH)) };
+        let keep = inside[p] & !((terms.excluded >> (p * WIDTH)) as __mmask16);
+        let mut v = _mm512_mul_ps(alpha, acc[p]);
+        if let Some(bias) = terms.bias {
+            // SAFETY: the lanes of `inside[p]` are columns < n of row i (the caller checked).
+            let b =
+                unsafe { _mm512_maskz_loadu_ps(inside[p], bias.as_ptr().add(i * n + p * WIDTH)) };
+            v = _mm512_add_ps(v, b);
+        }
+        x[p] = _mm512_mask_mov_ps(_mm512_set1_ps(f32::NEG_INFINITY), keep, v);
     }
     (x, inside)
 }
 
-/// Forward softmax numerators of a `[rows, n]` score block (`n ≤ 64`, bias already added):
-/// per row, keys in `excluded` (bit `j` = key `j`) set to `-inf`, the maximum `m`, the row
-/// replaced by `e^(s − m)` and `stats[2i..2i+2] = (m, 1/Σ)`; a row with every key excluded
-/// becomes zeros with statistics `(-inf, 0)`.
+/// Checks the fused kernels' slice lengths.
+#[track_caller]
+fn check_fused(
+    a: &[f32],
+    rows: usize,
+    stride: usize,
+    panels: &[f32],
+    n: usize,
+    terms: &ScoreTerms<'_>,
+) {
+    assert!(
+        (1..=MAX_KEYS).contains(&n),
+        "fused scores: {n} keys outside 1..={MAX_KEYS}"
+    );
+    assert!(rows == 0 || a.len() >= (rows - 1) * stride + WIDTH);
+    assert!(panels.len() >= n.div_ceil(WIDTH) * WIDTH * WIDTH);
+    assert!(terms.bias.is_none_or(|b| b.len() >= rows * n));
+}
+
+/// Forward, fused: per row of `S = α Q Kᵀ + bias` (keys in `terms.excluded` removed) the
+/// maximum `m`, `out` row = `e^(S − m)` and `stats[2i..2i+2] = (m, 1/Σ)`; a row with every
+/// key excluded becomes zeros with `(-inf, 0)`. The scores never leave registers. `Kᵀ` is
+/// given as [`transpose_panels`]' panels.
 ///
 /// # Panics
-/// If `s` or `stats` is too short.
+/// If a slice is too short for the shapes.
 #[target_feature(enable = "avx512f")]
-pub fn softmax_rows(s: &mut [f32], rows: usize, n: usize, excluded: u64, stats: &mut [f32]) {
-    assert!(n <= MAX_KEYS && s.len() >= rows * n && stats.len() >= 2 * rows);
-    let np = n.div_ceil(WIDTH);
-    for i in 0..rows {
-        let (x, inside) = load_row(s, i, n, excluded);
-        let mut m = x[0];
-        for v in &x[1..np] {
-            m = _mm512_max_ps(m, *v);
-        }
-        let max = _mm512_reduce_max_ps(m);
-        let mut e = [_mm512_setzero_ps(); 4];
-        let mut inv = 0.0;
-        if max != f32::NEG_INFINITY {
-            let mut sum = _mm512_setzero_ps();
-            for p in 0..np {
-                e[p] = exp16(_mm512_sub_ps(x[p], _mm512_set1_ps(max)));
-                sum = _mm512_add_ps(sum, e[p]);
-            }
-            inv = 1.0 / sum16(sum);
-        }
-        for p in 0..np {
-            // SAFETY: as in `load_row`.
-            unsafe {
-                _mm512_mask_storeu_ps(s.as_mut_ptr().add(i * n + p * WIDTH), inside[p], e[p])
-            };
-        }
-        stats[2 * i] = max;
-        stats[2 * i + 1] = inv;
+pub fn scores_softmax(
+    (a, rows, stride): (&[f32], usize, usize),
+    (panels, n): (&[f32], usize),
+    terms: &ScoreTerms<'_>,
+    out: &mut [f32],
+    stats: &mut [f32],
+) {
+    check_fused(a, rows, stride, panels, n, terms);
+    assert!(out.len() >= rows * n && stats.len() >= 2 * rows);
+    match n.div_ceil(WIDTH) {
+        1 => softmax_panels::<1>((a, rows, stride), panels, n, terms, out, stats),
+        2 => softmax_panels::<2>((a, rows, stride), panels, n, terms, out, stats),
+        3 => softmax_panels::<3>((a, rows, stride), panels, n, terms, out, stats),
+        _ => softmax_panels::<4>((a, rows, stride), panels, n, terms, out, stats),
     }
 }
 
-/// Backward's recomputed probabilities: each row of the `[rows, n]` score block (bias
-/// added) replaced by `e^(s − m) / Σ` from the forward's `stats` (`(m, 1/Σ)` per row), keys
-/// in `excluded` and rows with every key excluded zero.
+/// [`scores_softmax`] with `NP` panels, four rows at a time.
+#[target_feature(enable = "avx512f")]
+fn softmax_panels<const NP: usize>(
+    (a, rows, stride): (&[f32], usize, usize),
+    panels: &[f32],
+    n: usize,
+    terms: &ScoreTerms<'_>,
+    out: &mut [f32],
+    stats: &mut [f32],
+) {
+    let mut i = 0;
+    while i < rows {
+        if i + 4 <= rows {
+            let acc = dot_block::<4, NP>(a, i, stride, panels);
+            for (r, acc) in acc.iter().enumerate() {
+                softmax_row::<NP>(acc, i + r, n, terms, out, stats);
+            }
+            i += 4;
+        } else {
+            let acc = dot_block::<1, NP>(a, i, stride, panels);
+            softmax_row::<NP>(&acc[0], i, n, terms, out, stats);
+            i += 1;
+        }
+    }
+}
+
+/// One row of [`scores_softmax`] from its accumulators.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn softmax_row<const NP: usize>(
+    acc: &[__m512; NP],
+    i: usize,
+    n: usize,
+    terms: &ScoreTerms<'_>,
+    out: &mut [f32],
+    stats: &mut [f32],
+) {
+    let (x, inside) = score_row::<NP>(acc, i, n, terms);
+    let mut m = x[0];
+    for v in &x[1..] {
+        m = _mm512_max_ps(m, *v);
+    }
+    let max = _mm512_reduce_max_ps(m);
+    let mut e = [_mm512_setzero_ps(); NP];
+    let mut inv = 0.0;
+    if max != f32::NEG_INFINITY {
+        let mut sum = _mm512_setzero_ps();
+        for p in 0..NP {
+            e[p] = exp16(_mm512_sub_ps(x[p], _mm512_set1_ps(max)));
+            sum = _mm512_add_ps(sum, e[p]);
+        }
+        inv = 1.0 / sum16(sum);
+    }
+    for p in 0..NP {
+        // SAFETY: the lanes of `inside[p]` are columns < n of row i, inside `out`.
+        unsafe { _mm512_mask_storeu_ps(out.as_mut_ptr().add(i * n + p * WIDTH), inside[p], e[p]) };
+    }
+    stats[2 * i] = max;
+    stats[2 * i + 1] = inv;
+}
+
+/// Backward, fused: `out` = the probabilities `e^(S − m)/Σ` recomputed from `Q`, the `Kᵀ`
+/// panels, the same terms and the forward's `stats` (`(m, 1/Σ)` per row): the same scores,
+/// bit for bit, as [`scores_softmax`] saw; excluded keys and fully excluded rows zero.
 ///
 /// # Panics
-/// If `s` or `stats` is too short.
+/// If a slice is too short for the shapes.
 #[target_feature(enable = "avx512f")]
-pub fn probabilities(s: &mut [f32], rows: usize, n: usize, excluded: u64, stats: &[f32]) {
-    assert!(n <= MAX_KEYS && s.len() >= rows * n && stats.len() >= 2 * rows);
-    for i in 0..rows {
-        let (x, inside) = load_row(s, i, n, excluded);
-        let (max, inv) = (stats[2 * i], stats[2 * i + 1]);
-        for p in 0..n.div_ceil(WIDTH) {
-            let e = if max == f32::NEG_INFINITY {
-                _mm512_setzero_ps()
-            } else {
-                let e = exp16(_mm512_sub_ps(x[p], _mm512_set1_ps(max)));
-                _mm512_mul_ps(e, _mm512_set1_ps(inv))
-            };
-            // SAFETY: as in `load_row`.
-            unsafe { _mm512_mask_storeu_ps(s.as_mut_ptr().add(i * n + p * WIDTH), inside[p], e) };
+pub fn scores_probabilities(
+    (a, rows, stride): (&[f32], usize, usize),
+    (panels, n): (&[f32], usize),
+    terms: &ScoreTerms<'_>,
+    stats: &[f32],
+    out: &mut [f32],
+) {
+    check_fused(a, rows, stride, panels, n, terms);
+    assert!(out.len() >= rows * n && stats.len() >= 2 * rows);
+    match n.div_ceil(WIDTH) {
+        1 => probability_panels::<1>((a, rows, stride), panels, n, terms, stats, out),
+        2 => probability_panels::<2>((a, rows, stride), panels, n, terms, stats, out),
+        3 => probability_panels::<3>((a, rows, stride), panels, n, terms, stats, out),
+        _ => probability_panels::<4>((a, rows, stride), panels, n, terms, stats, out),
+    }
+}
+
+/// [`scores_probabilities`] with `NP` panels, four rows at a time.
+#[target_feature(enable = "avx512f")]
+fn probability_panels<const NP: usize>(
+    (a, rows, stride): (&[f32], usize, usize),
+    panels: &[f32],
+    n: usize,
+    terms: &ScoreTerms<'_>,
+    stats: &[f32],
+    out: &mut [f32],
+) {
+    let mut i = 0;
+    while i < rows {
+        if i + 4 <= rows {
+            let acc = dot_block::<4, NP>(a, i, stride, panels);
+            for (r, acc) in acc.iter().enumerate() {
+                probability_row::<NP>(acc, i + r, n, terms, stats, out);
+            }
+            i += 4;
+        } else {
+            let acc = dot_block::<1, NP>(a, i, stride, panels);
+            probability_row::<NP>(&acc[0], i, n, terms, stats, out);
+            i += 1;
         }
+    }
+}
+
+/// One row of [`scores_probabilities`] from its accumulators.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn probability_row<const NP: usize>(
+    acc: &[__m512; NP],
+    i: usize,
+    n: usize,
+    terms: &ScoreTerms<'_>,
+    stats: &[f32],
+    out: &mut [f32],
+) {
+    let (x, inside) = score_row::<NP>(acc, i, n, terms);
+    let (max, inv) = (stats[2 * i], stats[2 * i + 1]);
+    for p in 0..NP {
+        let e = if max == f32::NEG_INFINITY {
+            _mm512_setzero_ps()
+        } else {
+            let e = exp16(_mm512_sub_ps(x[p], _mm512_set1_ps(max)));
+            _mm512_mul_ps(e, _mm512_set1_ps(inv))
+        };
+        // SAFETY: the lanes of `inside[p]` are columns < n of row i, inside `out`.
+        unsafe { _mm512_mask_storeu_ps(out.as_mut_ptr().add(i * n + p * WIDTH), inside[p], e) };
     }
 }
 
@@ -512,39 +667,72 @@ mod tests {
     }
 
     #[test]
-    fn softmax_rows_and_probabilities_match_the_definition() {
+    fn fused_scores_softmax_and_probabilities_match_the_definition() {
         if !available() {
             eprintln!("skipped: no AVX-512F on this CPU");
             return;
         }
-        for (rows, n, excluded) in [
-            (3, 8, 0u64),
-            (5, 12, 0b101),
-            (4, 64, 1 << 63 | 1),
-            (2, 40, u64::MAX),
+        for (rows, n, excluded, with_bias) in [
+            (3, 8, 0u64, false),
+            (5, 12, 0b101, true),
+            (9, 64, 1 << 63 | 1, true),
+            (2, 40, u64::MAX, true),
+            (6, 33, 0, false),
         ] {
-            let s0: Vec<f32> = values(rows * n, 9).iter().map(|x| 3.0 * x).collect();
-            let (mut s, mut stats) = (s0.clone(), vec![0.0; 2 * rows]);
-            unsafe { softmax_rows(&mut s, rows, n, excluded, &mut stats) };
-            let mut p = s0.clone();
-            unsafe { probabilities(&mut p, rows, n, excluded, &stats) };
+            let stride = 32;
+            let (q, k) = (values(rows * stride, 8), values(n * stride, 9));
+            let bias: Vec<f32> = values(rows * n, 10).iter().map(|x| 2.0 * x).collect();
+            let mut panels = vec![0.0; n.div_ceil(WIDTH) * 256];
+            unsafe { transpose_panels(&k, n, stride, &mut panels) };
+            let terms = ScoreTerms {
+                alpha: 0.25,
+                bias: with_bias.then_some(&bias[..]),
+                excluded,
+            };
+            let (mut num, mut stats) = (vec![0.0; rows * n], vec![0.0; 2 * rows]);
+            unsafe {
+                scores_softmax(
+                    (&q, rows, stride),
+                    (&panels, n),
+                    &terms,
+                    &mut num,
+                    &mut stats,
+                )
+            };
+            let mut p = vec![0.0; rows * n];
+            unsafe {
+                scores_probabilities((&q, rows, stride), (&panels, n), &terms, &stats, &mut p)
+            };
             for i in 0..rows {
+                let score = |j: usize| {
+                    let dot: f64 = (0..WIDTH)
+                        .map(|c| q[i * stride + c] as f64 * k[j * stride + c] as f64)
+                        .sum();
+                    0.25 * dot
+                        + if with_bias {
+                            bias[i * n + j] as f64
+                        } else {
+                            0.0
+                        }
+                };
                 let kept: Vec<usize> = (0..n).filter(|j| excluded >> j & 1 == 0).collect();
-                let row = &s0[i * n..][..n];
                 let max = kept
                     .iter()
-                    .map(|&j| row[j] as f64)
+                    .map(|&j| score(j))
                     .fold(f64::NEG_INFINITY, f64::max);
-                let total: f64 = kept.iter().map(|&j| (row[j] as f64 - max).exp()).sum();
+                let total: f64 = kept.iter().map(|&j| (score(j) - max).exp()).sum();
                 for j in 0..n {
-                    let num = if kept.contains(&j) {
-                        (row[j] as f64 - max).exp()
+                    let e = if kept.contains(&j) {
+                        (score(j) - max).exp()
                     } else {
                         0.0
                     };
-                    assert!(close(s[i * n + j], num), "numerator ({i}, {j})");
-                    let prob = if kept.is_empty() { 0.0 } else { num / total };
-                    assert!(close(p[i * n + j], prob), "probability ({i}, {j})");
+                    assert!(close(num[i * n + j], e), "numerator {rows}×{n} ({i}, {j})");
+                    let prob = if kept.is_empty() { 0.0 } else { e / total };
+                    assert!(
+                        close(p[i * n + j], prob),
+                        "probability {rows}×{n} ({i}, {j})"
+                    );
                 }
                 if kept.is_empty() {
                     assert_eq!((stats[2 * i], stats[2 * i + 1]), (f32::NEG_INFINITY, 0.0));

@@ -425,36 +425,48 @@ impl<'a, T: Float> Problem<'a, T> {
         row_max(s)
     }
 
-    /// The keys excluded for every query row of pair `(b, h)` as bits (key `j` = bit `j`),
-    /// when the pair's softmax can run fused on the AVX-512 path: `path` is it, rows are long
-    /// (32–64 keys), the bias (if any) is already added (`bias_done`) and the mask (if any)
-    /// is the same for every query row (a key-padding mask, as the model's). `None` sends
-    /// the pair down the generic code.
+    /// What the fused AVX-512 score kernels need for pair `(b, h)` — its bias block and the
+    /// keys excluded for every query row as bits (key `j` = bit `j`) — when they apply:
+    /// `path` is AVX-512, rows are long (32–64 keys), the bias (if any) is one contiguous
+    /// block per pair (as the model's `b_ij` and `c_kl`) and the mask (if any) is the same for
+    /// every query row (a key-padding mask, as the model's). `None` sends the pair down the
+    /// generic code.
+    #[cfg(target_arch = "x86_64")]
     #[inline]
-    fn fused_softmax_keys(
+    fn fused_terms(
         &self,
         path: Path,
         (b, h): (usize, usize),
-        bias_done: bool,
-    ) -> Option<u64> {
+    ) -> Option<super::avx512::ScoreTerms<'a>> {
         let [_, _, lq, lk, _] = self.dims;
         // Short rows (the model's 8 and 12 keys) are faster with the generic code's one exp
         // over the whole block than with a row's horizontal maximum and sum.
-        if path != Path::Avx512 || (self.bias.is_some() && !bias_done) || lk < SHORT_ROW {
+        if path != Path::Avx512 || lk < SHORT_ROW {
             return None;
         }
-        let Some((mask, at)) = self.mask else {
-            return Some(0);
+        let bias = match self.bias {
+            None => None,
+            Some((bias, at)) if at.pair_blocks_contiguous(lq, lk) => {
+                let base = at.row(b, h, 0);
+                Some(f32s(&bias[base..base + lq * lk]))
+            }
+            Some(_) => return None,
         };
-        if lq > 1 && !at.rows_repeat() {
-            return None;
-        }
-        let (base, step) = (at.row(b, h, 0), at.col());
-        Some(
-            (0..lk)
-                .filter(|&j| mask[base + j * step])
-                .fold(0, |bits, j| bits | 1 << j),
-        )
+        let excluded = match self.mask {
+            None => 0,
+            Some((_, at)) if lq > 1 && !at.rows_repeat() => return None,
+            Some((mask, at)) => {
+                let (base, step) = (at.row(b, h, 0), at.col());
+                (0..lk)
+                    .filter(|&j| mask[base + j * step])
+                    .fold(0, |bits, j| bits | 1 << j)
+            }
+        };
+        Some(super::avx512::ScoreTerms {
+            alpha: f32s(std::slice::from_ref(&self.scale))[0],
+            bias,
+            excluded,
+        })
     }
 
     /// Softmax numerators of pair `(b, h)`'s scores `p` (bias added if `bias_done`): per row
@@ -527,20 +539,35 @@ pub fn forward_pair<T: Float>(
     let [_, _, lq, lk, dh] = problem.dims;
     let (_, _, vs) = problem.blocks(b, h);
     let p = &mut sc.block;
-    problem.scores(b, h, &mut sc.kt, p);
-    let bias_done = problem.add_bias_block(b, h, p);
     let inv = &mut sc.row_scale;
     let path = Path::of::<T>(lk, dh);
-    if let Some(excluded) = problem.fused_softmax_keys(path, (b, h), bias_done) {
-        // SAFETY: Path::Avx512 (required by `fused_softmax_keys`) means the CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    let fused = problem.fused_terms(path, (b, h));
+    #[cfg(not(target_arch = "x86_64"))]
+    let fused: Option<()> = None;
+    if let Some(terms) = fused {
         #[cfg(target_arch = "x86_64")]
-        unsafe {
-            super::avx512::softmax_rows(f32s_mut(p), lq, lk, excluded, f32s_mut(stats));
+        {
+            let (qs, ks, _) = problem.blocks(b, h);
+            let kt = f32s_mut(&mut sc.kt);
+            // SAFETY: Path::Avx512 (required by `fused_terms`) means the CPU has AVX-512F.
+            unsafe {
+                super::avx512::transpose_panels(f32s(ks.raw()), lk, ks.stride, kt);
+                super::avx512::scores_softmax(
+                    (f32s(qs.raw()), lq, qs.stride),
+                    (kt, lk),
+                    &terms,
+                    f32s_mut(p),
+                    f32s_mut(stats),
+                );
+            }
         }
         for i in 0..lq {
             inv[i] = stats[2 * i + 1];
         }
     } else {
+        problem.scores(b, h, &mut sc.kt, p);
+        let bias_done = problem.add_bias_block(b, h, p);
         problem.numerators(b, h, bias_done, p, stats, inv);
     }
     for i in 0..lq {
@@ -604,15 +631,29 @@ pub fn backward_pair<T: Float>(
     } else {
         (&mut sc.block, ds)
     };
-    problem.scores(b, h, &mut sc.kt, p);
-    let bias_done = problem.add_bias_block(b, h, p);
-    if let Some(excluded) = problem.fused_softmax_keys(path, (b, h), bias_done) {
-        // SAFETY: Path::Avx512 (required by `fused_softmax_keys`) means the CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    let fused = problem.fused_terms(path, (b, h));
+    #[cfg(not(target_arch = "x86_64"))]
+    let fused: Option<()> = None;
+    if let Some(terms) = fused {
         #[cfg(target_arch = "x86_64")]
-        unsafe {
-            super::avx512::probabilities(f32s_mut(p), lq, lk, excluded, f32s(stats));
+        {
+            let kt = f32s_mut(&mut sc.kt);
+            // SAFETY: Path::Avx512 (required by `fused_terms`) means the CPU has AVX-512F.
+            unsafe {
+                super::avx512::transpose_panels(f32s(ks.raw()), lk, ks.stride, kt);
+                super::avx512::scores_probabilities(
+                    (f32s(qs.raw()), lq, qs.stride),
+                    (kt, lk),
+                    &terms,
+                    f32s(stats),
+                    f32s_mut(p),
+                );
+            }
         }
     } else {
+        problem.scores(b, h, &mut sc.kt, p);
+        let bias_done = problem.add_bias_block(b, h, p);
         for (i, row) in p.chunks_exact_mut(lk).enumerate() {
             let max = stats[2 * i];
             if max == T::NEG_INFINITY {
