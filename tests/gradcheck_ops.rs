@@ -165,6 +165,18 @@ mod gradcheck {
         }
 
         #[test]
+        fn linear(
+            (x, w, b) in (1..6usize, 1..5usize, 1..5usize)
+                .prop_flat_map(|(rows, inputs, outputs)| (
+                    tensor_in(vec![rows, inputs], -2.0, 2.0),
+                    tensor_in(vec![outputs, inputs], -2.0, 2.0),
+                    tensor_in(vec![outputs], -2.0, 2.0),
+                ))
+        ) {
+            gradcheck(|v| v[0].linear(&v[1], &v[2]), &[x, w, b])?;
+        }
+
+        #[test]
         fn matmul_matrix_times_batch(
             (a, b) in (1..4usize, 1..4usize, 1..4usize, 1..4usize)
                 .prop_flat_map(|(batch, m, k, n)| (tensor_in(vec![m, k], -2.0, 2.0), tensor_in(vec![batch, k, n], -2.0, 2.0)))

@@ -86,6 +86,14 @@ pub(crate) fn vector_jacobian_products<T: Float>(
         Op::Sigmoid { out } => vec![Some(zip_same("sigmoid", g, out, |g, y| {
             g * y * (T::ONE - y)
         }))],
+        Op::Linear { x, w } => {
+            // y = x Wᵀ + b: dx = g W, dW = gᵀ x, db = Σ_rows g.
+            vec![
+                want(0).then(|| matmul(g, w, false, false)),
+                want(1).then(|| matmul(g, x, true, false)),
+                want(2).then(|| sum_to_shape(g, &[w.shape()[0]])),
+            ]
+        }
         Op::MatMul { a, b, ta, tb } => {
             let (ta, tb) = (*ta, *tb);
             let da = want(0).then(|| {

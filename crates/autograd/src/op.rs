@@ -75,6 +75,11 @@ pub(crate) enum Op<T: Float> {
         ta: bool,
         tb: bool,
     },
+    /// `x Wᵀ + b` (operands x, W, b).
+    Linear {
+        x: Tensor<T>,
+        w: Tensor<T>,
+    },
     /// Sum over `axes`; `in_shape` is the operand's shape, `keep_shape` the keepdim shape.
     Sum {
         in_shape: Vec<usize>,

@@ -68,12 +68,10 @@ impl Linear {
             self.inputs
         );
         let rows = x.value().numel() / self.inputs.max(1);
-        let y = x
-            .reshape(&[rows, self.inputs])
-            .matmul_t(p.var(self.weight), false, true);
+        let x = x.reshape(&[rows, self.inputs]);
         let y = match self.bias {
-            Some(b) => y.add(p.var(b)),
-            None => y,
+            Some(b) => x.linear(p.var(self.weight), p.var(b)),
+            None => x.matmul_t(p.var(self.weight), false, true),
         };
         let mut out_shape = shape;
         *out_shape.last_mut().unwrap() = self.outputs;

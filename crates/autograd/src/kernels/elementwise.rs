@@ -1,7 +1,6 @@
 //! Elementwise maps and NumPy-broadcasting binary operations.
 
-use rayon::prelude::*;
-
+use super::output::filled;
 use super::{PARALLEL_CHUNK, PARALLEL_MIN_ELEMENTS};
 use crate::element::Float;
 use crate::shape::{broadcast_shapes, broadcast_strides, numel, strides};
@@ -10,14 +9,11 @@ use crate::tensor::Tensor;
 /// Applies `f` to every element, in parallel when the tensor is large.
 pub fn map<T: Float>(x: &Tensor<T>, f: impl Fn(T) -> T + Sync) -> Tensor<T> {
     let src = x.data();
-    let mut out = vec![T::ZERO; src.len()];
-    if src.len() >= PARALLEL_MIN_ELEMENTS {
-        out.par_chunks_mut(PARALLEL_CHUNK)
-            .zip(src.par_chunks(PARALLEL_CHUNK))
-            .for_each(|(o, s)| o.iter_mut().zip(s).for_each(|(o, &s)| *o = f(s)));
-    } else {
-        out.iter_mut().zip(src).for_each(|(o, &s)| *o = f(s));
-    }
+    let parallel = src.len() >= PARALLEL_MIN_ELEMENTS;
+    let out = filled(src.len(), PARALLEL_CHUNK, parallel, |c, o| {
+        let s = &src[c * PARALLEL_CHUNK..][..o.len()];
+        o.iter_mut().zip(s).for_each(|(o, &s)| *o = f(s));
+    });
     Tensor::from_vec(out, x.shape())
 }
 
@@ -40,23 +36,14 @@ pub fn zip_same<T: Float>(
         b.shape()
     );
     let (x, y) = (a.data(), b.data());
-    let mut out = vec![T::ZERO; x.len()];
-    if x.len() >= PARALLEL_MIN_ELEMENTS {
-        out.par_chunks_mut(PARALLEL_CHUNK)
-            .zip(
-                x.par_chunks(PARALLEL_CHUNK)
-                    .zip(y.par_chunks(PARALLEL_CHUNK)),
-            )
-            .for_each(|(o, (x, y))| {
-                for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
-                    *o = f(x, y);
-                }
-            });
-    } else {
-        for ((o, &x), &y) in out.iter_mut().zip(x).zip(y) {
+    let parallel = x.len() >= PARALLEL_MIN_ELEMENTS;
+    let out = filled(x.len(), PARALLEL_CHUNK, parallel, |c, o| {
+        let at = c * PARALLEL_CHUNK;
+        let (x, y) = (&x[at..][..o.len()], &y[at..][..o.len()]);
+        for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
             *o = f(x, y);
         }
-    }
+    });
     Tensor::from_vec(out, a.shape())
 }
 
@@ -91,7 +78,7 @@ pub fn zip_broadcast<T: Float>(
     }
     let sa = broadcast_strides(a.shape(), &out_shape);
     let sb = broadcast_strides(b.shape(), &out_shape);
-    let mut out = vec![T::ZERO; numel(&out_shape)];
+    let len = numel(&out_shape);
     let rank = out_shape.len();
     let inner = out_shape[rank - 1];
     let (xa, xb) = (a.data(), b.data());
@@ -134,14 +121,11 @@ pub fn zip_broadcast<T: Float>(
             }
         }
     };
-    if out.len() >= PARALLEL_MIN_ELEMENTS && inner > 0 {
-        let rows_per_chunk = PARALLEL_CHUNK.div_ceil(inner);
-        out.par_chunks_mut(rows_per_chunk * inner)
-            .enumerate()
-            .for_each(|(c, chunk)| fill_rows(c * rows_per_chunk, chunk));
-    } else if inner > 0 {
-        fill_rows(0, &mut out);
-    }
+    let rows_per_chunk = PARALLEL_CHUNK.div_ceil(inner.max(1));
+    let parallel = len >= PARALLEL_MIN_ELEMENTS;
+    let out = filled(len, rows_per_chunk * inner, parallel, |c, chunk| {
+        fill_rows(c * rows_per_chunk, chunk)
+    });
     Tensor::from_vec(out, &out_shape)
 }
 

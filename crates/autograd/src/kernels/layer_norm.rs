@@ -2,6 +2,7 @@
 
 use rayon::prelude::*;
 
+use super::output::{Chunk, Output, filled};
 use super::reduce::sum_slice;
 use super::{PARALLEL_CHUNK, PARALLEL_MIN_ELEMENTS};
 use crate::element::Float;
@@ -14,6 +15,9 @@ pub struct LayerNormSaved<T> {
     /// `1/sqrt(var + eps)` per row.
     pub rstd: Vec<T>,
 }
+
+/// One row block of [`layer_norm`]'s outputs: its index and its `y`, `x̂` and `1/σ` chunks.
+type RowBlock<'a, T> = (usize, ((Chunk<'a, T>, Chunk<'a, T>), Chunk<'a, T>));
 
 /// `y = γ ⊙ (x − μ)/sqrt(σ² + eps) + β` over the last axis (biased variance, as PyTorch).
 ///
@@ -37,50 +41,112 @@ pub fn layer_norm<T: Float>(
         x.shape()
     );
     let rows = x.numel() / d.max(1);
-    let mut y = vec![T::ZERO; x.numel()];
-    let mut xhat = vec![T::ZERO; x.numel()];
-    let mut rstd = vec![T::ZERO; rows];
     if d == 0 {
         return (
-            Tensor::from_vec(y, x.shape()),
+            Tensor::zeros(x.shape()),
             LayerNormSaved {
-                xhat: Tensor::from_vec(xhat, x.shape()),
-                rstd,
+                xhat: Tensor::zeros(x.shape()),
+                rstd: vec![T::ZERO; rows],
             },
         );
     }
     let (g, b, src) = (gamma.data(), beta.data(), x.data());
     let inv_d = T::ONE / T::from_usize(d);
     let row = |y: &mut [T], xh: &mut [T], x: &[T]| -> T {
-        let mean = sum_slice(x) * inv_d;
-        let var = sum_squared_deviations(x, mean) * inv_d;
-        let rs = T::ONE / (var + eps).sqrt();
+        let (mean, rs) = moments(x, inv_d, eps);
         for j in 0..d {
             xh[j] = (x[j] - mean) * rs;
             y[j] = xh[j] * g[j] + b[j];
         }
         rs
     };
+    // Row blocks of about PARALLEL_CHUNK elements, zeroed by the thread that writes them.
+    let block = PARALLEL_CHUNK.div_ceil(d);
+    let count = rows.div_ceil(block);
+    let (mut y, mut xhat, mut rstd) = (
+        Output::new(x.numel()),
+        Output::new(x.numel()),
+        Output::new(rows),
+    );
+    let chunks = y
+        .chunks(block * d, count)
+        .zip(xhat.chunks(block * d, count))
+        .zip(rstd.chunks(block, count))
+        .enumerate();
+    let fill = |(c, ((y, xh), r)): RowBlock<'_, T>| {
+        let (y, xh, r) = (y.zeroed(), xh.zeroed(), r.zeroed());
+        let x = &src[c * block * d..][..y.len()];
+        for (((y, xh), r), x) in y
+            .chunks_mut(d)
+            .zip(xh.chunks_mut(d))
+            .zip(r.iter_mut())
+            .zip(x.chunks(d))
+        {
+            *r = row(y, xh, x);
+        }
+    };
     if x.numel() >= PARALLEL_MIN_ELEMENTS {
-        y.par_chunks_mut(d)
-            .zip(xhat.par_chunks_mut(d))
-            .zip(rstd.par_iter_mut())
-            .zip(src.par_chunks(d))
-            .for_each(|(((y, xh), r), x)| *r = row(y, xh, x));
+        chunks.for_each(fill);
     } else {
-        y.chunks_mut(d)
-            .zip(xhat.chunks_mut(d))
-            .zip(rstd.iter_mut())
-            .zip(src.chunks(d))
-            .for_each(|(((y, xh), r), x)| *r = row(y, xh, x));
+        chunks.with_min_len(usize::MAX).for_each(fill);
     }
     (
-        Tensor::from_vec(y, x.shape()),
+        Tensor::from_vec(y.into_vec(), x.shape()),
         LayerNormSaved {
-            xhat: Tensor::from_vec(xhat, x.shape()),
-            rstd,
+            xhat: Tensor::from_vec(xhat.into_vec(), x.shape()),
+            rstd: rstd.into_vec(),
         },
     )
+}
+
+/// [`layer_norm`] when nothing will be differentiated (a tape that records nothing): the
+/// output only, without the normalised input and `1/σ` that backward would read. The same
+/// arithmetic, so the same values.
+///
+/// # Panics
+/// As [`layer_norm`].
+#[track_caller]
+pub fn layer_norm_inference<T: Float>(
+    x: &Tensor<T>,
+    gamma: &Tensor<T>,
+    beta: &Tensor<T>,
+    eps: T,
+) -> Tensor<T> {
+    let Some(&d) = x.shape().last() else {
+        panic!("layer_norm: input must have rank >= 1, got a scalar")
+    };
+    assert!(
+        gamma.shape() == [d] && beta.shape() == [d],
+        "layer_norm: gamma {:?} and beta {:?} must both be [{d}] for input {:?}",
+        gamma.shape(),
+        beta.shape(),
+        x.shape()
+    );
+    if d == 0 {
+        return Tensor::zeros(x.shape());
+    }
+    let (g, b, src) = (gamma.data(), beta.data(), x.data());
+    let inv_d = T::ONE / T::from_usize(d);
+    let block = PARALLEL_CHUNK.div_ceil(d) * d;
+    let parallel = x.numel() >= PARALLEL_MIN_ELEMENTS;
+    let y = filled(x.numel(), block, parallel, |c, y| {
+        let x = &src[c * block..][..y.len()];
+        for (y, x) in y.chunks_mut(d).zip(x.chunks(d)) {
+            let (mean, rs) = moments(x, inv_d, eps);
+            for j in 0..d {
+                y[j] = (x[j] - mean) * rs * g[j] + b[j];
+            }
+        }
+    });
+    Tensor::from_vec(y, x.shape())
+}
+
+/// A row's mean and `1/sqrt(var + eps)` (biased variance).
+#[inline]
+fn moments<T: Float>(x: &[T], inv_d: T, eps: T) -> (T, T) {
+    let mean = sum_slice(x) * inv_d;
+    let var = sum_squared_deviations(x, mean) * inv_d;
+    (mean, T::ONE / (var + eps).sqrt())
 }
 
 /// Gradients `(dx, dγ, dβ)` of layer norm given the upstream gradient `g`.
@@ -226,6 +292,20 @@ mod tests {
             let mean: f64 = row.iter().sum::<f64>() / 4.0;
             let var: f64 = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
             assert!(mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn inference_kernel_gives_the_training_kernels_output_bit_for_bit() {
+        // Large enough for the parallel path (> PARALLEL_MIN_ELEMENTS) and a ragged last block.
+        for (rows, d) in [(3, 5), (700, 64), (1000, 48)] {
+            let x = Tensor::<f32>::from_fn(&[rows, d], |i| ((i * 7919) % 101) as f32 / 25.0 - 2.0);
+            let g = Tensor::from_fn(&[d], |i| 0.5 + i as f32 / d as f32);
+            let b = Tensor::from_fn(&[d], |i| i as f32 / 10.0 - 1.0);
+            let (y, saved) = layer_norm(&x, &g, &b, 1e-5);
+            let y_inf = layer_norm_inference(&x, &g, &b, 1e-5);
+            assert_eq!(y.data(), y_inf.data(), "{rows}×{d}");
+            assert_eq!(saved.rstd.len(), rows);
         }
     }
 }

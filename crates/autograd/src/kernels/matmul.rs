@@ -3,8 +3,9 @@
 
 use faer::linalg::matmul::matmul as faer_matmul;
 use faer::{Accum, MatMut, MatRef, Par};
-use rayon::prelude::*;
 
+use super::PARALLEL_CHUNK;
+use super::output::filled;
 use crate::element::Float;
 use crate::shape::{broadcast_shapes, broadcast_strides, numel, strides};
 use crate::tensor::Tensor;
@@ -78,9 +79,8 @@ pub fn matmul<T: Float>(a: &Tensor<T>, b: &Tensor<T>, ta: bool, tb: bool) -> Ten
     let batches = numel(batch);
     let mut out_shape = batch.clone();
     out_shape.extend([m, n]);
-    let mut out = vec![T::ZERO; batches * m * n];
-    if m * n == 0 {
-        return Tensor::from_vec(out, &out_shape);
+    if batches * m * n == 0 {
+        return Tensor::zeros(&out_shape);
     }
     let a_batch = broadcast_strides(&sa[..sa.len() - 2], batch);
     let b_batch = broadcast_strides(&sb[..sb.len() - 2], batch);
@@ -103,21 +103,68 @@ pub fn matmul<T: Float>(a: &Tensor<T>, b: &Tensor<T>, ta: bool, tb: bool) -> Ten
     };
     let threads = rayon::current_num_threads();
     let macs = batches * m * n * k;
-    if batches >= 2 * threads && macs >= PARALLEL_MIN_MACS && threads > 1 {
-        out.par_chunks_mut(m * n)
-            .enumerate()
-            .for_each(|(bi, dst)| product(bi, dst, Par::Seq));
+    // Output chunks are zeroed by the threads that write them (`filled`), not up front.
+    let out = if batches >= 2 * threads && macs >= PARALLEL_MIN_MACS && threads > 1 {
+        filled(batches * m * n, m * n, true, |bi, dst| {
+            product(bi, dst, Par::Seq)
+        })
     } else {
         let par = if threads > 1 && m * n * k >= PARALLEL_MIN_MACS {
             Par::rayon(threads)
         } else {
             Par::Seq
         };
+        // Zeroed in parallel row blocks when the products themselves run in parallel.
+        let mut out = filled(batches * m * n, PARALLEL_CHUNK, par != Par::Seq, |_, _| {});
         for (bi, dst) in out.chunks_mut(m * n).enumerate() {
             product(bi, dst, par);
         }
-    }
+        out
+    };
     Tensor::from_vec(out, &out_shape)
+}
+
+/// Rows of a [`linear`] output computed together (one sequential GEMM per block).
+const LINEAR_BLOCK_ROWS: usize = 128;
+
+/// `x Wᵀ + b` for `x` `[rows, in]`, `W` `[out, in]`, `b` `[out]`: each block of
+/// [`LINEAR_BLOCK_ROWS`] output rows is filled with the bias and then accumulated into by one
+/// GEMM, on the thread that owns the block — no zeroed buffer and no separate pass adding
+/// the bias. Blocks are fixed by the shape, so results do not depend on the thread count.
+///
+/// # Panics
+/// If the shapes do not fit; the message names them.
+#[track_caller]
+pub fn linear<T: Float>(x: &Tensor<T>, w: &Tensor<T>, b: &Tensor<T>) -> Tensor<T> {
+    let (xs, ws, bs) = (x.shape(), w.shape(), b.shape());
+    assert!(
+        xs.len() == 2 && ws.len() == 2 && xs[1] == ws[1] && bs == [ws[0]],
+        "linear: x {xs:?} must be [rows, in], W {ws:?} [out, in] and b {bs:?} [out]"
+    );
+    let (rows, inputs, outputs) = (xs[0], xs[1], ws[0]);
+    if rows * outputs == 0 {
+        return Tensor::zeros(&[rows, outputs]);
+    }
+    let (xd, bias) = (x.data(), b.data());
+    let wt = view(w.data(), outputs, inputs, true);
+    let macs = rows * inputs * outputs;
+    let parallel = rayon::current_num_threads() > 1 && macs >= PARALLEL_MIN_MACS;
+    let out = filled(
+        rows * outputs,
+        LINEAR_BLOCK_ROWS * outputs,
+        parallel,
+        |blk, dst| {
+            let r0 = blk * LINEAR_BLOCK_ROWS;
+            let n = dst.len() / outputs;
+            for row in dst.chunks_exact_mut(outputs) {
+                row.copy_from_slice(bias);
+            }
+            let lhs = view(&xd[r0 * inputs..(r0 + n) * inputs], n, inputs, false);
+            let dst = MatMut::from_row_major_slice_mut(dst, n, outputs);
+            faer_matmul(dst, Accum::Add, lhs, wt, T::ONE, Par::Seq);
+        },
+    );
+    Tensor::from_vec(out, &[rows, outputs])
 }
 
 #[cfg(test)]
@@ -135,6 +182,22 @@ mod tests {
     fn transpose(x: &Tensor<f64>) -> Tensor<f64> {
         let (r, c) = (x.shape()[0], x.shape()[1]);
         Tensor::from_fn(&[c, r], |f| x.at(&[f % r, f / r]))
+    }
+
+    #[test]
+    fn linear_is_x_w_transposed_plus_bias() {
+        for rows in [1, 5, 300] {
+            let x = Tensor::<f64>::from_fn(&[rows, 7], |i| (i % 13) as f64 - 6.0);
+            let w = Tensor::from_fn(&[4, 7], |i| (i % 5) as f64 * 0.5 - 1.0);
+            let b = Tensor::from_fn(&[4], |i| i as f64);
+            let got = linear(&x, &w, &b);
+            let want = naive(&x, &transpose(&w));
+            for r in 0..rows {
+                for c in 0..4 {
+                    assert!((got.at(&[r, c]) - want.at(&[r, c]) - c as f64).abs() < 1e-12);
+                }
+            }
+        }
     }
 
     #[test]

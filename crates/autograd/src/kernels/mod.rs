@@ -6,6 +6,7 @@ pub mod elementwise;
 pub mod layer_norm;
 pub mod layout;
 pub mod matmul;
+pub mod output;
 pub mod reduce;
 pub mod softmax;
 

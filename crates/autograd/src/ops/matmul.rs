@@ -1,7 +1,7 @@
 //! Matrix products.
 
 use crate::element::Float;
-use crate::kernels::matmul::matmul;
+use crate::kernels::matmul::{linear, matmul};
 use crate::op::Op;
 use crate::var::Var;
 
@@ -31,5 +31,20 @@ impl<T: Float> Var<T> {
             ta: transpose_self,
             tb: transpose_other,
         })
+    }
+
+    /// `self Wᵀ + b` for `self` `[rows, in]`, `weight` `[out, in]`, `bias` `[out]`: a
+    /// linear layer in one op (the bias is where the product accumulates, not a second pass).
+    ///
+    /// # Panics
+    /// If the shapes do not fit; the message names them.
+    #[track_caller]
+    pub fn linear(&self, weight: &Var<T>, bias: &Var<T>) -> Var<T> {
+        let value = linear(self.value(), weight.value(), bias.value());
+        self.tape()
+            .record(&[self, weight, bias], value, || Op::Linear {
+                x: self.value().clone(),
+                w: weight.value().clone(),
+            })
     }
 }

@@ -2,7 +2,7 @@
 
 use crate::element::Float;
 use crate::kernels::elementwise::zip_same;
-use crate::kernels::layer_norm::layer_norm;
+use crate::kernels::layer_norm::{layer_norm, layer_norm_inference};
 use crate::kernels::softmax::{log_softmax, softmax};
 use crate::op::Op;
 use crate::shape::normalize_axis;
@@ -46,6 +46,10 @@ impl<T: Float> Var<T> {
     /// If `gamma` and `beta` are not vectors of the last dimension's length.
     #[track_caller]
     pub fn layer_norm(&self, gamma: &Var<T>, beta: &Var<T>, eps: T) -> Var<T> {
+        if !self.tape().is_recording() {
+            let value = layer_norm_inference(self.value(), gamma.value(), beta.value(), eps);
+            return self.tape().constant(value);
+        }
         let (value, saved) = layer_norm(self.value(), gamma.value(), beta.value(), eps);
         self.tape()
             .record(&[self, gamma, beta], value, || Op::LayerNorm {

@@ -10,11 +10,11 @@
 //! in turn) in the packed one, so every work item writes only its own slices and results do
 //! not depend on the thread count. Both layouts do the same arithmetic in the same order.
 
+use autograd::kernels::output::Output;
 use autograd::kernels::reduce::sum_to_shape;
 use autograd::{CustomOp, Float, Tensor, Var};
 use rayon::prelude::*;
 
-use super::output::Output;
 use super::pair::{Broadcast, PairGrads, PairScratch, Place, Problem, backward_pair, forward_pair};
 use super::{AttentionOutput, check_bias_and_mask, check_shapes};
 

@@ -11,7 +11,6 @@
 mod avx512;
 pub mod composed;
 pub mod fused;
-mod output;
 mod pair;
 mod rows;
 mod small;

@@ -1,14 +1,15 @@
 //! Output buffers that the worker threads initialise, chunk by chunk, right before they write
-//! them: a `vec![0; n]` of the kernel's outputs (the bias gradient of spatial attention is
-//! 1.3 MB) would be zeroed by the calling thread alone while the pool waits, and the zeros
-//! would leave the cache before the workers overwrite them.
+//! them: a `vec![0; n]` of a kernel's output (a decoder FFN activation is 11 MB, the bias
+//! gradient of spatial attention 1.3 MB) would be zeroed by the calling thread alone while
+//! the pool waits, and the zeros would leave the cache before the workers overwrite them.
 
 use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use autograd::Float;
 use rayon::iter::Either;
 use rayon::prelude::*;
+
+use crate::element::Float;
 
 /// `len` elements, none initialised yet; every chunk handed out by [`Self::chunks`] must go
 /// through [`Chunk::zeroed`] before [`Self::into_vec`] (checked: a chunk dropped without it
@@ -109,6 +110,34 @@ impl<T> Drop for Chunk<'_, T> {
     }
 }
 
+/// A vector of `len` elements made chunk by chunk (`chunk` elements each, the last maybe
+/// shorter): `fill(index, chunk)` gets each chunk zeroed and writes it, on the rayon pool
+/// when `parallel`, else in order on the calling thread. Chunks are fixed by `len` and
+/// `chunk`, so results do not depend on the thread count.
+pub fn filled<T: Float>(
+    len: usize,
+    chunk: usize,
+    parallel: bool,
+    fill: impl Fn(usize, &mut [T]) + Sync,
+) -> Vec<T> {
+    if len == 0 {
+        return Vec::new();
+    }
+    let chunk = chunk.max(1);
+    let mut out = Output::new(len);
+    let chunks = out.chunks(chunk, len.div_ceil(chunk));
+    if parallel {
+        chunks.enumerate().for_each(|(i, c)| fill(i, c.zeroed()));
+    } else {
+        // The same chunks in order on this thread (no pool hand-off for small outputs).
+        chunks
+            .with_min_len(usize::MAX)
+            .enumerate()
+            .for_each(|(i, c)| fill(i, c.zeroed()));
+    }
+    out.into_vec()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,6 +157,20 @@ mod tests {
         let mut empty = Output::<f32>::new(0);
         assert_eq!(empty.chunks(4, 3).count(), 3);
         assert!(empty.into_vec().is_empty());
+    }
+
+    #[test]
+    fn filled_gives_the_same_vector_in_parallel_and_in_order() {
+        let fill = |i: usize, c: &mut [f32]| {
+            for (j, x) in c.iter_mut().enumerate() {
+                *x = (i * 100 + j) as f32;
+            }
+        };
+        let a = filled(1000, 64, true, fill);
+        let b = filled(1000, 64, false, fill);
+        assert_eq!(a, b);
+        assert_eq!((a[0], a[65], a[999]), (0.0, 101.0, 1539.0));
+        assert!(filled::<f64>(0, 8, true, |_, _| {}).is_empty());
     }
 
     #[test]
