@@ -177,6 +177,28 @@ mod gradcheck {
         }
 
         #[test]
+        fn linear_relu(
+            (x, w, b) in (1..6usize, 1..5usize, 1..5usize)
+                .prop_flat_map(|(rows, inputs, outputs)| (
+                    tensor_in(vec![rows, inputs], -2.0, 2.0),
+                    tensor_in(vec![outputs, inputs], -2.0, 2.0),
+                    tensor_in(vec![outputs], -2.0, 2.0),
+                ))
+        ) {
+            // Finite differences are meaningless across ReLU's kink: every pre-activation
+            // must be clear of zero.
+            let (n, k) = (w.shape()[0], w.shape()[1]);
+            let clear = x.data().chunks(k).all(|row| {
+                (0..n).all(|o| {
+                    let z: f64 = row.iter().zip(&w.data()[o * k..][..k]).map(|(a, b)| a * b).sum();
+                    (z + b.data()[o]).abs() > 1e-3
+                })
+            });
+            prop_assume!(clear);
+            gradcheck(|v| v[0].linear_relu(&v[1], &v[2]), &[x, w, b])?;
+        }
+
+        #[test]
         fn matmul_matrix_times_batch(
             (a, b) in (1..4usize, 1..4usize, 1..4usize, 1..4usize)
                 .prop_flat_map(|(batch, m, k, n)| (tensor_in(vec![m, k], -2.0, 2.0), tensor_in(vec![batch, k, n], -2.0, 2.0)))

@@ -86,8 +86,18 @@ pub(crate) fn vector_jacobian_products<T: Float>(
         Op::Sigmoid { out } => vec![Some(zip_same("sigmoid", g, out, |g, y| {
             g * y * (T::ONE - y)
         }))],
-        Op::Linear { x, w } => {
-            // y = x Wᵀ + b: dx = g W, dW = gᵀ x, db = Σ_rows g.
+        Op::Linear { x, w, relu_out } => {
+            // y = act(z), z = x Wᵀ + b: dz = g (or g where y > 0 for ReLU, i.e. z > 0),
+            // dx = dz W, dW = dzᵀ x, db = Σ_rows dz.
+            let masked = relu_out.as_ref().map(|y| {
+                zip_same(
+                    "linear_relu",
+                    g,
+                    y,
+                    |g, y| if y > T::ZERO { g } else { T::ZERO },
+                )
+            });
+            let g = masked.as_ref().unwrap_or(g);
             vec![
                 want(0).then(|| matmul(g, w, false, false)),
                 want(1).then(|| matmul(g, x, true, false)),

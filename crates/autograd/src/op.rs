@@ -75,10 +75,11 @@ pub(crate) enum Op<T: Float> {
         ta: bool,
         tb: bool,
     },
-    /// `x Wᵀ + b` (operands x, W, b).
+    /// `x Wᵀ + b` (operands x, W, b), rectified when `relu_out` holds the output.
     Linear {
         x: Tensor<T>,
         w: Tensor<T>,
+        relu_out: Option<Tensor<T>>,
     },
     /// Sum over `axes`; `in_shape` is the operand's shape, `keep_shape` the keepdim shape.
     Sum {

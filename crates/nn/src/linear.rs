@@ -60,6 +60,20 @@ impl Linear {
     /// If the last dimension of `x` is not the input width.
     #[track_caller]
     pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>) -> Var<T> {
+        self.forward_with(p, x, false)
+    }
+
+    /// `max(x Wᵀ + b, 0)` in one pass over the output (one engine op with a bias).
+    ///
+    /// # Panics
+    /// As [`Linear::forward`].
+    #[track_caller]
+    pub fn forward_relu<T: Float>(&self, p: &Binding<T>, x: &Var<T>) -> Var<T> {
+        self.forward_with(p, x, true)
+    }
+
+    #[track_caller]
+    fn forward_with<T: Float>(&self, p: &Binding<T>, x: &Var<T>, relu: bool) -> Var<T> {
         let shape = x.shape().to_vec();
         assert_eq!(
             shape.last(),
@@ -69,9 +83,12 @@ impl Linear {
         );
         let rows = x.value().numel() / self.inputs.max(1);
         let x = x.reshape(&[rows, self.inputs]);
-        let y = match self.bias {
-            Some(b) => x.linear(p.var(self.weight), p.var(b)),
-            None => x.matmul_t(p.var(self.weight), false, true),
+        let w = p.var(self.weight);
+        let y = match (self.bias, relu) {
+            (Some(b), false) => x.linear(w, p.var(b)),
+            (Some(b), true) => x.linear_relu(w, p.var(b)),
+            (None, false) => x.matmul_t(w, false, true),
+            (None, true) => x.matmul_t(w, false, true).relu(),
         };
         let mut out_shape = shape;
         *out_shape.last_mut().unwrap() = self.outputs;

@@ -90,10 +90,13 @@ impl Mlp {
     pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>) -> Var<T> {
         let mut h = x.clone();
         for (i, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(p, &h);
-            if i + 1 < self.layers.len() {
-                h = self.activation.apply(&h);
-            }
+            let hidden = i + 1 < self.layers.len();
+            h = match self.activation {
+                // ReLU applied in the same pass as the layer's product and bias.
+                Activation::Relu if hidden => layer.forward_relu(p, &h),
+                _ if hidden => self.activation.apply(&layer.forward(p, &h)),
+                _ => layer.forward(p, &h),
+            };
         }
         h
     }

@@ -5,7 +5,7 @@ use faer::linalg::matmul::matmul as faer_matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use super::PARALLEL_CHUNK;
-use super::output::filled;
+use super::output::{filled, filled_from};
 use crate::element::Float;
 use crate::shape::{broadcast_shapes, broadcast_strides, numel, strides};
 use crate::tensor::Tensor;
@@ -128,14 +128,15 @@ pub fn matmul<T: Float>(a: &Tensor<T>, b: &Tensor<T>, ta: bool, tb: bool) -> Ten
 const LINEAR_BLOCK_ROWS: usize = 128;
 
 /// `x Wᵀ + b` for `x` `[rows, in]`, `W` `[out, in]`, `b` `[out]`: each block of
-/// [`LINEAR_BLOCK_ROWS`] output rows is filled with the bias and then accumulated into by one
-/// GEMM, on the thread that owns the block — no zeroed buffer and no separate pass adding
-/// the bias. Blocks are fixed by the shape, so results do not depend on the thread count.
+/// [`LINEAR_BLOCK_ROWS`] output rows is initialised with the bias and then accumulated into
+/// by one GEMM, on the thread that owns the block — no zeroed buffer and no separate pass
+/// adding the bias. With `relu`, the block is rectified while still in cache (`max(·, 0)`).
+/// Blocks are fixed by the shape, so results do not depend on the thread count.
 ///
 /// # Panics
 /// If the shapes do not fit; the message names them.
 #[track_caller]
-pub fn linear<T: Float>(x: &Tensor<T>, w: &Tensor<T>, b: &Tensor<T>) -> Tensor<T> {
+pub fn linear<T: Float>(x: &Tensor<T>, w: &Tensor<T>, b: &Tensor<T>, relu: bool) -> Tensor<T> {
     let (xs, ws, bs) = (x.shape(), w.shape(), b.shape());
     assert!(
         xs.len() == 2 && ws.len() == 2 && xs[1] == ws[1] && bs == [ws[0]],
@@ -145,25 +146,26 @@ pub fn linear<T: Float>(x: &Tensor<T>, w: &Tensor<T>, b: &Tensor<T>) -> Tensor<T
     if rows * outputs == 0 {
         return Tensor::zeros(&[rows, outputs]);
     }
-    let (xd, bias) = (x.data(), b.data());
+    let xd = x.data();
     let wt = view(w.data(), outputs, inputs, true);
     let macs = rows * inputs * outputs;
     let parallel = rayon::current_num_threads() > 1 && macs >= PARALLEL_MIN_MACS;
-    let out = filled(
-        rows * outputs,
-        LINEAR_BLOCK_ROWS * outputs,
-        parallel,
-        |blk, dst| {
-            let r0 = blk * LINEAR_BLOCK_ROWS;
-            let n = dst.len() / outputs;
-            for row in dst.chunks_exact_mut(outputs) {
-                row.copy_from_slice(bias);
-            }
-            let lhs = view(&xd[r0 * inputs..(r0 + n) * inputs], n, inputs, false);
-            let dst = MatMut::from_row_major_slice_mut(dst, n, outputs);
-            faer_matmul(dst, Accum::Add, lhs, wt, T::ONE, Par::Seq);
-        },
-    );
+    let block = LINEAR_BLOCK_ROWS * outputs;
+    let out = filled_from(b.data(), rows * outputs, block, parallel, |blk, dst| {
+        let (r0, n) = (blk * LINEAR_BLOCK_ROWS, dst.len() / outputs);
+        let lhs = view(&xd[r0 * inputs..(r0 + n) * inputs], n, inputs, false);
+        faer_matmul(
+            MatMut::from_row_major_slice_mut(&mut *dst, n, outputs),
+            Accum::Add,
+            lhs,
+            wt,
+            T::ONE,
+            Par::Seq,
+        );
+        if relu {
+            dst.iter_mut().for_each(|v| *v = v.max(T::ZERO));
+        }
+    });
     Tensor::from_vec(out, &[rows, outputs])
 }
 
@@ -190,11 +192,13 @@ mod tests {
             let x = Tensor::<f64>::from_fn(&[rows, 7], |i| (i % 13) as f64 - 6.0);
             let w = Tensor::from_fn(&[4, 7], |i| (i % 5) as f64 * 0.5 - 1.0);
             let b = Tensor::from_fn(&[4], |i| i as f64);
-            let got = linear(&x, &w, &b);
+            let got = linear(&x, &w, &b, false);
+            let rectified = linear(&x, &w, &b, true);
             let want = naive(&x, &transpose(&w));
             for r in 0..rows {
                 for c in 0..4 {
                     assert!((got.at(&[r, c]) - want.at(&[r, c]) - c as f64).abs() < 1e-12);
+                    assert_eq!(rectified.at(&[r, c]), got.at(&[r, c]).max(0.0));
                 }
             }
         }

@@ -91,10 +91,33 @@ impl<T: Float> Output<T> {
 
 impl<'a, T: Float> Chunk<'a, T> {
     /// The chunk, zeroed (in the calling worker's cache) and ready to be written.
-    pub fn zeroed(mut self) -> &'a mut [T] {
+    pub fn zeroed(self) -> &'a mut [T] {
+        self.tiled(&[T::ZERO])
+    }
+
+    /// The chunk initialised with `pattern` repeated (a bias row, say), ready to be
+    /// accumulated into.
+    ///
+    /// # Panics
+    /// If the chunk's length is not a multiple of the pattern's.
+    pub fn tiled(mut self, pattern: &[T]) -> &'a mut [T] {
         let data = std::mem::take(&mut self.data);
-        for x in data.iter_mut() {
-            x.write(T::ZERO);
+        assert!(
+            !pattern.is_empty() && data.len().is_multiple_of(pattern.len()),
+            "Chunk::tiled: {} elements are not whole copies of a {}-element pattern",
+            data.len(),
+            pattern.len()
+        );
+        if let [value] = pattern {
+            data.iter_mut().for_each(|x| {
+                x.write(*value);
+            });
+        } else {
+            for run in data.chunks_exact_mut(pattern.len()) {
+                for (x, &v) in run.iter_mut().zip(pattern) {
+                    x.write(v);
+                }
+            }
         }
         // SAFETY: every element was just written.
         unsafe { &mut *(data as *mut [MaybeUninit<T>] as *mut [T]) }
@@ -120,6 +143,18 @@ pub fn filled<T: Float>(
     parallel: bool,
     fill: impl Fn(usize, &mut [T]) + Sync,
 ) -> Vec<T> {
+    filled_from(&[T::ZERO], len, chunk, parallel, fill)
+}
+
+/// [`filled`] with each chunk initialised to `pattern` repeated instead of zeros (`chunk`
+/// and `len` multiples of its length).
+pub fn filled_from<T: Float>(
+    pattern: &[T],
+    len: usize,
+    chunk: usize,
+    parallel: bool,
+    fill: impl Fn(usize, &mut [T]) + Sync,
+) -> Vec<T> {
     if len == 0 {
         return Vec::new();
     }
@@ -127,13 +162,15 @@ pub fn filled<T: Float>(
     let mut out = Output::new(len);
     let chunks = out.chunks(chunk, len.div_ceil(chunk));
     if parallel {
-        chunks.enumerate().for_each(|(i, c)| fill(i, c.zeroed()));
+        chunks
+            .enumerate()
+            .for_each(|(i, c)| fill(i, c.tiled(pattern)));
     } else {
         // The same chunks in order on this thread (no pool hand-off for small outputs).
         chunks
             .with_min_len(usize::MAX)
             .enumerate()
-            .for_each(|(i, c)| fill(i, c.zeroed()));
+            .for_each(|(i, c)| fill(i, c.tiled(pattern)));
     }
     out.into_vec()
 }
@@ -171,6 +208,8 @@ mod tests {
         assert_eq!(a, b);
         assert_eq!((a[0], a[65], a[999]), (0.0, 101.0, 1539.0));
         assert!(filled::<f64>(0, 8, true, |_, _| {}).is_empty());
+        let rows = filled_from(&[1.0, 2.0, 3.0], 12, 6, true, |_, _| {});
+        assert_eq!(rows, [1.0, 2.0, 3.0].repeat(4));
     }
 
     #[test]

@@ -40,11 +40,28 @@ impl<T: Float> Var<T> {
     /// If the shapes do not fit; the message names them.
     #[track_caller]
     pub fn linear(&self, weight: &Var<T>, bias: &Var<T>) -> Var<T> {
-        let value = linear(self.value(), weight.value(), bias.value());
+        let value = linear(self.value(), weight.value(), bias.value(), false);
         self.tape()
             .record(&[self, weight, bias], value, || Op::Linear {
                 x: self.value().clone(),
                 w: weight.value().clone(),
+                relu_out: None,
+            })
+    }
+
+    /// `max(self Wᵀ + b, 0)`: [`Var::linear`] followed by ReLU in the same pass over each
+    /// output block (the hidden layer of a feed-forward network).
+    ///
+    /// # Panics
+    /// As [`Var::linear`].
+    #[track_caller]
+    pub fn linear_relu(&self, weight: &Var<T>, bias: &Var<T>) -> Var<T> {
+        let value = linear(self.value(), weight.value(), bias.value(), true);
+        self.tape()
+            .record(&[self, weight, bias], value.clone(), || Op::Linear {
+                x: self.value().clone(),
+                w: weight.value().clone(),
+                relu_out: Some(value),
             })
     }
 }
