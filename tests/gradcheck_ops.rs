@@ -75,7 +75,9 @@ mod gradcheck {
 
         #[test]
         fn operators((a, b) in broadcast_tensors(0.5, 2.0)) {
-            gradcheck(|v| &(&(&v[0] + &v[1]) * &v[0]) / &(&v[1] - &v[0].mul_scalar(3.0)), &[a, b])?;
+            // The divisor b + 7 − 3a stays in [1.5, 7.5] (b − 3a crossed zero, where the
+            // gradient explodes and central differences cannot follow: a flaky case).
+            gradcheck(|v| &(&(&v[0] + &v[1]) * &v[0]) / &(&v[1].add_scalar(7.0) - &v[0].mul_scalar(3.0)), &[a, b])?;
         }
 
         #[test]

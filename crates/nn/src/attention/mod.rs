@@ -12,6 +12,7 @@ mod avx512;
 pub mod composed;
 pub mod fused;
 mod pair;
+mod path;
 mod rows;
 mod small;
 

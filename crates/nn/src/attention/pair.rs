@@ -19,66 +19,12 @@
 use autograd::Float;
 use autograd::kernels::reduce::sum_slice;
 use autograd::shape::broadcast_strides;
-use faer::linalg::matmul::matmul as faer_matmul;
-use faer::{Accum, MatMut, MatRef, Par};
 
+use super::path::{Path, a_bt, gemm, mat};
+#[cfg(target_arch = "x86_64")]
+use super::path::{avx512_c_b, f32s, f32s_mut};
 use super::rows::Rows;
 use super::small;
-
-/// Which code computes a pair's products.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Path {
-    /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, a CPU with AVX-512F.
-    Avx512,
-    /// [`small`]: at most `small::LANES` keys.
-    Small,
-    /// faer GEMMs.
-    Faer,
-}
-
-impl Path {
-    /// The path for pairs of `lk` keys and `dh`-wide heads in `T`.
-    #[inline]
-    fn of<T: Float>(lk: usize, dh: usize) -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if is_f32::<T>()
-            && dh == super::avx512::WIDTH
-            && lk <= super::avx512::MAX_KEYS
-            && super::avx512::available()
-        {
-            return Path::Avx512;
-        }
-        if lk <= small::LANES {
-            Path::Small
-        } else {
-            Path::Faer
-        }
-    }
-}
-
-/// Whether `T` is `f32`.
-#[inline]
-fn is_f32<T: Float>() -> bool {
-    std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
-}
-
-/// `x` as `f32`s (the caller's [`Path::Avx512`] established that `T` is `f32`).
-#[cfg(target_arch = "x86_64")]
-#[inline]
-fn f32s<T: Float>(x: &[T]) -> &[f32] {
-    assert!(is_f32::<T>(), "f32s: element type is not f32");
-    // SAFETY: T is f32 (checked), so the slice is a slice of f32.
-    unsafe { &*(x as *const [T] as *const [f32]) }
-}
-
-/// `x` as mutable `f32`s (as [`f32s`]).
-#[cfg(target_arch = "x86_64")]
-#[inline]
-fn f32s_mut<T: Float>(x: &mut [T]) -> &mut [f32] {
-    assert!(is_f32::<T>(), "f32s_mut: element type is not f32");
-    // SAFETY: T is f32 (checked), so the slice is a slice of f32.
-    unsafe { &mut *(x as *mut [T] as *mut [f32]) }
-}
 
 /// Dot product with eight independent accumulators (vectorises; fixed order).
 #[inline]
@@ -229,8 +175,9 @@ pub struct PairScratch<T> {
     block: Vec<T>,
     block2: Vec<T>,
     row_scale: Vec<T>,
-    /// Small path: `Kᵀ` and `Vᵀ` padded to `LANES` columns (`[dh, LANES]`; the padding
-    /// lanes stay zero: a scratch serves one call, so one shape).
+    /// `Kᵀ` and `Vᵀ` for the AVX-512 path (16-key panels) or the small path (padded to
+    /// `LANES` columns, `[dh, LANES]`; the padding lanes stay zero: a scratch serves one
+    /// call, so one shape).
     kt: Vec<T>,
     vt: Vec<T>,
     /// Small path: K, V, Q and dO with rows padded to a multiple of `LANES`.
@@ -249,14 +196,12 @@ impl<T: Float> PairScratch<T> {
         let [_, _, lq, lk, dh] = dims;
         let path = Path::of::<T>(lk, dh);
         let z = |n: usize| vec![T::ZERO; if path == Path::Small { n } else { 0 }];
-        // The AVX-512 path's panels of Kᵀ and Vᵀ: `[padded(Lk) / 16, 16, 16]`.
-        let panels = |n: usize| {
-            let len = if path == Path::Avx512 {
-                lk.div_ceil(16) * 256
-            } else {
-                n
-            };
-            vec![T::ZERO; if path == Path::Faer { 0 } else { len }]
+        // `Kᵀ` and `Vᵀ`: the AVX-512 path's 16-key panels (`[Lk/16 rounded up, 16, 16]`),
+        // the small path's padded `[dh, LANES]`, nothing for faer.
+        let transposed = match path {
+            Path::Avx512 => lk.div_ceil(16) * 256,
+            Path::Small => dh * small::LANES,
+            Path::Faer => 0,
         };
         // Row copies are only needed when dh is not a multiple of the lane count.
         let dhp = if small::padded(dh) == dh {
@@ -268,8 +213,8 @@ impl<T: Float> PairScratch<T> {
             block: vec![T::ZERO; lq * lk],
             block2: vec![T::ZERO; lq * lk],
             row_scale: vec![T::ZERO; lq],
-            kt: panels(dh * small::LANES),
-            vt: panels(dh * small::LANES),
+            kt: vec![T::ZERO; transposed],
+            vt: vec![T::ZERO; transposed],
             kp: z(lk * dhp),
             vp: z(lk * dhp),
             qp: z(lq * dhp),
@@ -282,81 +227,6 @@ impl<T: Float> PairScratch<T> {
 
 /// Rows shorter than this take the whole-block exp path in forward.
 const SHORT_ROW: usize = 32;
-
-/// `dst (rows × cols, contiguous) = alpha · lhs · rhs` on one thread.
-#[inline]
-fn gemm<T: Float>(
-    dst: &mut [T],
-    rows: usize,
-    cols: usize,
-    lhs: MatRef<'_, T>,
-    rhs: MatRef<'_, T>,
-    alpha: T,
-) {
-    let dst = MatMut::from_row_major_slice_mut(dst, rows, cols);
-    faer_matmul(dst, Accum::Replace, lhs, rhs, alpha, Par::Seq);
-}
-
-/// `out = alpha · a bᵀ` (`[a.rows, b.rows]`, contiguous) on `path`; `bt` is the scratch
-/// for `b` transposed (the small paths').
-#[inline]
-fn a_bt<T: Float>(
-    path: Path,
-    a: Rows<'_, T>,
-    b: Rows<'_, T>,
-    alpha: T,
-    bt: &mut [T],
-    out: &mut [T],
-) {
-    match path {
-        #[cfg(target_arch = "x86_64")]
-        Path::Avx512 => {
-            let (bt, out) = (f32s_mut(bt), f32s_mut(out));
-            let alpha = f32s(std::slice::from_ref(&alpha))[0];
-            // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
-            unsafe {
-                super::avx512::transpose_panels(f32s(b.raw()), b.rows, b.stride, bt);
-                super::avx512::a_bt(f32s(a.raw()), a.rows, a.stride, bt, b.rows, alpha, out);
-            }
-        }
-        Path::Small => {
-            small::transpose_padded(b, bt);
-            small::a_bt(a, bt, b.rows, alpha, out);
-        }
-        _ => gemm(out, a.rows, b.rows, a.mat(), b.mat().transpose(), alpha),
-    }
-}
-
-/// `out = alpha · coef b` (`coef` `[rows, b.rows]`), or `alpha · coefᵀ b` if `transposed`
-/// (`coef` `[b.rows, rows]`), on the AVX-512 path; `out` is `[rows, 16]`, contiguous.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-fn avx512_c_b<T: Float>(
-    transposed: bool,
-    coef: &[T],
-    rows: usize,
-    b: Rows<'_, T>,
-    alpha: T,
-    out: &mut [T],
-) {
-    let (coef, out) = (f32s(coef), f32s_mut(out));
-    let alpha = f32s(std::slice::from_ref(&alpha))[0];
-    let b = (f32s(b.raw()), b.rows, b.stride);
-    // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
-    unsafe {
-        if transposed {
-            super::avx512::ct_b(coef, rows, b, alpha, out);
-        } else {
-            super::avx512::c_b(coef, rows, b, alpha, out);
-        }
-    }
-}
-
-/// A contiguous row-major block as a faer view.
-#[inline]
-fn mat<T: Float>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
-    MatRef::from_row_major_slice(data, rows, cols)
-}
 
 impl<'a, T: Float> Problem<'a, T> {
     /// Pair `(b, h)`'s query, key and value rows.

@@ -1,0 +1,141 @@
+//! Which code computes a pair's products ([`Path`]), and the products' dispatch: the
+//! AVX-512 kernels of [`super::avx512`] (f32, head width 16, at most 64 keys, a CPU that has
+//! AVX-512F), [`super::small`]'s generic register-blocked loops (at most 16 keys), or faer
+//! GEMMs.
+
+use autograd::Float;
+use faer::linalg::matmul::matmul as faer_matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use super::rows::Rows;
+use super::small;
+
+/// Which code computes a pair's products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Path {
+    /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, a CPU with AVX-512F.
+    Avx512,
+    /// [`small`]: at most `small::LANES` keys.
+    Small,
+    /// faer GEMMs.
+    Faer,
+}
+
+impl Path {
+    /// The path for pairs of `lk` keys and `dh`-wide heads in `T`.
+    #[inline]
+    pub fn of<T: Float>(lk: usize, dh: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if is_f32::<T>()
+            && dh == super::avx512::WIDTH
+            && lk <= super::avx512::MAX_KEYS
+            && super::avx512::available()
+        {
+            return Path::Avx512;
+        }
+        if lk <= small::LANES {
+            Path::Small
+        } else {
+            Path::Faer
+        }
+    }
+}
+
+/// Whether `T` is `f32`.
+#[inline]
+pub fn is_f32<T: Float>() -> bool {
+    std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
+}
+
+/// `x` as `f32`s (the caller's [`Path::Avx512`] established that `T` is `f32`).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub fn f32s<T: Float>(x: &[T]) -> &[f32] {
+    assert!(is_f32::<T>(), "f32s: element type is not f32");
+    // SAFETY: T is f32 (checked), so the slice is a slice of f32.
+    unsafe { &*(x as *const [T] as *const [f32]) }
+}
+
+/// `x` as mutable `f32`s (as [`f32s`]).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub fn f32s_mut<T: Float>(x: &mut [T]) -> &mut [f32] {
+    assert!(is_f32::<T>(), "f32s_mut: element type is not f32");
+    // SAFETY: T is f32 (checked), so the slice is a slice of f32.
+    unsafe { &mut *(x as *mut [T] as *mut [f32]) }
+}
+
+/// `dst (rows × cols, contiguous) = alpha · lhs · rhs` on one thread.
+#[inline]
+pub fn gemm<T: Float>(
+    dst: &mut [T],
+    rows: usize,
+    cols: usize,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    alpha: T,
+) {
+    let dst = MatMut::from_row_major_slice_mut(dst, rows, cols);
+    faer_matmul(dst, Accum::Replace, lhs, rhs, alpha, Par::Seq);
+}
+
+/// `out = alpha · a bᵀ` (`[a.rows, b.rows]`, contiguous) on `path`; `bt` is the scratch
+/// for `b` transposed (the small paths').
+#[inline]
+pub fn a_bt<T: Float>(
+    path: Path,
+    a: Rows<'_, T>,
+    b: Rows<'_, T>,
+    alpha: T,
+    bt: &mut [T],
+    out: &mut [T],
+) {
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx512 => {
+            let (bt, out) = (f32s_mut(bt), f32s_mut(out));
+            let alpha = f32s(std::slice::from_ref(&alpha))[0];
+            // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
+            unsafe {
+                super::avx512::transpose_panels(f32s(b.raw()), b.rows, b.stride, bt);
+                super::avx512::a_bt(f32s(a.raw()), a.rows, a.stride, bt, b.rows, alpha, out);
+            }
+        }
+        Path::Small => {
+            small::transpose_padded(b, bt);
+            small::a_bt(a, bt, b.rows, alpha, out);
+        }
+        _ => gemm(out, a.rows, b.rows, a.mat(), b.mat().transpose(), alpha),
+    }
+}
+
+/// `out = alpha · coef b` (`coef` `[rows, b.rows]`), or `alpha · coefᵀ b` if `transposed`
+/// (`coef` `[b.rows, rows]`), on the AVX-512 path; `out` is `[rows, 16]`, contiguous.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub fn avx512_c_b<T: Float>(
+    transposed: bool,
+    coef: &[T],
+    rows: usize,
+    b: Rows<'_, T>,
+    alpha: T,
+    out: &mut [T],
+) {
+    let (coef, out) = (f32s(coef), f32s_mut(out));
+    let alpha = f32s(std::slice::from_ref(&alpha))[0];
+    let b = (f32s(b.raw()), b.rows, b.stride);
+    // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
+    unsafe {
+        if transposed {
+            super::avx512::ct_b(coef, rows, b, alpha, out);
+        } else {
+            super::avx512::c_b(coef, rows, b, alpha, out);
+        }
+    }
+}
+
+/// A contiguous row-major block as a faer view.
+#[inline]
+pub fn mat<T: Float>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice(data, rows, cols)
+}
