@@ -30,16 +30,7 @@ pub fn layer_norm<T: Float>(
     beta: &Tensor<T>,
     eps: T,
 ) -> (Tensor<T>, LayerNormSaved<T>) {
-    let Some(&d) = x.shape().last() else {
-        panic!("layer_norm: input must have rank >= 1, got a scalar")
-    };
-    assert!(
-        gamma.shape() == [d] && beta.shape() == [d],
-        "layer_norm: gamma {:?} and beta {:?} must both be [{d}] for input {:?}",
-        gamma.shape(),
-        beta.shape(),
-        x.shape()
-    );
+    let d = check_affine(x, gamma, beta);
     let rows = x.numel() / d.max(1);
     if d == 0 {
         return (
@@ -112,16 +103,7 @@ pub fn layer_norm_inference<T: Float>(
     beta: &Tensor<T>,
     eps: T,
 ) -> Tensor<T> {
-    let Some(&d) = x.shape().last() else {
-        panic!("layer_norm: input must have rank >= 1, got a scalar")
-    };
-    assert!(
-        gamma.shape() == [d] && beta.shape() == [d],
-        "layer_norm: gamma {:?} and beta {:?} must both be [{d}] for input {:?}",
-        gamma.shape(),
-        beta.shape(),
-        x.shape()
-    );
+    let d = check_affine(x, gamma, beta);
     if d == 0 {
         return Tensor::zeros(x.shape());
     }
@@ -139,6 +121,23 @@ pub fn layer_norm_inference<T: Float>(
         }
     });
     Tensor::from_vec(y, x.shape())
+}
+
+/// The normalised width `d` (the last dimension), after checking that `gamma` and `beta`
+/// are `[d]`.
+#[track_caller]
+fn check_affine<T: Float>(x: &Tensor<T>, gamma: &Tensor<T>, beta: &Tensor<T>) -> usize {
+    let Some(&d) = x.shape().last() else {
+        panic!("layer_norm: input must have rank >= 1, got a scalar")
+    };
+    assert!(
+        gamma.shape() == [d] && beta.shape() == [d],
+        "layer_norm: gamma {:?} and beta {:?} must both be [{d}] for input {:?}",
+        gamma.shape(),
+        beta.shape(),
+        x.shape()
+    );
+    d
 }
 
 /// A row's mean and `1/sqrt(var + eps)` (biased variance).

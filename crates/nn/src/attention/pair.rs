@@ -339,6 +339,22 @@ impl<'a, T: Float> Problem<'a, T> {
         })
     }
 
+    /// The fused score kernels' operands for pair `(b, h)`: its query rows as `(data, rows,
+    /// stride)`, and its keys written into `kt` as 16-key panels of `Kᵀ` with the key count.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::type_complexity)]
+    fn fused_operands<'k>(
+        &self,
+        (b, h): (usize, usize),
+        kt: &'k mut [T],
+    ) -> ((&'a [f32], usize, usize), (&'k [f32], usize)) {
+        let (qs, ks, _) = self.blocks(b, h);
+        let kt = f32s_mut(kt);
+        // SAFETY: only called on Path::Avx512 (`fused_terms`), so the CPU has AVX-512F.
+        unsafe { super::avx512::transpose_panels(f32s(ks.raw()), ks.rows, ks.stride, kt) };
+        ((f32s(qs.raw()), qs.rows, qs.stride), (kt, ks.rows))
+    }
+
     /// Softmax numerators of pair `(b, h)`'s scores `p` (bias added if `bias_done`): per row
     /// the maximum into `stats[2i]`, `p` replaced by `e^(s − max)` and `inv[i] = 1/Σ` (a
     /// row with every key masked: zeros, `-inf` and 0).
@@ -418,18 +434,10 @@ pub fn forward_pair<T: Float>(
     if let Some(terms) = fused {
         #[cfg(target_arch = "x86_64")]
         {
-            let (qs, ks, _) = problem.blocks(b, h);
-            let kt = f32s_mut(&mut sc.kt);
+            let (q, kt) = problem.fused_operands((b, h), &mut sc.kt);
             // SAFETY: Path::Avx512 (required by `fused_terms`) means the CPU has AVX-512F.
             unsafe {
-                super::avx512::transpose_panels(f32s(ks.raw()), lk, ks.stride, kt);
-                super::avx512::scores_softmax(
-                    (f32s(qs.raw()), lq, qs.stride),
-                    (kt, lk),
-                    &terms,
-                    f32s_mut(p),
-                    f32s_mut(stats),
-                );
+                super::avx512::scores_softmax(q, kt, &terms, f32s_mut(p), f32s_mut(stats));
             }
         }
         for i in 0..lq {
@@ -508,17 +516,10 @@ pub fn backward_pair<T: Float>(
     if let Some(terms) = fused {
         #[cfg(target_arch = "x86_64")]
         {
-            let kt = f32s_mut(&mut sc.kt);
+            let (q, kt) = problem.fused_operands((b, h), &mut sc.kt);
             // SAFETY: Path::Avx512 (required by `fused_terms`) means the CPU has AVX-512F.
             unsafe {
-                super::avx512::transpose_panels(f32s(ks.raw()), lk, ks.stride, kt);
-                super::avx512::scores_probabilities(
-                    (f32s(qs.raw()), lq, qs.stride),
-                    (kt, lk),
-                    &terms,
-                    f32s(stats),
-                    f32s_mut(p),
-                );
+                super::avx512::scores_probabilities(q, kt, &terms, f32s(stats), f32s_mut(p));
             }
         }
     } else {

@@ -143,27 +143,41 @@ pub fn scores_softmax(
     }
 }
 
-/// [`scores_softmax`] with `NP` panels, four rows at a time.
+/// [`scores_softmax`] with `NP` panels.
 #[target_feature(enable = "avx512f")]
 fn softmax_panels<const NP: usize>(
-    (a, rows, stride): (&[f32], usize, usize),
+    a: (&[f32], usize, usize),
     panels: &[f32],
     n: usize,
     terms: &ScoreTerms<'_>,
     out: &mut [f32],
     stats: &mut [f32],
 ) {
+    each_score_row::<NP>(a, panels, |acc, i| {
+        softmax_row::<NP>(acc, i, n, terms, out, stats)
+    });
+}
+
+/// Calls `row(accumulators, i)` for every row `i` of `A Bᵀ` (with `NP` panels), computing
+/// four rows at a time.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn each_score_row<const NP: usize>(
+    (a, rows, stride): (&[f32], usize, usize),
+    panels: &[f32],
+    mut row: impl FnMut(&[__m512; NP], usize),
+) {
     let mut i = 0;
     while i < rows {
         if i + 4 <= rows {
             let acc = dot_block::<4, NP>(a, i, stride, panels);
             for (r, acc) in acc.iter().enumerate() {
-                softmax_row::<NP>(acc, i + r, n, terms, out, stats);
+                row(acc, i + r);
             }
             i += 4;
         } else {
             let acc = dot_block::<1, NP>(a, i, stride, panels);
-            softmax_row::<NP>(&acc[0], i, n, terms, out, stats);
+            row(&acc[0], i);
             i += 1;
         }
     }
@@ -228,30 +242,19 @@ pub fn scores_probabilities(
     }
 }
 
-/// [`scores_probabilities`] with `NP` panels, four rows at a time.
+/// [`scores_probabilities`] with `NP` panels.
 #[target_feature(enable = "avx512f")]
 fn probability_panels<const NP: usize>(
-    (a, rows, stride): (&[f32], usize, usize),
+    a: (&[f32], usize, usize),
     panels: &[f32],
     n: usize,
     terms: &ScoreTerms<'_>,
     stats: &[f32],
     out: &mut [f32],
 ) {
-    let mut i = 0;
-    while i < rows {
-        if i + 4 <= rows {
-            let acc = dot_block::<4, NP>(a, i, stride, panels);
-            for (r, acc) in acc.iter().enumerate() {
-                probability_row::<NP>(acc, i + r, n, terms, stats, out);
-            }
-            i += 4;
-        } else {
-            let acc = dot_block::<1, NP>(a, i, stride, panels);
-            probability_row::<NP>(&acc[0], i, n, terms, stats, out);
-            i += 1;
-        }
-    }
+    each_score_row::<NP>(a, panels, |acc, i| {
+        probability_row::<NP>(acc, i, n, terms, stats, out)
+    });
 }
 
 /// One row of [`scores_probabilities`] from its accumulators.
