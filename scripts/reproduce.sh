@@ -92,5 +92,5 @@ echo "$(wc -l < "$list") runs, $jobs at a time, into $runs"
 # shellcheck disable=SC2016
 xargs -P "$jobs" -L 1 bash -c 'run_one "$0" "$1" "$2" "${@:3}"' < <(awk -v b="$bin" -v r="$runs" '{ $1 = $1 " " b " " r; print }' "$list")
 echo "training: $(( (SECONDS - start) / 60 )) min"
-"$bin" report --runs "$runs" --out "$out" --command "scripts/reproduce.sh${args:+ $args}"
+"$bin" report --runs "$runs" --out "$out" --notes docs/results-tried.md --command "scripts/reproduce.sh${args:+ $args}"
 echo "all: $(( (SECONDS - start) / 60 )) min → $out"

@@ -103,11 +103,15 @@ fn report_tables_carry_each_runs_eval_figures() {
     );
 
     let md = dir.join("results.md");
+    let notes = dir.join("tried.md");
+    std::fs::write(&notes, "## What was tried\n\nA probe: 0.123/0.456.\n").unwrap();
     ok(bin()
         .args(["report", "--runs"])
         .arg(&runs)
         .arg("--out")
-        .arg(&md));
+        .arg(&md)
+        .arg("--notes")
+        .arg(&notes));
     let doc = std::fs::read_to_string(&md).unwrap();
 
     let cell = |v: &serde_json::Value, a: &str, f: &str| {
@@ -139,6 +143,14 @@ fn report_tables_carry_each_runs_eval_figures() {
     // Paper's claims copied beside ours.
     assert!(row.contains("0.26/0.55"), "{row}");
     assert!(doc.contains("| **average** |"));
+    // The published single-prediction models beside the full model's seed-mean top-1.
+    let published = doc
+        .lines()
+        .filter(|l| l.starts_with("| zara1 |"))
+        .find(|l| l.contains("0.41/0.88"))
+        .expect("a zara1 row of published K=1 models (LSTM 0.41/0.88)");
+    let top1 = format!("{:.2}/{:.2} |", mean("top1_ade"), mean("top1_fde"));
+    assert!(published.ends_with(&top1), "{published}\nwanted {top1}");
 
     // Vehicle table: the K=3 run's top-1 and oracle rows.
     let k3 = eval_json(&runs.join("sim/k3"));
@@ -162,6 +174,29 @@ fn report_tables_carry_each_runs_eval_figures() {
             .count(),
         5
     );
+
+    // The hand-written notes come last, verbatim, marked as not made by the command.
+    let tail = doc
+        .split("written by hand")
+        .nth(1)
+        .expect("the notes' marker");
+    assert!(
+        tail.contains("## What was tried\n\nA probe: 0.123/0.456."),
+        "{tail}"
+    );
+    // Notes that cannot be read: an error naming the file, and no document written over.
+    let out = bin()
+        .args(["report", "--runs"])
+        .arg(&runs)
+        .arg("--out")
+        .arg(dir.join("y.md"))
+        .arg("--notes")
+        .arg(dir.join("missing.md"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.md (--notes)"));
+    assert!(!dir.join("y.md").exists());
 
     // Nothing to report is an error naming the folder.
     let out = bin()

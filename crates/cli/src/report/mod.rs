@@ -14,6 +14,10 @@ use trajdata::metrics::Metrics;
 use crate::data_args::DataArgs;
 use crate::figures::curves::read_metrics;
 
+mod published;
+
+use published::{PAPER, published_k1_table};
+
 /// Options of `rankformer report`.
 #[derive(Args)]
 pub struct ReportArgs {
@@ -27,6 +31,10 @@ pub struct ReportArgs {
     /// The command line that made the runs, quoted in the document.
     #[arg(long, default_value = "scripts/reproduce.sh")]
     command: String,
+    /// A hand-written Markdown file appended after the tables (what was tried, and why);
+    /// its figures are not made by the command, and the document says so.
+    #[arg(long)]
+    notes: Option<PathBuf>,
 }
 
 /// One evaluated run.
@@ -49,61 +57,6 @@ struct Group {
     linear: Metrics,
     protocol: String,
 }
-
-/// The paper's claims (Table "ablation_pedestrian"): per split, (top-1 K=1 w/o spa, top-1
-/// K=6 w/o spa, top-1 K=6 full, min6 K=6 w/o spa, min6 K=6 full), ADE/FDE.
-const PAPER: [(&str, [[f64; 2]; 5]); 5] = [
-    (
-        "eth",
-        [
-            [1.00, 1.64],
-            [0.25, 0.44],
-            [0.27, 0.55],
-            [0.16, 0.25],
-            [0.15, 0.22],
-        ],
-    ),
-    (
-        "hotel",
-        [
-            [0.55, 0.59],
-            [1.00, 1.10],
-            [0.10, 0.17],
-            [0.22, 0.26],
-            [0.07, 0.11],
-        ],
-    ),
-    (
-        "univ",
-        [
-            [0.48, 0.94],
-            [0.40, 0.80],
-            [0.41, 0.86],
-            [0.23, 0.42],
-            [0.21, 0.39],
-        ],
-    ),
-    (
-        "zara1",
-        [
-            [0.39, 0.76],
-            [0.56, 0.80],
-            [0.26, 0.55],
-            [0.16, 0.29],
-            [0.14, 0.26],
-        ],
-    ),
-    (
-        "zara2",
-        [
-            [0.30, 0.59],
-            [0.27, 0.54],
-            [0.22, 0.46],
-            [0.17, 0.30],
-            [0.11, 0.21],
-        ],
-    ),
-];
 
 /// The full model's seeds as the script names them.
 const SEEDS: [&str; 3] = ["k6-seed0", "k6-seed1", "k6-seed2"];
@@ -299,6 +252,7 @@ fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)]) {
     );
     let _ = writeln!(doc, "|---|---|---|---|---|---|---|---|---|");
     let mut avg = Averager(Vec::new());
+    let mut ours_top1 = Vec::new();
     for (split, g) in groups {
         let paper = PAPER.iter().find(|p| p.0 == *split).map(|p| p.1);
         let cv = Some([g.cv.top1_ade, g.cv.top1_fde]);
@@ -308,6 +262,9 @@ fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)]) {
             cell(g, "k6-nospatial", false),
         );
         let full = seeds_cell(g, false);
+        if let Some(f) = full {
+            ours_top1.push((*split, f.0));
+        }
         let cols = [
             cv,
             lin,
@@ -354,6 +311,9 @@ fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)]) {
             100.0 * (full[0] / cv[0] - 1.0),
             100.0 * (full[1] / cv[1] - 1.0)
         );
+    }
+    if !ours_top1.is_empty() {
+        published_k1_table(doc, &ours_top1);
     }
     let _ = writeln!(
         doc,
@@ -564,10 +524,14 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
          Every number is ours unless a column says *paper* (the claims of \
          `rankformer.tex`, copied, never re-measured). Runs use the thread count in the \
          training table; the same seed and thread count give the same numbers. What was tried \
-         to get here, and why the model sits near constant velocity on top-1: \
-         [`training.md`](training.md).\n",
+         to get here, and why the model sits near constant velocity on top-1: {}\n",
         args.command,
-        args.runs.display()
+        args.runs.display(),
+        if args.notes.is_some() {
+            "the notes at the end, and [`training.md`](training.md)."
+        } else {
+            "[`training.md`](training.md)."
+        }
     );
     if !groups.is_empty() {
         pedestrian_tables(&mut doc, &groups);
@@ -594,6 +558,17 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
         all.push(("vtp", g));
     }
     training_table(&mut doc, &all);
+    if let Some(notes) = &args.notes {
+        let text = std::fs::read_to_string(notes)
+            .map_err(|e| format!("{} (--notes): {e}", notes.display()))?;
+        let _ = writeln!(
+            doc,
+            "---\n\n*Below: `{}`, written by hand (probes and their figures, not remade by the command).*\n",
+            notes.display()
+        );
+        doc.push_str(text.trim_end());
+        doc.push('\n');
+    }
     nn::fs::atomic_write(&args.out, doc.as_bytes())
         .map_err(|e| format!("{}: {e}", args.out.display()))?;
     eprintln!("→ {}", args.out.display());
