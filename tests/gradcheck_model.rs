@@ -200,6 +200,7 @@ mod gradcheck {
                     0.2,
                     1.0,
                     rankformer::TrajDistance::Mse,
+                    None,
                 )
                 .total
             },
@@ -273,6 +274,7 @@ fn adamw_steps_fit_a_tiny_batch() {
             0.0,
             1.0,
             rankformer::TrajDistance::Mse,
+            None,
         );
         losses.push(loss.traj);
         probs.push(loss.prob);
@@ -334,7 +336,62 @@ fn a_separate_ranker_keeps_l_prob_out_of_the_trajectory_branch() {
 /// `L_prob` alone: `−mean_i log π_{i,w_i}` with the winners of `rankformer_loss` at ε = 0.
 fn rankformer_prob_only(out: &rankformer::ModelOutput<f64>, x: &ModelInput<f64>) -> Var<f64> {
     // L = L_traj + α·L_prob; with α = 0 the total is L_traj, so L_prob = (L(α=1) − L(α=0)).
-    let with = rankformer_loss(out, x, 0.0, 1.0, rankformer::TrajDistance::Mse).total;
-    let without = rankformer_loss(out, x, 0.0, 0.0, rankformer::TrajDistance::Mse).total;
+    let with = rankformer_loss(out, x, 0.0, 1.0, rankformer::TrajDistance::Mse, None).total;
+    let without = rankformer_loss(out, x, 0.0, 0.0, rankformer::TrajDistance::Mse, None).total;
     with.sub(&without)
+}
+
+/// The soft ranking target: `L_prob = −mean_i Σ_k r_ik log π_ik` with
+/// `r = (1 − ε)·softmax(−d/τ) + ε/K` recomputed here from the outputs; `L_traj` untouched; a
+/// vanishing τ gives back the paper's winner target.
+#[test]
+fn soft_ranker_target_is_the_softmax_of_negative_distances() {
+    let (store, model) = model(true);
+    let x = input();
+    let tape = Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let (eps, tau, k) = (0.2, 0.5, 3);
+    let mse = rankformer::TrajDistance::Mse;
+    let soft = rankformer_loss(&out, &x, eps, 1.0, mse, Some(tau));
+    let hard = rankformer_loss(&out, &x, eps, 1.0, mse, None);
+    assert_eq!(soft.traj, hard.traj);
+
+    let (traj, lp, future) = (out.traj.value(), out.log_probs.value(), &x.future);
+    let pred = traj.shape()[2];
+    let mut expected = 0.0;
+    let mut targets = 0;
+    for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+        let d: Vec<f64> = (0..k)
+            .map(|m| {
+                let mut sum = 0.0;
+                for s in 0..pred {
+                    for c in 0..2 {
+                        let y = traj.data()[((i * k + m) * pred + s) * 2 + c];
+                        let t = future.data()[(i * pred + s) * 2 + c];
+                        sum += (y - t).powi(2);
+                    }
+                }
+                sum / (2 * pred) as f64
+            })
+            .collect();
+        let w: Vec<f64> = d.iter().map(|v| (-v / tau).exp()).collect();
+        let total: f64 = w.iter().sum();
+        for (m, wm) in w.iter().enumerate() {
+            let r = (1.0 - eps) * wm / total + eps / k as f64;
+            expected -= r * lp.data()[i * k + m];
+        }
+        targets += 1;
+    }
+    expected /= targets as f64;
+    assert!(
+        (soft.prob - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        soft.prob
+    );
+    assert!(
+        (soft.prob - hard.prob).abs() > 1e-6,
+        "τ = 0.5 should differ from the winner"
+    );
+    let sharp = rankformer_loss(&out, &x, eps, 1.0, mse, Some(1e-9));
+    assert!((sharp.prob - hard.prob).abs() < 1e-9);
 }

@@ -184,6 +184,10 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run2")));
     assert_eq!(code, 2);
     assert!(err.contains("learning_rate"), "{err}");
+    let config = config_file(&dir, "ranker_temperature = 0.0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run3")));
+    assert_eq!(code, 2);
+    assert!(err.contains("train.ranker_temperature"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

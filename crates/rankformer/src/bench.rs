@@ -123,6 +123,7 @@ impl TrainBencher {
             0.5,
             1.0,
             crate::TrajDistance::Mse,
+            None,
         );
         let mut g = p.gradients(&tape.backward(&loss.total));
         drop(p);

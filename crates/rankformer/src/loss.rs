@@ -27,12 +27,16 @@ pub enum TrajDistance {
     L2,
 }
 
-/// `d_ik = MSE(Ŷ_ik, Y_i)` (or the mean L2 distance, see [`TrajDistance`]) over the predicted steps and both coordinates for every target
-/// agent `i` and mode `k`; `w_i = argmin_k d_ik` (no gradient); `q = (1 − ε)·onehot(w) + ε/K`;
-/// `L_traj = mean_i Σ_k q_ik d_ik`, `L_prob = −mean_i Σ_k q_ik log π_ik`.
+/// `d_ik = MSE(Ŷ_ik, Y_i)` (or the mean L2 distance, see [`TrajDistance`]) over the predicted
+/// steps and both coordinates for every target agent `i` and mode `k`; `w_i = argmin_k d_ik`
+/// (no gradient); `q = (1 − ε)·onehot(w) + ε/K`; `L_traj = mean_i Σ_k q_ik d_ik`,
+/// `L_prob = −mean_i Σ_k r_ik log π_ik` with `r = q` (the paper's), or, given a
+/// `ranker_temperature` τ, the soft target `r = (1 − ε)·softmax_k(−d_ik/τ) + ε/K` (no
+/// gradient): the ranker then learns how close each mode comes, not only which one is
+/// closest.
 ///
 /// # Panics
-/// If the batch has no target agent.
+/// If the batch has no target agent, or τ is not positive.
 #[track_caller]
 pub fn rankformer_loss<T: Float>(
     out: &ModelOutput<T>,
@@ -40,6 +44,7 @@ pub fn rankformer_loss<T: Float>(
     eps: f64,
     alpha: f64,
     distance: TrajDistance,
+    ranker_temperature: Option<f64>,
 ) -> Loss<T> {
     let targets: Vec<usize> = (0..input.real_agents())
         .filter(|&i| input.target[i])
@@ -74,12 +79,17 @@ pub fn rankformer_loss<T: Float>(
             base
         }
     });
+    let r = match ranker_temperature {
+        None => q.clone(),
+        Some(tau) => soft_target(d.value(), tau, eps),
+    };
     let q = d.constant_like(q);
+    let r = d.constant_like(r);
     let l_traj = d.mul(&q).sum(&[1], false).mean_all();
     let l_prob = out
         .log_probs
         .index_select(0, &targets)
-        .mul(&q)
+        .mul(&r)
         .sum(&[1], false)
         .mean_all()
         .neg();
@@ -89,4 +99,28 @@ pub fn rankformer_loss<T: Float>(
         prob: l_prob.value().item(),
         total,
     }
+}
+
+/// `(1 − ε)·softmax_k(−d_ik/τ) + ε/K` per row of `d` (`[M, K]`).
+#[track_caller]
+fn soft_target<T: Float>(d: &Tensor<T>, tau: f64, eps: f64) -> Tensor<T> {
+    assert!(
+        tau.is_finite() && tau > 0.0,
+        "rankformer_loss: ranker temperature {tau} is not a positive number"
+    );
+    let k = d.shape()[1];
+    let mut out = Vec::with_capacity(d.numel());
+    for row in d.data().chunks(k) {
+        let best = row.iter().map(|v| v.to_f64()).fold(f64::INFINITY, f64::min);
+        let w: Vec<f64> = row
+            .iter()
+            .map(|v| (-(v.to_f64() - best) / tau).exp())
+            .collect();
+        let total: f64 = w.iter().sum();
+        out.extend(
+            w.iter()
+                .map(|x| T::from_f64((1.0 - eps) * x / total + eps / k as f64)),
+        );
+    }
+    Tensor::from_vec(out, d.shape())
 }

@@ -41,6 +41,9 @@ pub struct TrainConfig {
     pub alpha: f64,
     /// How `d_ik` measures a mode against the truth (`mse`, the paper's; or `l2`).
     pub traj_distance: TrajDistance,
+    /// Unset: `L_prob` teaches the ranker the winner (the paper's). A temperature τ (in the
+    /// units of `d_ik`): the soft target `softmax_k(−d_ik/τ)` instead (`rankformer_loss`).
+    pub ranker_temperature: Option<f64>,
     /// Rotate every training scene by a random angle about its reference point.
     pub rotate: bool,
     /// Windows per forward pass in validation and evaluation.
@@ -67,6 +70,7 @@ impl Default for TrainConfig {
             eps_anneal_fraction: 0.5,
             alpha: 1.0,
             traj_distance: TrajDistance::Mse,
+            ranker_temperature: None,
             rotate: false,
             eval_batch_scenes: 32,
             checkpoint_seconds: 60.0,
@@ -103,6 +107,11 @@ impl TrainConfig {
             && !(m.is_finite() && m > 0.0)
         {
             return bad("max_minutes", "must be a positive number");
+        }
+        if let Some(tau) = self.ranker_temperature
+            && !(tau.is_finite() && tau > 0.0)
+        {
+            return bad("ranker_temperature", "must be a positive number");
         }
         if self.max_agents == Some(0) {
             return bad("max_agents", "must be at least 1");

@@ -2,36 +2,30 @@
 
 use std::time::Instant;
 
-use autograd::Tape;
-use nn::optim::{AdamW, AdamWConfig, LrSchedule, clip_grad_norm};
-use nn::{Mode, ParamStore};
+use nn::ParamStore;
+use nn::optim::{AdamW, AdamWConfig, LrSchedule};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trajdata::batch::{batch, rotation_angle, shuffled};
 use trajdata::metrics::Metrics;
-use trajdata::scene::{SceneConfig, scene};
+use trajdata::scene::SceneConfig;
 use trajdata::window::Window;
 
-use super::balance::{balance, contiguous_share, window_cost};
+use super::balance::{contiguous_share, window_cost};
 use super::checkpoint::{load_resumable, save_resumable, save_weights};
 use super::collective::{Collective, SingleProcess};
 use super::config::RunConfig;
 use super::error::TrainError;
 use super::run_dir::RunDir;
 use super::state::{EpochRecord, TrainState};
-use crate::input::{Decode, ModelInput};
-use crate::loss::rankformer_loss;
 use crate::model::RankFormer;
-use crate::predict::{accumulate, evaluate};
+use crate::predict::accumulate;
 
-/// Steps timed to plan a time-budgeted run.
-const CALIBRATION_STEPS: u64 = 40;
-/// Untimed steps before calibration (allocator and caches warm up).
-const CALIBRATION_WARMUP: u64 = 10;
-/// Fraction of a time budget kept free for the last validation and checkpoint.
-const BUDGET_MARGIN: f64 = 0.03;
-/// Validation windows timed to estimate a validation pass.
-const VAL_SAMPLE: usize = 64;
+mod budget;
+mod events;
+mod step;
+
+use budget::{BUDGET_MARGIN, CALIBRATION_STEPS, CALIBRATION_WARMUP};
+pub use events::{Event, TrainSummary};
 
 /// The windows a run trains and validates on.
 pub struct TrainData {
@@ -41,72 +35,6 @@ pub struct TrainData {
     pub val: Vec<Window>,
     /// How windows become scenes.
     pub scene: SceneConfig,
-}
-
-/// What the loop reports as it goes (for progress bars and logs).
-#[derive(Debug)]
-pub enum Event<'a> {
-    /// The step count is known: planned from the epochs, or from the measured speed.
-    Planned {
-        /// Planned optimiser steps.
-        total_steps: u64,
-        /// Steps per epoch.
-        steps_per_epoch: u64,
-        /// Measured seconds per step, when planned from a time budget.
-        seconds_per_step: Option<f64>,
-    },
-    /// A step finished.
-    Step {
-        /// Epoch (0-based).
-        epoch: u64,
-        /// Steps taken.
-        step: u64,
-        /// Planned steps (0 while calibrating).
-        total_steps: u64,
-        /// Total loss of the step.
-        loss: f64,
-        /// Training windows per second in this session.
-        scenes_per_second: f64,
-    },
-    /// An epoch ended and was validated.
-    Epoch {
-        /// Its record.
-        record: &'a EpochRecord,
-        /// Whether it is the best so far (and was saved as `best.safetensors`).
-        best: bool,
-    },
-    /// The time budget ran out before the planned steps.
-    BudgetSpent {
-        /// Steps taken.
-        step: u64,
-    },
-}
-
-/// How a finished run ended.
-#[derive(Clone, Debug)]
-pub struct TrainSummary {
-    /// Steps taken.
-    pub steps: u64,
-    /// Epoch records.
-    pub history: Vec<EpochRecord>,
-    /// Best validation top-1 ADE and its epoch.
-    pub best: Option<(f64, u64)>,
-    /// Wall seconds of training.
-    pub seconds: f64,
-    /// Seconds this session spent in optimiser steps (forward, backward, all-reduce, update).
-    pub step_seconds: f64,
-    /// Of those, seconds in the gradient all-reduce (0 for one process).
-    pub reduce_seconds: f64,
-    /// Steps this session took.
-    pub session_steps: u64,
-}
-
-/// A per-step seed from the run seed (SplitMix64 finaliser).
-fn mix(seed: u64, step: u64) -> u64 {
-    let mut z = seed ^ step.wrapping_add(1).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
 }
 
 /// A run in progress.
@@ -333,10 +261,6 @@ impl<'a> Trainer<'a> {
         buf[0]
     }
 
-    fn budget_seconds(&self) -> Option<f64> {
-        self.config.train.max_minutes.map(|m| m * 60.0)
-    }
-
     fn schedule(&self) -> LrSchedule {
         let t = &self.config.train;
         LrSchedule {
@@ -455,181 +379,6 @@ impl<'a> Trainer<'a> {
             }
         }
         Ok(())
-    }
-
-    /// Fixes the step count from the measured speed so training and its validations fit the
-    /// budget.
-    fn plan(&mut self, seconds_per_step: f64) {
-        let budget = self.budget_seconds().expect("planning needs a budget");
-        let val_seconds = self.agree(self.time_validation_sample());
-        let per_step = seconds_per_step + val_seconds / self.steps_per_epoch as f64;
-        let left = (budget * (1.0 - BUDGET_MARGIN) - self.clock() - val_seconds).max(0.0);
-        let more = (left / per_step).floor() as u64;
-        let cap = self.config.train.epochs * self.steps_per_epoch;
-        self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
-    }
-
-    /// Re-plans from the measured cost of a whole epoch per step (validation included).
-    fn replan(&mut self, seconds_per_step: f64) {
-        let budget = self.budget_seconds().expect("planning needs a budget");
-        let left = (budget * (1.0 - BUDGET_MARGIN) - self.clock()).max(0.0);
-        let more = (left / seconds_per_step.max(1e-9)).floor() as u64;
-        let cap = self.config.train.epochs * self.steps_per_epoch;
-        self.state.total_steps = (self.state.step + more).clamp(self.state.step.max(1), cap);
-    }
-
-    /// Seconds of one validation pass, extrapolated from evenly spaced sample windows.
-    fn time_validation_sample(&self) -> f64 {
-        let val = &self.data.val;
-        let stride = (val.len() / VAL_SAMPLE).max(1);
-        let sample: Vec<Window> = val
-            .iter()
-            .step_by(stride)
-            .take(VAL_SAMPLE)
-            .cloned()
-            .collect();
-        let t0 = Instant::now();
-        evaluate(
-            &self.model,
-            &self.store,
-            &sample,
-            &self.data.scene,
-            self.config.train.eval_batch_scenes,
-        );
-        t0.elapsed().as_secs_f64() * val.len() as f64 / sample.len() as f64
-    }
-
-    /// One optimiser step on the next batch; returns the windows it used (the whole
-    /// batch's, over every rank).
-    fn step(&mut self) -> Result<usize, TrainError> {
-        let started = Instant::now();
-        let t = &self.config.train;
-        let order = shuffled(self.data.train.len(), t.seed, self.state.epoch);
-        let start = self.state.batch_in_epoch * t.batch_scenes;
-        let indices = &order[start..(start + t.batch_scenes).min(order.len())];
-        let step_seed = mix(t.seed, self.state.step);
-        let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
-        // Angles are drawn for the whole batch, in order, so a rank's share sees the angles
-        // one process would give it.
-        let angles: Vec<f64> = indices
-            .iter()
-            .map(|_| {
-                if t.rotate {
-                    rotation_angle(&mut rng)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        // This rank's windows of the batch (in batch order), balanced by estimated cost.
-        let costs: Vec<u64> = indices.iter().map(|&i| self.train_costs[i]).collect();
-        let mine: Vec<usize> = balance(&costs, self.group.size())
-            .into_iter()
-            .enumerate()
-            .filter(|&(_, r)| r == self.group.rank())
-            .map(|(at, _)| at)
-            .collect();
-        let batch_targets: usize = indices.iter().map(|&i| self.target_counts[i]).sum();
-        let local_targets: usize = mine.iter().map(|&at| self.target_counts[indices[at]]).sum();
-        let eps = self.eps();
-        let lr = self.schedule().at(self.state.step + 1);
-        // This rank's gradient of its share's mean loss, weighted by its share of the batch's
-        // targets: the sum over ranks is the gradient of the whole batch's mean loss.
-        let weight = local_targets as f64 / batch_targets.max(1) as f64;
-        let (mut grads, parts) = if mine.is_empty() {
-            let zeros = self
-                .store
-                .iter()
-                .map(|p| autograd::Tensor::zeros(p.value.shape()))
-                .collect();
-            (zeros, [0.0f64; 3])
-        } else {
-            let scenes: Vec<_> = mine
-                .iter()
-                .map(|&at| scene(&self.data.train[indices[at]], &self.data.scene, angles[at]))
-                .collect();
-            let refs: Vec<_> = scenes.iter().collect();
-            let x = ModelInput::<f32>::from_batch_decoding(
-                &batch(&refs, t.max_agents),
-                Decode::Targets,
-                self.config.model.agent_frame,
-            );
-            let tape = Tape::new();
-            let p = self.store.bind(&tape, Mode::Train { seed: step_seed });
-            let loss = rankformer_loss(
-                &self.model.forward(&p, &x),
-                &x,
-                eps,
-                t.alpha,
-                t.traj_distance,
-            );
-            let total = loss.total.value().item() as f64;
-            let mut grads = p.gradients(&tape.backward(&loss.total));
-            drop(p);
-            if self.group.size() > 1 {
-                let w = weight as f32;
-                for g in &mut grads {
-                    g.data_mut().iter_mut().for_each(|x| *x *= w);
-                }
-            }
-            (
-                grads,
-                [
-                    total * weight,
-                    loss.traj as f64 * weight,
-                    loss.prob as f64 * weight,
-                ],
-            )
-        };
-        let [mut total, mut traj, mut prob] = parts;
-        if self.group.size() > 1 {
-            let reduce_start = Instant::now();
-            // One flat buffer: every gradient, then the loss parts.
-            let mut flat: Vec<f32> = Vec::with_capacity(self.store.num_elements() + 3);
-            for g in &grads {
-                flat.extend_from_slice(g.data());
-            }
-            flat.extend(parts.iter().map(|&v| v as f32));
-            // Rank 0's clock rides along, so budget decisions agree on every rank.
-            flat.push(if self.group.is_root() {
-                self.seconds() as f32
-            } else {
-                0.0
-            });
-            self.group.sum_f32(&mut flat);
-            let mut at = 0;
-            for g in &mut grads {
-                let n = g.numel();
-                g.data_mut().copy_from_slice(&flat[at..at + n]);
-                at += n;
-            }
-            [total, traj, prob] = [flat[at] as f64, flat[at + 1] as f64, flat[at + 2] as f64];
-            self.root_clock = flat[at + 3] as f64;
-            self.reduce_seconds += reduce_start.elapsed().as_secs_f64();
-        }
-        let diverged = |what: String| TrainError::NonFinite {
-            step: self.state.step + 1,
-            epoch: self.state.epoch,
-            what,
-        };
-        if !total.is_finite() {
-            return Err(diverged(format!("non-finite loss {total}")));
-        }
-        let norm = clip_grad_norm(&mut grads, t.clip_norm);
-        if !norm.is_finite() {
-            return Err(diverged(format!("non-finite gradient norm {norm}")));
-        }
-        self.optimizer.update(&mut self.store, &grads, lr);
-        self.state.step += 1;
-        self.state.batch_in_epoch += 1;
-        let sums = &mut self.state.epoch_sums;
-        sums[0] += total;
-        sums[1] += traj;
-        sums[2] += prob;
-        sums[3] += 1.0;
-        self.step_seconds += started.elapsed().as_secs_f64();
-        self.session_steps += 1;
-        Ok(indices.len())
     }
 
     /// Validates, records the epoch, saves `best` if it improved and rewrites `metrics.csv`.
