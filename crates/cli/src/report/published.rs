@@ -3,6 +3,8 @@
 
 use std::fmt::Write as _;
 
+use trajdata::eth_ucy::SPLITS;
+
 /// The paper's claims (Table "ablation_pedestrian"): per split, (top-1 K=1 w/o spa, top-1
 /// K=6 w/o spa, top-1 K=6 full, min6 K=6 w/o spa, min6 K=6 full), ADE/FDE.
 pub(super) const PAPER: [(&str, [[f64; 2]; 5]); 5] = [
@@ -58,8 +60,8 @@ pub(super) const PAPER: [(&str, [[f64; 2]; 5]); 5] = [
     ),
 ];
 
-/// The published single-prediction (K=1) models of the paper's table (a), per split
-/// (eth, hotel, univ, zara1, zara2), ADE/FDE, as the paper copies them from their papers.
+/// The published single-prediction (K=1) models of the paper's table (a), per split in the
+/// order of [`SPLITS`], ADE/FDE, as the paper copies them from their papers.
 const PUBLISHED_K1: [(&str, [[f64; 2]; 5]); 3] = [
     (
         "LSTM",
@@ -93,9 +95,6 @@ const PUBLISHED_K1: [(&str, [[f64; 2]; 5]); 3] = [
     ),
 ];
 
-/// The split order of [`PUBLISHED_K1`].
-const SPLIT_ORDER: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
-
 /// Writes the published K=1 models beside our full model's top-1 (`ours`: per split, the
 /// seed-mean top-1 ADE/FDE), with five-split averages when all five splits are present.
 pub(super) fn published_k1_table(doc: &mut String, ours: &[(&str, [f64; 2])]) {
@@ -111,7 +110,7 @@ pub(super) fn published_k1_table(doc: &mut String, ours: &[(&str, [f64; 2])]) {
     let _ = writeln!(doc, "|---|---|---|---|---|");
     let mut sums = [[0.0f64; 2]; 4];
     let mut complete = 0;
-    for (i, split) in SPLIT_ORDER.iter().enumerate() {
+    for (i, split) in SPLITS.iter().enumerate() {
         let Some(&(_, mine)) = ours.iter().find(|o| o.0 == *split) else {
             continue;
         };
@@ -128,7 +127,7 @@ pub(super) fn published_k1_table(doc: &mut String, ours: &[(&str, [f64; 2])]) {
         sums[3][1] += mine[1];
         let _ = writeln!(doc, "{row}");
     }
-    if complete == SPLIT_ORDER.len() {
+    if complete == SPLITS.len() {
         let n = complete as f64;
         let cells: Vec<String> = sums
             .iter()
