@@ -158,13 +158,7 @@ fn model_report(
     if windows.is_empty() {
         return Err(format!("{}: the test part has no window", m.data.label()));
     }
-    let metrics = rankformer::predict::evaluate(
-        &m.loaded.model,
-        &m.loaded.store,
-        &windows,
-        &m.scene,
-        m.loaded.config.train.eval_batch_scenes,
-    );
+    let metrics = m.evaluate(&windows);
     Ok(SplitReport {
         main: EvalRecord {
             split: m.data.label(),

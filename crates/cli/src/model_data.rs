@@ -22,6 +22,19 @@ pub struct ModelOnData {
     pub scene: SceneConfig,
 }
 
+impl ModelOnData {
+    /// The model's metrics on `windows`, in batches of the run's `eval_batch_scenes`.
+    pub fn evaluate(&self, windows: &[trajdata::window::Window]) -> trajdata::metrics::Metrics {
+        rankformer::predict::evaluate(
+            &self.loaded.model,
+            &self.loaded.store,
+            windows,
+            &self.scene,
+            self.loaded.config.train.eval_batch_scenes,
+        )
+    }
+}
+
 /// The model a command runs and the part of the split it reads: the flags `predict` and
 /// `explain` share.
 #[derive(clap::Args)]

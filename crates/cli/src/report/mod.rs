@@ -71,13 +71,7 @@ fn evaluate_run(
         Ok(w) => (w, "test"),
         Err(_) => (m.data.windows(Part::Val)?, "val"),
     };
-    let metrics = rankformer::predict::evaluate(
-        &m.loaded.model,
-        &m.loaded.store,
-        &windows,
-        &m.scene,
-        m.loaded.config.train.eval_batch_scenes,
-    );
+    let metrics = m.evaluate(&windows);
     let rows = read_metrics(&dir.join("metrics.csv"))?;
     let best_epoch = rows
         .iter()
