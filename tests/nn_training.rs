@@ -194,6 +194,39 @@ fn adamw_first_steps_match_the_closed_form() {
 }
 
 #[test]
+fn adamw_masked_update_leaves_frozen_parameters_and_moments_alone() {
+    let mut store = ParamStore::<f32>::new();
+    let frozen = store.add("frozen", Tensor::from_vec(vec![1.0, -2.0], &[2]), true);
+    let live = store.add("live", Tensor::from_vec(vec![1.0], &[1]), true);
+    let config = AdamWConfig {
+        weight_decay: 0.1,
+        ..Default::default()
+    };
+    let mut masked = AdamW::new(config.clone(), &store);
+    let grads = vec![
+        Tensor::from_vec(vec![3.0, 3.0], &[2]),
+        Tensor::from_vec(vec![2.0], &[1]),
+    ];
+    let mut a = store.clone();
+    for _ in 0..3 {
+        masked.update_masked(&mut a, &grads, 0.01, &[false, true]);
+    }
+    // Frozen: bit-identical value (no step, no decay) and zero moments.
+    assert_eq!(a.get(frozen).data(), &[1.0, -2.0]);
+    let (_, m, v) = masked.moments().next().unwrap();
+    assert!(m.iter().chain(v).all(|&x| x == 0.0));
+    // Live: exactly what an unmasked optimiser over that parameter alone does.
+    let mut alone = ParamStore::<f32>::new();
+    let only = alone.add("live", Tensor::from_vec(vec![1.0], &[1]), true);
+    let mut plain = AdamW::new(config, &alone);
+    for _ in 0..3 {
+        plain.update(&mut alone, &grads[1..], 0.01);
+    }
+    assert_eq!(a.get(live).item(), alone.get(only).item());
+    assert!(a.get(live).item() < 1.0);
+}
+
+#[test]
 fn adamw_resumed_from_serialised_state_continues_exactly() {
     let target = Tensor::<f32>::from_fn(&[8, 3], |i| (i as f32 * 0.37).sin());
     let x = Tensor::<f32>::from_fn(&[8, 4], |i| (i as f32 * 0.11).cos());

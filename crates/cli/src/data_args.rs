@@ -133,7 +133,6 @@ impl DataArgs {
         }
     }
 
-    /// Whether no flag chose a dataset (then `train` uses the built-in simulator).
     /// No data flag given: every field at its command-line default.
     pub fn unset() -> Self {
         #[derive(clap::Parser)]
@@ -144,6 +143,7 @@ impl DataArgs {
         <Only as clap::Parser>::parse_from(["rankformer"]).data
     }
 
+    /// Whether no flag chose a dataset (then `train` uses the built-in simulator).
     pub fn is_unset(&self) -> bool {
         self.data.is_none() && self.split.is_none() && self.dataset == DatasetArg::EthUcy
     }

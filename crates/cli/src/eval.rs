@@ -174,12 +174,12 @@ fn model_report(
     })
 }
 
-const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde,top1_hit_rate";
+const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde,top1_hit_rate,ranker_nll,top1_mode_share";
 
 fn csv_row(r: &EvalRecord) -> String {
     let m = &r.metrics;
     format!(
-        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
         r.model,
         r.split,
         r.protocol,
@@ -192,7 +192,9 @@ fn csv_row(r: &EvalRecord) -> String {
         m.min_fde,
         m.joint_min_ade,
         m.joint_min_fde,
-        m.top1_hit_rate
+        m.top1_hit_rate,
+        m.ranker_nll,
+        m.top1_mode_share
     )
 }
 
@@ -262,6 +264,14 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
                     m.k,
                     100.0 * m.top1_hit_rate,
                     100.0 / m.k as f64
+                );
+                println!(
+                    "  ranker: −ln π of the best mode {:.3} (uniform: ln {} = {:.3}); one mode \
+                     index is the most probable for {:.1}% of targets",
+                    m.ranker_nll,
+                    m.k,
+                    (m.k as f64).ln(),
+                    100.0 * m.top1_mode_share
                 );
             }
         }

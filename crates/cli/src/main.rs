@@ -13,6 +13,7 @@ mod plot;
 mod predict;
 mod report;
 mod train;
+mod tune_ranker;
 
 use clap::{Parser, Subcommand};
 
@@ -54,6 +55,9 @@ enum Command {
     Plot(plot::PlotArgs),
     /// Evaluate a tree of runs made by `scripts/reproduce.sh` and write the results document.
     Report(report::ReportArgs),
+    /// Train a finished run's path ranker alone on the frozen proposals of its best
+    /// checkpoint, keeping the best epoch on validation (epoch 0, the run's own, included).
+    TuneRanker(tune_ranker::TuneRankerArgs),
 }
 
 unsafe extern "C" {
@@ -82,6 +86,7 @@ fn main() {
         Command::Explain(args) => explain::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Report(args) => report::run(&args),
+        Command::TuneRanker(args) => tune_ranker::run(&args),
     };
     if let Err(message) = result {
         eprintln!("error: {message}");

@@ -152,6 +152,16 @@ fn report_tables_carry_each_runs_eval_figures() {
     let top1 = format!("{:.2}/{:.2} |", mean("top1_ade"), mean("top1_fde"));
     assert!(published.ends_with(&top1), "{published}\nwanted {top1}");
 
+    // Table (c): the ranker's figures, the seeds' means of eval's.
+    let ranker = format!(
+        "| zara1 | {:.1}% | {:.3} | {:.1}% |",
+        100.0 * mean("top1_hit_rate"),
+        mean("ranker_nll"),
+        100.0 * mean("top1_mode_share")
+    );
+    assert!(doc.contains(&ranker), "{doc}\nwanted {ranker}");
+    assert!(doc.contains("(uniform: ln 3 = 1.099)"));
+
     // Vehicle table: the K=3 run's top-1 and oracle rows.
     let k3 = eval_json(&runs.join("sim/k3"));
     let top1 = format!(

@@ -9,6 +9,8 @@ use crate::model::ModelOutput;
 pub struct Loss<T: Float> {
     /// `L_traj + α·L_prob`, differentiable.
     pub total: Var<T>,
+    /// `L_prob` alone, differentiable (what training the ranker alone descends).
+    pub prob_term: Var<T>,
     /// `L_traj` value.
     pub traj: T,
     /// `L_prob` value.
@@ -98,6 +100,7 @@ pub fn rankformer_loss<T: Float>(
         traj: l_traj.value().item(),
         prob: l_prob.value().item(),
         total,
+        prob_term: l_prob,
     }
 }
 

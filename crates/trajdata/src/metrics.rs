@@ -8,6 +8,10 @@
 //!   each minimised on its own;
 //! - min over K, joint (Social-GAN): one mode index per window, the one minimising the sum
 //!   over the window's agents (separately for ADE and FDE).
+//!
+//! And two measures of the ranker, whatever its argmax: the mean `−ln π` of each target's
+//! min-ADE mode (`ln K` for a uniform ranker), and how often the most probable mode is one
+//! and the same mode index (1 for a ranker that has collapsed to a constant choice).
 
 use serde::Serialize;
 
@@ -33,6 +37,10 @@ pub struct MetricsAccumulator {
     joint_ade: f64,
     joint_fde: f64,
     top1_hits: usize,
+    /// Σ −ln π(min-ADE mode), π normalised per agent.
+    ranker_nll: f64,
+    /// Per mode index: targets whose most probable mode it is.
+    picks: Vec<usize>,
 }
 
 /// Final metrics.
@@ -59,6 +67,14 @@ pub struct Metrics {
     /// Fraction of targets whose most probable mode is also their min-ADE mode (how well the
     /// ranker selects; 1/K for a uniform guess).
     pub top1_hit_rate: f64,
+    /// Mean `−ln π` of each target's min-ADE mode (π normalised): what the ranker knows
+    /// about which mode comes closest, argmax or not (`ln K` for a uniform ranker, 0 for
+    /// K = 1).
+    pub ranker_nll: f64,
+    /// Share of targets whose most probable mode is the mode index chosen most often:
+    /// 1 when the ranker always picks the same index (a constant choice, so top-1 is one
+    /// fixed mode's error), as low as 1/K when its choices spread over all modes.
+    pub top1_mode_share: f64,
 }
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -114,6 +130,9 @@ impl MetricsAccumulator {
         if self.k == 0 {
             self.k = k;
         }
+        if self.picks.len() < k {
+            self.picks.resize(k, 0);
+        }
         let mut joint_ade = vec![0.0; k];
         let mut joint_fde = vec![0.0; k];
         for (p, truth) in preds.iter().zip(truths) {
@@ -133,6 +152,13 @@ impl MetricsAccumulator {
             if errors[best].0 <= best_ade {
                 self.top1_hits += 1;
             }
+            self.picks[best] += 1;
+            let winner = errors
+                .iter()
+                .enumerate()
+                .fold(0, |w, (i, e)| if e.0 < errors[w].0 { i } else { w });
+            let total: f64 = p.probs.iter().sum();
+            self.ranker_nll -= (p.probs[winner] / total).ln();
             self.min_ade += best_ade;
             self.min_fde += errors.iter().map(|e| e.1).fold(f64::INFINITY, f64::min);
             for (j, e) in errors.iter().enumerate() {
@@ -146,12 +172,12 @@ impl MetricsAccumulator {
         self.windows += 1;
     }
 
-    /// The averages so far (zeros when nothing was added).
     /// The running sums as numbers (`windows, targets, k, top-1 ADE, top-1 FDE, min ADE, min
-    /// FDE, joint ADE, joint FDE, top-1 hits`): what ranks add up when a validation is
-    /// sharded. [`from_sums`](Self::from_sums) takes them back.
-    pub fn sums(&self) -> [f64; 10] {
-        [
+    /// FDE, joint ADE, joint FDE, top-1 hits, ranker NLL`, then the `k` per-mode pick counts):
+    /// what ranks add up when a validation is sharded. [`from_sums`](Self::from_sums) takes
+    /// them back.
+    pub fn sums(&self, k: usize) -> Vec<f64> {
+        let mut out = vec![
             self.windows as f64,
             self.targets as f64,
             self.k as f64,
@@ -162,12 +188,26 @@ impl MetricsAccumulator {
             self.joint_ade,
             self.joint_fde,
             self.top1_hits as f64,
-        ]
+            self.ranker_nll,
+        ];
+        out.extend((0..k).map(|i| self.picks.get(i).copied().unwrap_or(0) as f64));
+        out
     }
 
-    /// An accumulator from [`sums`](Self::sums) added over shards; `k` is the largest of the
-    /// shards' (a shard with no window has none), passed separately since sums add it up.
-    pub fn from_sums(sums: [f64; 10], k: usize) -> Self {
+    /// An accumulator from [`sums`](Self::sums) (made with the same `k`) added over shards;
+    /// `k` is the largest of the shards' (a shard with no window has none), passed separately
+    /// since sums add it up.
+    ///
+    /// # Panics
+    /// If `sums` does not hold the 11 sums and `k` pick counts.
+    #[track_caller]
+    pub fn from_sums(sums: &[f64], k: usize) -> Self {
+        assert_eq!(
+            sums.len(),
+            11 + k,
+            "from_sums: {} sums for k = {k} (expected 11 + k)",
+            sums.len()
+        );
         Self {
             windows: sums[0].round() as usize,
             targets: sums[1].round() as usize,
@@ -179,9 +219,12 @@ impl MetricsAccumulator {
             joint_ade: sums[7],
             joint_fde: sums[8],
             top1_hits: sums[9].round() as usize,
+            ranker_nll: sums[10],
+            picks: sums[11..].iter().map(|v| v.round() as usize).collect(),
         }
     }
 
+    /// The averages so far (zeros when nothing was added).
     pub fn finish(&self) -> Metrics {
         let n = self.targets.max(1) as f64;
         Metrics {
@@ -195,6 +238,8 @@ impl MetricsAccumulator {
             joint_min_ade: self.joint_ade / n,
             joint_min_fde: self.joint_fde / n,
             top1_hit_rate: self.top1_hits as f64 / n,
+            ranker_nll: self.ranker_nll / n,
+            top1_mode_share: self.picks.iter().copied().max().unwrap_or(0) as f64 / n,
         }
     }
 }
@@ -223,5 +268,55 @@ mod tests {
         assert!((m.min_ade - 0.0).abs() < 1e-12);
         assert!((m.joint_min_ade - 0.5).abs() < 1e-12); // mode 1: 1 + 0 = 1 over 2 agents
         assert!((m.top1_fde - 1.5).abs() < 1e-12);
+        // Winners: agent 0 mode 0 (π 0.2), agent 1 mode 1 (π 0.1).
+        assert!((m.ranker_nll - (-(0.2f64.ln()) - 0.1f64.ln()) / 2.0).abs() < 1e-12);
+        // Picks: mode 1 once, mode 0 once.
+        assert!((m.top1_mode_share - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_constant_ranker_has_mode_share_one_and_unnormalised_scores_are_normalised() {
+        let truth = vec![vec![[1.0, 0.0]], vec![[0.0, 1.0]]];
+        let agent = |t: &Vec<[f64; 2]>| AgentPrediction {
+            modes: vec![vec![[5.0, 5.0]], t.clone(), vec![[9.0, 9.0]]],
+            probs: vec![1.0, 2.0, 5.0],
+        };
+        let mut acc = MetricsAccumulator::new();
+        acc.add_window(&[agent(&truth[0]), agent(&truth[1])], &truth);
+        let m = acc.finish();
+        assert_eq!(m.top1_mode_share, 1.0);
+        assert_eq!(m.top1_hit_rate, 0.0);
+        assert!((m.ranker_nll - (8.0f64 / 2.0).ln()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sums_of_two_shards_give_the_metrics_of_the_whole() {
+        let truth = vec![vec![[1.0, 0.0], [2.0, 0.0]]];
+        let window = |probs: Vec<f64>| {
+            vec![AgentPrediction {
+                modes: vec![truth[0].clone(), vec![[1.0, 1.0], [2.0, 2.0]]],
+                probs,
+            }]
+        };
+        let (mut whole, mut a, mut b) = (
+            MetricsAccumulator::new(),
+            MetricsAccumulator::new(),
+            MetricsAccumulator::new(),
+        );
+        for (shard, probs) in [(&mut a, vec![0.3, 0.7]), (&mut b, vec![0.6, 0.4])] {
+            shard.add_window(&window(probs.clone()), &truth);
+            whole.add_window(&window(probs), &truth);
+        }
+        let added: Vec<f64> = a
+            .sums(2)
+            .iter()
+            .zip(b.sums(2))
+            .map(|(x, y)| x + y)
+            .collect();
+        assert_eq!(
+            MetricsAccumulator::from_sums(&added, 2).finish(),
+            whole.finish()
+        );
+        assert_eq!(whole.finish().top1_mode_share, 0.5);
     }
 }

@@ -15,6 +15,7 @@ use crate::data_args::DataArgs;
 use crate::figures::curves::read_metrics;
 
 mod published;
+mod ranker;
 
 use published::{PAPER, published_k1_table};
 
@@ -529,6 +530,7 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
     );
     if !groups.is_empty() {
         pedestrian_tables(&mut doc, &groups);
+        ranker::ranker_table(&mut doc, &groups);
     }
     let mut all: Vec<(&str, Group)> = groups;
     if let Some(g) = sim {

@@ -124,11 +124,36 @@ impl AdamW {
     /// If `grads` does not match the store parameter for parameter.
     #[track_caller]
     pub fn update(&mut self, store: &mut ParamStore<f32>, grads: &[Tensor<f32>], lr: f64) {
+        let all = vec![true; store.len()];
+        self.update_masked(store, grads, lr, &all);
+    }
+
+    /// [`update`](Self::update) for the parameters whose `trainable` entry is true only: the
+    /// others keep their values and moments (no step, no weight decay) — a frozen part of the
+    /// network. The step count advances once for all.
+    ///
+    /// # Panics
+    /// If `grads` or `trainable` does not match the store parameter for parameter.
+    #[track_caller]
+    pub fn update_masked(
+        &mut self,
+        store: &mut ParamStore<f32>,
+        grads: &[Tensor<f32>],
+        lr: f64,
+        trainable: &[bool],
+    ) {
         assert_eq!(
             grads.len(),
             store.len(),
             "AdamW: {} gradients for {} parameters",
             grads.len(),
+            store.len()
+        );
+        assert_eq!(
+            trainable.len(),
+            store.len(),
+            "AdamW: {} trainable flags for {} parameters",
+            trainable.len(),
             store.len()
         );
         self.step += 1;
@@ -144,11 +169,13 @@ impl AdamW {
         let step_size = (lr / bc1) as f32;
         let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
         let (b1, b2, eps) = (beta1 as f32, beta2 as f32, eps as f32);
-        for (((param, g), m), v) in store
+        for ((((param, g), m), v), _) in store
             .iter_mut()
             .zip(grads)
             .zip(&mut self.m)
             .zip(&mut self.v)
+            .zip(trainable)
+            .filter(|(_, on)| **on)
         {
             assert_eq!(
                 param.value.shape(),

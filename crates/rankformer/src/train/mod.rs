@@ -5,6 +5,7 @@ pub mod checkpoint;
 pub mod collective;
 mod config;
 mod error;
+mod ranker_tune;
 mod run_dir;
 mod state;
 mod trainer;
@@ -12,6 +13,9 @@ mod trainer;
 pub use collective::{Collective, SingleProcess};
 pub use config::{RunConfig, TrainConfig};
 pub use error::TrainError;
+pub use ranker_tune::{
+    RANKER_PREFIX, RankerSelect, RankerTuneConfig, RankerTuneEpoch, RankerTuned, tune_ranker,
+};
 pub use run_dir::RunDir;
 pub use state::{EpochRecord, TrainState};
 pub use trainer::{Event, TrainData, TrainSummary, train, train_on};

@@ -448,9 +448,10 @@ impl<'a> Trainer<'a> {
         if self.group.size() == 1 {
             return acc.finish();
         }
-        let mut sums = acc.sums();
+        let k = self.config.model.k;
+        let mut sums = acc.sums(k);
         self.group.sum_f64(&mut sums);
-        trajdata::metrics::MetricsAccumulator::from_sums(sums, self.config.model.k).finish()
+        trajdata::metrics::MetricsAccumulator::from_sums(&sums, k).finish()
     }
 
     fn save_last(&mut self) -> Result<(), TrainError> {

@@ -1,0 +1,59 @@
+//! Table (c) of the results document: what the full model's ranker knows, per split.
+
+use std::fmt::Write as _;
+
+use super::{Group, SEEDS, mean_sd};
+
+/// Per split, over the full K=6 model's seeds: how often the most probable mode is the best,
+/// the mean `−ln π` of the best mode against a uniform ranker's `ln K`, and how often the
+/// most probable mode is the one mode index chosen most often (100%: a constant choice).
+pub(super) fn ranker_table(doc: &mut String, groups: &[(&str, Group)]) {
+    let rows: Vec<(&str, [f64; 3], usize, usize)> = groups
+        .iter()
+        .filter_map(|(split, g)| {
+            let runs: Vec<_> = SEEDS.iter().filter_map(|s| g.runs.get(*s)).collect();
+            let k = runs.first()?.metrics.k;
+            let mean = |f: fn(&trajdata::metrics::Metrics) -> f64| {
+                mean_sd(&runs.iter().map(|r| f(&r.metrics)).collect::<Vec<_>>()).0
+            };
+            Some((
+                *split,
+                [
+                    mean(|m| m.top1_hit_rate),
+                    mean(|m| m.ranker_nll),
+                    mean(|m| m.top1_mode_share),
+                ],
+                k,
+                runs.len(),
+            ))
+        })
+        .collect();
+    let Some(&(_, _, k, seeds)) = rows.first() else {
+        return;
+    };
+    let _ = writeln!(
+        doc,
+        "### (c) What the ranker knows (full model K={k}, mean over {seeds} seeds, test part)\n"
+    );
+    let _ = writeln!(
+        doc,
+        "| split | most probable mode is the best | −ln π of the best mode (uniform: ln {k} = {:.3}) | targets whose most probable mode is the most chosen index |",
+        (k as f64).ln()
+    );
+    let _ = writeln!(doc, "|---|---|---|---|");
+    for (split, [hit, nll, share], _, _) in &rows {
+        let _ = writeln!(
+            doc,
+            "| {split} | {:.1}% | {nll:.3} | {:.1}% |",
+            100.0 * hit,
+            100.0 * share
+        );
+    }
+    let _ = writeln!(
+        doc,
+        "\nA uniform guess finds the best mode for {:.1}% of targets. Where the last column is \
+         100% the ranker chose the same mode index for every target: top-1 is then that one \
+         mode's error, whatever the scene.\n",
+        100.0 / k as f64
+    );
+}
