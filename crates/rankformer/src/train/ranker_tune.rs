@@ -3,8 +3,9 @@
 //! Joint training moves the K proposals while the ranker learns to choose among them, and
 //! `L_prob` stays near `ln K` for most of a run (`docs/results-tried.md`). This phase starts
 //! from a trained model, freezes the trajectory branch (encoder, decoder, intention embeddings:
-//! every parameter outside `ranker.*`) and trains only the ranker by `L_prob` with the hard
-//! winner (ε = 0) on the training windows, validating after every epoch. The best epoch on
+//! every parameter outside `ranker.*`) and trains only the ranker by `L_prob` (ε = 0: the
+//! winner itself, or the run's soft target when it sets `ranker_temperature`) on the training
+//! windows, validating after every epoch. The best epoch on
 //! validation ([`RankerSelect`]: top-1 ADE by default) is kept — epoch 0, the model as it
 //! came, included — so the phase can only pick a model that validates at least as well as
 //! the one it started from.
