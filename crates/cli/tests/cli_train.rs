@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{TINY_MODEL, bin, scratch};
+use common::{TINY_MODEL, bin, scratch, weight_bits};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -61,15 +61,6 @@ fn metrics_without_time(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-fn weights(path: &Path) -> Vec<(String, Vec<u32>)> {
-    nn::weights::read_tensors(path)
-        .unwrap()
-        .tensors
-        .into_iter()
-        .map(|(n, t)| (n, t.data().iter().map(|v| v.to_bits()).collect()))
-        .collect()
-}
-
 fn state(path: &Path) -> Option<serde_json::Value> {
     let meta = nn::weights::read_metadata(path).ok()?;
     serde_json::from_str(meta.get("rankformer.state")?).ok()
@@ -124,7 +115,7 @@ fn a_run_killed_mid_epoch_resumes_to_the_same_numbers() {
     assert_eq!(metrics_without_time(&whole).len(), 4, "header and 3 epochs");
     for file in ["last.safetensors", "best.safetensors"] {
         assert!(
-            weights(&whole.join(file)) == weights(&broken.join(file)),
+            weight_bits(&whole.join(file)) == weight_bits(&broken.join(file)),
             "{file} differs between the uninterrupted and the resumed run"
         );
     }

@@ -4,19 +4,9 @@
 
 mod common;
 
-use common::{bin, ok, scratch, train_tiny};
+use common::{bin, ok, scratch, train_tiny, weight_bits};
 
-use std::collections::BTreeMap;
 use std::path::Path;
-
-fn weights(path: &Path) -> BTreeMap<String, Vec<u32>> {
-    nn::weights::read_tensors(path)
-        .unwrap()
-        .tensors
-        .into_iter()
-        .map(|(n, t)| (n, t.data().iter().map(|v| v.to_bits()).collect()))
-        .collect()
-}
 
 /// The tuning table: per epoch `(prob_loss, val_top1_ade)`.
 fn table(path: &Path) -> Vec<(Option<f64>, f64)> {
@@ -52,8 +42,8 @@ fn only_the_ranker_learns_and_the_best_epoch_on_validation_is_kept() {
         "{printed}"
     );
 
-    let before = weights(&run.join("best.safetensors"));
-    let after = weights(&out);
+    let before = weight_bits(&run.join("best.safetensors"));
+    let after = weight_bits(&out);
     assert_eq!(
         before.keys().collect::<Vec<_>>(),
         after.keys().collect::<Vec<_>>()

@@ -44,6 +44,16 @@ warmup_steps = 5
 /// The simulator's data flags.
 pub const SIM: [&str; 4] = ["--dataset", "synthetic", "--sim-minutes", "4"];
 
+/// Every tensor of a safetensors file as raw f32 bits, by name (bit-for-bit comparisons).
+pub fn weight_bits(path: &Path) -> std::collections::BTreeMap<String, Vec<u32>> {
+    nn::weights::read_tensors(path)
+        .unwrap()
+        .tensors
+        .into_iter()
+        .map(|(n, t)| (n, t.data().iter().map(|v| v.to_bits()).collect()))
+        .collect()
+}
+
 /// Runs `cmd`, asserts success, returns its standard output.
 pub fn ok(cmd: &mut Command) -> String {
     let out = cmd.output().unwrap();

@@ -49,6 +49,29 @@ impl std::fmt::Display for TrainError {
 
 impl std::error::Error for TrainError {}
 
+/// The divergence check of every training loop: `loss` (named, with its value) must be
+/// finite; then `grads` are clipped to the global norm `clip`, which must be finite too.
+///
+/// # Errors
+/// [`TrainError::NonFinite`] naming `step` (1-based) and `epoch` (0-based).
+pub(super) fn clip_checked(
+    grads: &mut [autograd::Tensor<f32>],
+    clip: f64,
+    (name, loss): (&str, f64),
+    step: u64,
+    epoch: u64,
+) -> Result<(), TrainError> {
+    let diverged = |what: String| TrainError::NonFinite { step, epoch, what };
+    if !loss.is_finite() {
+        return Err(diverged(format!("non-finite {name} {loss}")));
+    }
+    let norm = nn::optim::clip_grad_norm(grads, clip);
+    if !norm.is_finite() {
+        return Err(diverged(format!("non-finite gradient norm {norm}")));
+    }
+    Ok(())
+}
+
 impl From<CheckpointError> for TrainError {
     fn from(e: CheckpointError) -> Self {
         Self::Checkpoint(e)

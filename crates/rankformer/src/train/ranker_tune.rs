@@ -13,7 +13,7 @@
 use std::time::Instant;
 
 use autograd::Tape;
-use nn::optim::{AdamW, AdamWConfig, LrSchedule, clip_grad_norm};
+use nn::optim::{AdamW, AdamWConfig, LrSchedule};
 use nn::{Mode, ParamStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -22,7 +22,7 @@ use trajdata::metrics::Metrics;
 use trajdata::scene::scene;
 
 use super::config::RunConfig;
-use super::error::TrainError;
+use super::error::{TrainError, clip_checked};
 use super::trainer::TrainData;
 use crate::input::{Decode, ModelInput};
 use crate::loss::rankformer_loss;
@@ -221,18 +221,7 @@ pub fn tune_ranker(
             let prob = loss.prob as f64;
             let mut grads = p.gradients(&tape.backward(&loss.prob_term));
             drop(p);
-            let diverged = |what: String| TrainError::NonFinite {
-                step,
-                epoch: epoch - 1,
-                what,
-            };
-            if !prob.is_finite() {
-                return Err(diverged(format!("non-finite L_prob {prob}")));
-            }
-            let norm = clip_grad_norm(&mut grads, t.clip_norm);
-            if !norm.is_finite() {
-                return Err(diverged(format!("non-finite gradient norm {norm}")));
-            }
+            clip_checked(&mut grads, t.clip_norm, ("L_prob", prob), step, epoch - 1)?;
             optimizer.update_masked(&mut work, &grads, schedule.at(step), &trainable);
             sum += prob;
             n += 1;

@@ -5,7 +5,6 @@ use std::time::Instant;
 
 use autograd::Tape;
 use nn::Mode;
-use nn::optim::clip_grad_norm;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use trajdata::batch::{batch, rotation_angle, shuffled};
@@ -15,7 +14,7 @@ use super::Trainer;
 use crate::input::{Decode, ModelInput};
 use crate::loss::rankformer_loss;
 use crate::train::balance::balance;
-use crate::train::error::TrainError;
+use crate::train::error::{TrainError, clip_checked};
 
 /// A per-step seed from the run seed (SplitMix64 finaliser).
 fn mix(seed: u64, step: u64) -> u64 {
@@ -135,18 +134,13 @@ impl Trainer<'_> {
             self.root_clock = flat[at + 3] as f64;
             self.reduce_seconds += reduce_start.elapsed().as_secs_f64();
         }
-        let diverged = |what: String| TrainError::NonFinite {
-            step: self.state.step + 1,
-            epoch: self.state.epoch,
-            what,
-        };
-        if !total.is_finite() {
-            return Err(diverged(format!("non-finite loss {total}")));
-        }
-        let norm = clip_grad_norm(&mut grads, t.clip_norm);
-        if !norm.is_finite() {
-            return Err(diverged(format!("non-finite gradient norm {norm}")));
-        }
+        clip_checked(
+            &mut grads,
+            t.clip_norm,
+            ("loss", total),
+            self.state.step + 1,
+            self.state.epoch,
+        )?;
         self.optimizer.update(&mut self.store, &grads, lr);
         self.state.step += 1;
         self.state.batch_in_epoch += 1;
