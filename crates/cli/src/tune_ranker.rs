@@ -98,16 +98,16 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
     };
     let tuned = tune_ranker(config, &source.loaded.store, &data, &tune, &mut print)
         .map_err(|e| format!("{}: {e}", args.run.display()))?;
-    let provenance = format!(
-        "{{\"from\":{:?},\"epochs\":{},\"lr\":{},\"seed\":{},\"select\":{:?},\"best_epoch\":{},\"steps\":{}}}",
-        source.checkpoint.display().to_string(),
-        tune.epochs,
-        tune.lr,
-        tune.seed,
-        format!("{:?}", tune.select),
-        tuned.best_epoch,
-        tuned.steps
-    );
+    let provenance = serde_json::json!({
+        "from": source.checkpoint.display().to_string(),
+        "epochs": tune.epochs,
+        "lr": tune.lr,
+        "seed": tune.seed,
+        "select": format!("{:?}", tune.select),
+        "best_epoch": tuned.best_epoch,
+        "steps": tuned.steps,
+    })
+    .to_string();
     save_weights(&out, &tuned.store, config, &[("ranker_tuned", provenance)])
         .map_err(|e| e.to_string())?;
     let table = out.with_extension("csv");

@@ -148,15 +148,16 @@ impl MetricsAccumulator {
                 .fold(0, |b, (i, &v)| if v > p.probs[b] { i } else { b });
             self.top1_ade += errors[best].0;
             self.top1_fde += errors[best].1;
-            let best_ade = errors.iter().map(|e| e.0).fold(f64::INFINITY, f64::min);
-            if errors[best].0 <= best_ade {
-                self.top1_hits += 1;
-            }
-            self.picks[best] += 1;
+            // The min-ADE mode (first on ties).
             let winner = errors
                 .iter()
                 .enumerate()
                 .fold(0, |w, (i, e)| if e.0 < errors[w].0 { i } else { w });
+            let best_ade = errors[winner].0;
+            if errors[best].0 <= best_ade {
+                self.top1_hits += 1;
+            }
+            self.picks[best] += 1;
             let total: f64 = p.probs.iter().sum();
             self.ranker_nll -= (p.probs[winner] / total).ln();
             self.min_ade += best_ade;
