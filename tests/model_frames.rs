@@ -159,3 +159,121 @@ fn predictions_do_not_depend_on_the_other_scenes_of_a_batch() {
     let first_two = 2 * 3 * config.pred * 2;
     assert!(max_diff(&three.data()[..first_two], &nine.data()[..first_two]) > 1e-6);
 }
+
+/// With heading frames the whole network is rotation-invariant by construction: its own
+/// states, the spatial bias `Δs_ij` (turned into `i`'s frame) and the decoder's neighbour
+/// tokens are all expressed in each agent's frame, so rotating the scene leaves every
+/// predicted path (in the agent's frame) and every mode probability unchanged. World-frame
+/// `Δs_ij` (translated frames) do change them: the check can fail.
+#[test]
+fn heading_frame_models_do_not_see_the_scene_rotation() {
+    use autograd::Tape;
+    use nn::{Mode, ParamStore};
+    use rand::SeedableRng;
+    for (frame, invariant) in [
+        (AgentFrame::Heading, true),
+        (AgentFrame::Translation, false),
+    ] {
+        let config = rankformer::ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ffn: 24,
+            bias_hidden: 8,
+            k: 3,
+            decoder: rankformer::DecoderKind::Modes,
+            neighbours: 4,
+            agent_frame: frame,
+            ..Default::default()
+        };
+        let mut store = ParamStore::<f64>::new();
+        let model = rankformer::RankFormer::new(
+            &mut store,
+            &config,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(5),
+        );
+        let run = |rotation: f64| {
+            let s = scene(&crowd(7), &SceneConfig::default(), rotation);
+            let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame);
+            let tape = Tape::no_grad();
+            let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+            (out.traj.value().clone(), out.log_probs.value().clone())
+        };
+        let (t0, p0) = run(0.0);
+        for rotation in [0.7, 2.9, 5.1] {
+            let (t1, p1) = run(rotation);
+            let change = max_diff(t0.data(), t1.data()).max(max_diff(p0.data(), p1.data()));
+            if invariant {
+                // The batch holds f32 states: agreement to f32 rounding of the inputs.
+                assert!(
+                    change < 1e-3,
+                    "heading frames, rotation {rotation}: {change}"
+                );
+            } else {
+                assert!(
+                    change > 1e-3,
+                    "translated frames, rotation {rotation}: {change}"
+                );
+            }
+        }
+    }
+}
+
+/// The decoder's neighbour tokens: nearest first, and the same neighbours whatever the order
+/// of the agents in the file (only their geometry matters).
+#[test]
+fn neighbour_tokens_do_not_depend_on_the_order_of_agents() {
+    use autograd::Tape;
+    use nn::{Mode, ParamStore};
+    use rand::SeedableRng;
+    let config = rankformer::ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ffn: 24,
+        bias_hidden: 8,
+        k: 2,
+        decoder: rankformer::DecoderKind::Modes,
+        neighbours: 3,
+        agent_frame: AgentFrame::Heading,
+        spatial: false,
+        ..Default::default()
+    };
+    let mut store = ParamStore::<f64>::new();
+    let model = rankformer::RankFormer::new(
+        &mut store,
+        &config,
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(9),
+    );
+    let predict = |w: &Window| {
+        let s = scene(w, &SceneConfig::default(), 0.0);
+        let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame());
+        let tape = Tape::no_grad();
+        let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+        // Per agent id: its K paths.
+        let per = out.traj.value().numel() / x.real_agents();
+        let mut rows: Vec<(i64, Vec<f64>)> = x
+            .real
+            .iter()
+            .enumerate()
+            .map(|(m, &slot)| {
+                let id = s.ids[slot];
+                (id, out.traj.value().data()[m * per..(m + 1) * per].to_vec())
+            })
+            .collect();
+        rows.sort_by_key(|r| r.0);
+        rows
+    };
+    fn frame() -> AgentFrame {
+        AgentFrame::Heading
+    }
+    let w = crowd(8);
+    let mut reversed = w.clone();
+    reversed.agents.reverse();
+    let (a, b) = (predict(&w), predict(&reversed));
+    for ((ia, pa), (ib, pb)) in a.iter().zip(&b) {
+        assert_eq!(ia, ib);
+        assert!(max_diff(pa, pb) < 1e-12, "agent {ia}");
+    }
+    // Fewer agents around change the paths: the neighbour tokens are read.
+    let (c, d) = (predict(&crowd(8)), predict(&crowd(3)));
+    assert!(max_diff(&c[0].1, &d[0].1) > 1e-6);
+}

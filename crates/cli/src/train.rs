@@ -324,9 +324,10 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let dir = RunDir::new(&out);
     match summary.best {
         Some((ade, epoch)) => log(format!(
-            "done: {} steps in {:.0} s; best validation top-1 ADE {ade:.3} at epoch {epoch} → {}",
+            "done: {} steps in {:.0} s; best validation {} {ade:.3} at epoch {epoch} → {}",
             summary.steps,
             summary.seconds,
+            config.train.select.name(),
             dir.best().display()
         )),
         None => log(format!("done: {} steps", summary.steps)),

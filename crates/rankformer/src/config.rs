@@ -54,6 +54,48 @@ pub struct ModelConfig {
     /// it helped a 5-minute run (ranker hit rate 38% → 52%) but not a 20-minute one
     /// (`docs/training.md`).
     pub ranker_sees_paths: bool,
+    /// How the trajectory decoder lays out its queries (the paper's per-step tokens, or one
+    /// token per mode).
+    pub decoder: DecoderKind,
+    /// The network: the RankFormer, or the learned baseline that reads only the agent's own
+    /// observed states.
+    pub architecture: Architecture,
+    /// Not in the paper: the trajectory decoder also cross-attends to each decoded agent's
+    /// nearest `neighbours` agents at its last observed frame, one token each (their encoded
+    /// history plus an MLP of their position and motion in the agent's own frame,
+    /// `decoder.neighbour`). 0: the decoder reads the agent's own history only (the paper's).
+    pub neighbours: usize,
+}
+
+/// The trajectory decoder's query layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecoderKind {
+    /// The paper's: `K × T_pred` query tokens (intention `e_k` plus a step encoding),
+    /// self-attention along the steps of each mode, cross-attention to the agent's encoded
+    /// history, a 2-D displacement per step summed over the steps.
+    #[default]
+    Steps,
+    /// One query token per mode (`e_k` plus the agent's last state): self-attention across
+    /// the `K` modes of an agent, cross-attention to its encoded history, and an MLP head
+    /// (`d → ffn → 2·T_pred`) that emits the whole path at once. `T_pred` times fewer decoder
+    /// tokens, and the modes see each other while they are proposed.
+    Modes,
+}
+
+/// Which network a configuration builds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Architecture {
+    /// The RankFormer: encoder, trajectory decoder, path ranker.
+    #[default]
+    Rankformer,
+    /// The learned baseline: an MLP over the agent's own observed states only (no
+    /// neighbours, no attention), flattened `T × 8` (the state and a presence bit) →
+    /// `ffn → ffn → K·2·T_pred` paths and `ffn → K` mode scores. Trained by the same loss,
+    /// in the same agent frame and on the same budget as the RankFormer, it measures what
+    /// the transformer adds.
+    OwnMlp,
 }
 
 /// The base trajectory the decoder's displacements are relative to.
@@ -89,6 +131,9 @@ impl Default for ModelConfig {
             agent_frame: AgentFrame::Translation,
             separate_ranker: false,
             ranker_sees_paths: false,
+            decoder: DecoderKind::Steps,
+            architecture: Architecture::Rankformer,
+            neighbours: 0,
         }
     }
 }

@@ -16,10 +16,12 @@ pub mod explain;
 mod input;
 mod loss;
 mod model;
+mod neighbours;
+mod own_mlp;
 pub mod predict;
 pub mod train;
 
-pub use config::{ModelConfig, TrajectoryBase};
+pub use config::{Architecture, DecoderKind, ModelConfig, TrajectoryBase};
 pub use input::{AgentFrame, Decode, MIN_ALIGN_SPEED, ModelInput};
-pub use loss::{Loss, TrajDistance, rankformer_loss};
+pub use loss::{DistanceSpec, Loss, TrajDistance, rankformer_loss};
 pub use model::{ModelOutput, RankFormer, SpatialLayer, SpatialTrace};

@@ -29,13 +29,33 @@ pub enum TrajDistance {
     L2,
 }
 
+/// `d_ik` in full: the per-step measure, plus an optional endpoint term.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DistanceSpec {
+    /// How each step is measured and averaged.
+    pub kind: TrajDistance,
+    /// Weight `w` of the last step's distance added to the average: `d_ik = ADE + w·FDE`
+    /// (squared error of the last step for [`TrajDistance::Mse`]). 0 is the paper's `d_ik`.
+    pub endpoint_weight: f64,
+}
+
+impl From<TrajDistance> for DistanceSpec {
+    fn from(kind: TrajDistance) -> Self {
+        Self {
+            kind,
+            endpoint_weight: 0.0,
+        }
+    }
+}
+
 /// `d_ik = MSE(Ŷ_ik, Y_i)` (or the mean L2 distance, see [`TrajDistance`]) over the predicted
 /// steps and both coordinates for every target agent `i` and mode `k`; `w_i = argmin_k d_ik`
 /// (no gradient); `q = (1 − ε)·onehot(w) + ε/K`; `L_traj = mean_i Σ_k q_ik d_ik`,
 /// `L_prob = −mean_i Σ_k r_ik log π_ik` with `r = q` (the paper's), or, given a
 /// `ranker_temperature` τ, the soft target `r = (1 − ε)·softmax_k(−d_ik/τ) + ε/K` (no
 /// gradient): the ranker then learns how close each mode comes, not only which one is
-/// closest.
+/// closest. With an endpoint weight `w` (see [`DistanceSpec`]), `d_ik` gains `w` times the
+/// last step's distance.
 ///
 /// # Panics
 /// If the batch has no target agent, or τ is not positive.
@@ -45,9 +65,10 @@ pub fn rankformer_loss<T: Float>(
     input: &ModelInput<T>,
     eps: f64,
     alpha: f64,
-    distance: TrajDistance,
+    distance: impl Into<DistanceSpec>,
     ranker_temperature: Option<f64>,
 ) -> Loss<T> {
+    let distance = distance.into();
     let targets: Vec<usize> = (0..input.real_agents())
         .filter(|&i| input.target[i])
         .collect();
@@ -63,14 +84,17 @@ pub fn rankformer_loss<T: Float>(
         .constant_like(input.future.reshape(&[input.real_agents(), 1, pred, 2]))
         .index_select(0, &targets);
     let sq = traj.sub(&truth).square();
-    let d = match distance {
-        TrajDistance::Mse => sq.mean(&[2, 3], false),
-        TrajDistance::L2 => sq
-            .sum(&[3], false)
-            .add_scalar(T::from_f64(1e-6))
-            .sqrt()
-            .mean(&[2], false),
+    // Per-step distances [Mt, K, P]: squared errors averaged over the coordinates, or the
+    // Euclidean distance.
+    let step = match distance.kind {
+        TrajDistance::Mse => sq.mean(&[3], false),
+        TrajDistance::L2 => sq.sum(&[3], false).add_scalar(T::from_f64(1e-6)).sqrt(),
     };
+    let mut d = step.mean(&[2], false);
+    if distance.endpoint_weight != 0.0 {
+        let end = step.narrow(2, pred - 1, 1).reshape(&[mt, k]);
+        d = d.add(&end.mul_scalar(T::from_f64(distance.endpoint_weight)));
+    }
     let winners = d.argmin(1);
     let (eps_t, k_t) = (T::from_f64(eps), T::from_usize(k));
     let q = Tensor::from_fn(&[mt, k], |f| {

@@ -11,8 +11,10 @@ use nn::{
 use rand::Rng;
 use trajdata::scene::STATE_DIM;
 
-use crate::config::{ModelConfig, TrajectoryBase};
-use crate::input::ModelInput;
+use crate::config::{Architecture, DecoderKind, ModelConfig, TrajectoryBase};
+use crate::input::{AgentFrame, ModelInput};
+use crate::neighbours::{NEIGHBOUR_DIM, nearest_neighbours};
+use crate::own_mlp::OwnMlp;
 
 /// What the network predicts for the `M` real agents of a batch.
 pub struct ModelOutput<T: Float> {
@@ -35,7 +37,7 @@ pub enum SpatialLayer {
 /// `weights` `[S·T, H, N, N]` (query agent, key agent), `value_norms` `[S·T, H, N]`.
 pub type SpatialTrace<T> = nn::AttentionTrace<T>;
 
-/// `Δs_ij = s_i − s_j` (world-frame states) for every pair of agents present in the same
+/// `Δs_ij = s_i − s_j` (world-frame states; in heading frames turned into `i`'s frame) for every pair of agents present in the same
 /// scene and frame: the rows the bias MLPs run on, and where each grid cell finds its pair.
 struct RelativeStates<T: Float> {
     /// `[P, 7]`.
@@ -45,7 +47,11 @@ struct RelativeStates<T: Float> {
     cell_pairs: Vec<usize>,
 }
 
-fn relative_states<T: Float>(p: &Binding<T>, input: &ModelInput<T>) -> RelativeStates<T> {
+fn relative_states<T: Float>(
+    p: &Binding<T>,
+    input: &ModelInput<T>,
+    heading_frames: bool,
+) -> RelativeStates<T> {
     let (s, n, t) = (input.scenes, input.agents, input.obs);
     let wd = input.world.data();
     let present = |si: usize, a: usize, ti: usize| input.obs_mask[(si * n + a) * t + ti];
@@ -57,9 +63,27 @@ fn relative_states<T: Float>(p: &Binding<T>, input: &ModelInput<T>) -> RelativeS
         for ti in 0..t {
             for i in (0..n).filter(|&i| present(si, i, ti)) {
                 let si_state = state(si, i, ti);
+                // In heading frames, Δs_ij is turned into i's frame (and the heading
+                // difference wrapped), so that the bias, like every other input, does not
+                // change when the whole scene is rotated.
+                let angle = input.frame_angle[si * n + i];
+                let (sin, cos) = (-angle).sin_cos();
                 for j in (0..n).filter(|&j| present(si, j, ti)) {
                     cell_pairs[((si * t + ti) * n + i) * n + j] = values.len() / STATE_DIM;
-                    values.extend(si_state.iter().zip(state(si, j, ti)).map(|(&a, &b)| a - b));
+                    let mut ds = [T::ZERO; STATE_DIM];
+                    for (c, (&a, &b)) in si_state.iter().zip(state(si, j, ti)).enumerate() {
+                        ds[c] = a - b;
+                    }
+                    if heading_frames {
+                        for c in [0, 2, 4] {
+                            let (x, y) = (ds[c].to_f64(), ds[c + 1].to_f64());
+                            ds[c] = T::from_f64(cos * x - sin * y);
+                            ds[c + 1] = T::from_f64(sin * x + cos * y);
+                        }
+                        let h = ds[6].to_f64();
+                        ds[6] = T::from_f64(h.sin().atan2(h.cos()));
+                    }
+                    values.extend_from_slice(&ds);
                 }
             }
         }
@@ -74,10 +98,38 @@ fn relative_states<T: Float>(p: &Binding<T>, input: &ModelInput<T>) -> RelativeS
     }
 }
 
+/// `[M, 1, T_pred, 2]`: `v·dt·(t+1)` from each agent's last observed local velocity (the
+/// states `[M, 7]` of its last observed frame).
+pub(crate) fn constant_velocity_base<T: Float>(
+    last_state: &Tensor<T>,
+    pred: usize,
+    dt: f64,
+) -> Tensor<T> {
+    let m = last_state.shape()[0];
+    let ld = last_state.data();
+    Tensor::from_fn(&[m, 1, pred, 2], |f| {
+        let (mi, ti, c) = (f / (pred * 2), f / 2 % pred, f % 2);
+        ld[mi * STATE_DIM + 2 + c] * T::from_f64(dt * (ti + 1) as f64)
+    })
+}
+
 /// The network's layers (parameters live in the `ParamStore` they were built into).
 #[derive(Clone, Debug)]
 pub struct RankFormer {
     config: ModelConfig,
+    net: Network,
+}
+
+/// The layers of the configured architecture.
+#[derive(Clone, Debug)]
+enum Network {
+    Transformer(Box<Transformer>),
+    OwnMlp(OwnMlp),
+}
+
+/// The RankFormer's layers.
+#[derive(Clone, Debug)]
+struct Transformer {
     spatial_encoding: Mlp,
     enc_temporal: Vec<AttentionBlock>,
     enc_spatial: Vec<(AttentionBlock, Mlp)>,
@@ -87,6 +139,7 @@ pub struct RankFormer {
     decoder: Vec<AttentionBlock>,
     dec_ln: LayerNorm,
     head: Mlp,
+    neighbour: Option<Mlp>,
     rk_spatial: Option<(AttentionBlock, Mlp)>,
     rk_temporal: AttentionBlock,
     rk_modal: AttentionBlock,
@@ -99,6 +152,75 @@ pub struct RankFormer {
 impl RankFormer {
     /// Builds the network, its parameters drawn from `rng` into `store`.
     pub fn new<T: Float, R: Rng + ?Sized>(
+        store: &mut ParamStore<T>,
+        config: &ModelConfig,
+        rng: &mut R,
+    ) -> Self {
+        let net = match config.architecture {
+            Architecture::Rankformer => {
+                Network::Transformer(Box::new(Transformer::new(store, config, rng)))
+            }
+            Architecture::OwnMlp => Network::OwnMlp(OwnMlp::new(store, config, rng)),
+        };
+        Self {
+            config: config.clone(),
+            net,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Runs the network on a batch.
+    ///
+    /// The encoder and the ranker's context run on the `R` real agents only (packed rows
+    /// `[R, T, d]`); spatial attention lays them out on a padded `[S·T, N]` grid just for the
+    /// attention core. The decoder and ranker run on the `M` decoded agents.
+    ///
+    /// # Panics
+    /// If the batch's observed frames differ from the configuration's.
+    #[track_caller]
+    pub fn forward<T: Float>(&self, p: &Binding<T>, input: &ModelInput<T>) -> ModelOutput<T> {
+        self.forward_traced(p, input, None).0
+    }
+
+    /// [`forward`](Self::forward), also returning the attention probabilities and value norms
+    /// of one spatial layer (`None` when the model has no spatial attention or `layer` is
+    /// `None`).
+    ///
+    /// # Panics
+    /// As `forward`; also if `layer` names an encoder layer the model does not have.
+    #[track_caller]
+    pub fn forward_traced<T: Float>(
+        &self,
+        p: &Binding<T>,
+        input: &ModelInput<T>,
+        layer: Option<SpatialLayer>,
+    ) -> (ModelOutput<T>, Option<SpatialTrace<T>>) {
+        let cfg = &self.config;
+        if let Some(SpatialLayer::Encoder(l)) = layer {
+            assert!(
+                l < cfg.enc_layers,
+                "RankFormer: encoder spatial layer {l} of {}",
+                cfg.enc_layers
+            );
+        }
+        assert_eq!(
+            input.obs, cfg.obs,
+            "RankFormer: batch has {} observed frames, the model {}",
+            input.obs, cfg.obs
+        );
+        match &self.net {
+            Network::Transformer(net) => net.forward_traced(cfg, p, input, layer),
+            Network::OwnMlp(net) => (net.forward(cfg, p, input), None),
+        }
+    }
+}
+
+impl Transformer {
+    fn new<T: Float, R: Rng + ?Sized>(
         store: &mut ParamStore<T>,
         config: &ModelConfig,
         rng: &mut R,
@@ -151,7 +273,12 @@ impl RankFormer {
             .map(|l| AttentionBlock::new(store, &format!("decoder.layers.{l}"), block(true), rng))
             .collect();
         let dec_ln = LayerNorm::new(store, "decoder.ln", d);
-        let head = mlp(store, "decoder.head", d, d, 2, rng);
+        let head = match config.decoder {
+            DecoderKind::Steps => mlp(store, "decoder.head", d, d, 2, rng),
+            DecoderKind::Modes => mlp(store, "decoder.head", d, config.ffn, 2 * config.pred, rng),
+        };
+        let neighbour = (config.neighbours > 0)
+            .then(|| mlp(store, "decoder.neighbour", NEIGHBOUR_DIM, d, d, rng));
         let rk_spatial = config.spatial.then(|| {
             (
                 AttentionBlock::new(store, "ranker.spatial", block(false), rng),
@@ -181,7 +308,6 @@ impl RankFormer {
             .ranker_sees_paths
             .then(|| mlp(store, "ranker.path", config.pred * 2, d, d, rng));
         Self {
-            config: config.clone(),
             spatial_encoding,
             enc_temporal,
             enc_spatial,
@@ -191,6 +317,7 @@ impl RankFormer {
             decoder,
             dec_ln,
             head,
+            neighbour,
             rk_spatial,
             rk_temporal,
             rk_modal,
@@ -201,17 +328,13 @@ impl RankFormer {
         }
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &ModelConfig {
-        &self.config
-    }
-
     /// Spatial attention over agents with the per-head bias `b_ij = MLP(s_i − s_j)`, on the
     /// packed tokens `h` `[R, T, d]` laid out on the `[S·T, N]` grid (absent agents and
     /// frames masked as keys).
     #[allow(clippy::too_many_arguments)]
     fn spatial<T: Float>(
         &self,
+        heads: usize,
         p: &Binding<T>,
         block: &AttentionBlock,
         bias_mlp: &Mlp,
@@ -227,7 +350,7 @@ impl RankFormer {
         let bias = bias_mlp
             .forward(p, &pairs.ds)
             .index_select(0, &pairs.cell_pairs)
-            .reshape(&[grid.n, n, n, self.config.heads])
+            .reshape(&[grid.n, n, n, heads])
             .permute(&[0, 3, 1, 2]);
         let out = block.forward_grid(
             p,
@@ -240,40 +363,59 @@ impl RankFormer {
         (out.out.reshape(&[r, t, d]), out.trace)
     }
 
-    /// Runs the network on a batch.
-    ///
-    /// The encoder and the ranker's context run on the `R` real agents only (packed rows
-    /// `[R, T, d]`); spatial attention lays them out on a padded `[S·T, N]` grid just for the
-    /// attention core. The decoder and ranker run on the `M` decoded agents.
-    ///
-    /// # Panics
-    /// If the batch's observed frames differ from the configuration's.
-    #[track_caller]
-    pub fn forward<T: Float>(&self, p: &Binding<T>, input: &ModelInput<T>) -> ModelOutput<T> {
-        self.forward_traced(p, input, None).0
+    /// The decoder's memory `[M, Lm, d]` and its padding `[M, Lm]`: each decoded agent's
+    /// encoded frames `H_enc` (`Lm = T`), followed with `neighbours` by one token per nearest
+    /// neighbour, `H_enc` of the neighbour at the agent's last observed frame plus
+    /// `decoder.neighbour(features)` (`Lm = T + neighbours`).
+    fn decoder_memory<T: Float>(
+        &self,
+        cfg: &ModelConfig,
+        p: &Binding<T>,
+        input: &ModelInput<T>,
+        h_enc: &Var<T>,
+        row_of: &[usize],
+        t_pad: &Tensor<bool>,
+    ) -> (Var<T>, Tensor<bool>) {
+        let (m, t, d) = (input.real_agents(), input.obs, cfg.d_model);
+        let decoded_rows: Vec<usize> = input.real.iter().map(|&slot| row_of[slot]).collect();
+        let own = h_enc.index_select(0, &decoded_rows);
+        let own_pad: Vec<bool> = decoded_rows
+            .iter()
+            .flat_map(|&row| t_pad.data()[row * t..(row + 1) * t].iter().copied())
+            .collect();
+        let Some(embed) = &self.neighbour else {
+            return (own, Tensor::from_vec(own_pad, &[m, t]));
+        };
+        let slots = cfg.neighbours;
+        let nb = nearest_neighbours(input, slots);
+        let rows: Vec<usize> = nb
+            .slot
+            .iter()
+            .enumerate()
+            .map(|(q, &js)| row_of[js] * t + input.last_obs[q / slots])
+            .collect();
+        let tokens = h_enc
+            .reshape(&[h_enc.shape()[0] * t, d])
+            .index_select(0, &rows)
+            .reshape(&[m, slots, d])
+            .add(&embed.forward(p, &p.constant(nb.features)));
+        let memory = Var::concat(&[&own, &tokens], 1);
+        let mut pad = Vec::with_capacity(m * (t + slots));
+        for mi in 0..m {
+            pad.extend_from_slice(&own_pad[mi * t..(mi + 1) * t]);
+            pad.extend_from_slice(&nb.padding.data()[mi * slots..(mi + 1) * slots]);
+        }
+        (memory, Tensor::from_vec(pad, &[m, t + slots]))
     }
 
-    /// [`forward`](Self::forward), also returning the attention probabilities and value norms
-    /// of one spatial layer (`None` when the model has no spatial attention or `layer` is
-    /// `None`).
-    ///
-    /// # Panics
-    /// As `forward`; also if `layer` names an encoder layer the model does not have.
-    #[track_caller]
-    pub fn forward_traced<T: Float>(
+    /// The forward pass (see [`RankFormer::forward_traced`]).
+    fn forward_traced<T: Float>(
         &self,
+        cfg: &ModelConfig,
         p: &Binding<T>,
         input: &ModelInput<T>,
         layer: Option<SpatialLayer>,
     ) -> (ModelOutput<T>, Option<SpatialTrace<T>>) {
-        let cfg = &self.config;
-        if let Some(SpatialLayer::Encoder(l)) = layer {
-            assert!(
-                l < cfg.enc_layers,
-                "RankFormer: encoder spatial layer {l} of {}",
-                cfg.enc_layers
-            );
-        }
         let mut trace = None;
         let (s, n, t, d, k, pred) = (
             input.scenes,
@@ -282,11 +424,6 @@ impl RankFormer {
             cfg.d_model,
             cfg.k,
             cfg.pred,
-        );
-        assert_eq!(
-            t, cfg.obs,
-            "RankFormer: batch has {t} observed frames, the model {}",
-            cfg.obs
         );
         let m = input.real_agents();
         let r = input.encoded.len();
@@ -332,7 +469,9 @@ impl RankFormer {
 
         // Encoder.
         let mut h = self.spatial_encoding.forward(p, &local).add(&pe_obs);
-        let ds = cfg.spatial.then(|| relative_states(p, input));
+        let ds = cfg
+            .spatial
+            .then(|| relative_states(p, input, cfg.agent_frame == AgentFrame::Heading));
         for l in 0..cfg.enc_layers {
             let args = BlockArgs {
                 key_padding: Some(&t_pad),
@@ -341,7 +480,8 @@ impl RankFormer {
             h = self.enc_temporal[l].forward(p, &h, 1, args).out;
             if let (Some((block, bias)), Some(ds)) = (self.enc_spatial.get(l), &ds) {
                 let want = layer == Some(SpatialLayer::Encoder(l));
-                let (out, tr) = self.spatial(p, block, bias, &h, ds, &grid, &s_pad, want);
+                let (out, tr) =
+                    self.spatial(cfg.heads, p, block, bias, &h, ds, &grid, &s_pad, want);
                 h = out;
                 trace = trace.or(tr);
             }
@@ -359,43 +499,56 @@ impl RankFormer {
             .reshape(&[r * t, STATE_DIM])
             .index_select(0, &last_rows);
         let e = self.intent.all(p);
-        let y = self
-            .dec_input
-            .forward(p, &last_state)
-            .reshape(&[m, 1, 1, d])
-            .add(&e.reshape(&[1, k, 1, d]))
-            .add(&pe_pred.reshape(&[1, 1, pred, d]));
-        let repeated: Vec<usize> = decoded_rows
-            .iter()
-            .flat_map(|&row| std::iter::repeat_n(row, k))
-            .collect();
-        let memory = h_enc.index_select(0, &repeated);
-        let memory_pad =
-            Tensor::from_fn(&[m * k, t], |i| t_pad.data()[repeated[i / t] * t + i % t]);
-        let mut y = y;
-        for block in &self.decoder {
-            let args = BlockArgs {
-                memory: Some(&memory),
-                memory_padding: Some(&memory_pad),
-                ..Default::default()
-            };
-            y = block.forward(p, &y, 2, args).out;
-        }
-        let y = self.dec_ln.forward(p, &y);
-        let mut traj = self.head.forward(p, &y).cumsum(2);
+        let query = self.dec_input.forward(p, &last_state);
+        // What the decoder cross-attends to, per decoded agent [M, Lm, d]: its own encoded
+        // history, then (with `neighbours`) one token per nearest neighbour.
+        let (memory, memory_pad) = self.decoder_memory(cfg, p, input, &h_enc, &row_of, &t_pad);
+        let lm = memory.shape()[1];
+        // `pooled` [M, K, d]: each mode's decoder features, what the ranker reads.
+        let (pooled, mut traj) = match cfg.decoder {
+            DecoderKind::Steps => {
+                let mut y = query
+                    .reshape(&[m, 1, 1, d])
+                    .add(&e.reshape(&[1, k, 1, d]))
+                    .add(&pe_pred.reshape(&[1, 1, pred, d]));
+                let repeated: Vec<usize> =
+                    (0..m).flat_map(|mi| std::iter::repeat_n(mi, k)).collect();
+                let memory = memory.index_select(0, &repeated);
+                let memory_pad = Tensor::from_fn(&[m * k, lm], |i| {
+                    memory_pad.data()[repeated[i / lm] * lm + i % lm]
+                });
+                for block in &self.decoder {
+                    let args = BlockArgs {
+                        memory: Some(&memory),
+                        memory_padding: Some(&memory_pad),
+                        ..Default::default()
+                    };
+                    y = block.forward(p, &y, 2, args).out;
+                }
+                let y = self.dec_ln.forward(p, &y);
+                let traj = self.head.forward(p, &y).cumsum(2);
+                (y.mean(&[2], false), traj)
+            }
+            DecoderKind::Modes => {
+                let mut y = query.reshape(&[m, 1, d]).add(&e.reshape(&[1, k, d]));
+                for block in &self.decoder {
+                    let args = BlockArgs {
+                        memory: Some(&memory),
+                        memory_padding: Some(&memory_pad),
+                        ..Default::default()
+                    };
+                    y = block.forward(p, &y, 1, args).out;
+                }
+                let y = self.dec_ln.forward(p, &y);
+                let traj = self.head.forward(p, &y).reshape(&[m, k, pred, 2]);
+                (y, traj)
+            }
+        };
         if cfg.ordered_modes {
             traj = traj.cumsum(1);
         }
         if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
-            // v·dt·(t+1) from each decoded agent's last observed local velocity.
-            let ld = last_state.value();
-            let ld = ld.data();
-            let base = Tensor::from_fn(&[m, 1, pred, 2], |f| {
-                let (mi, ti, c) = (f / (pred * 2), f / 2 % pred, f % 2);
-                let v = ld[mi * STATE_DIM + 2 + c];
-                v * T::from_f64(cfg.dt * (ti + 1) as f64)
-            });
-            traj = traj.add(&p.constant(base));
+            traj = traj.add(&p.constant(constant_velocity_base(last_state.value(), pred, cfg.dt)));
         }
 
         // Path ranker: context at each agent's last observed frame, pooled decoder features,
@@ -409,11 +562,11 @@ impl RankFormer {
                 v.clone()
             }
         };
-        let (y_rank, e_rank) = (cut(&y), cut(&e));
+        let (y_rank, e_rank) = (cut(&pooled), cut(&e));
         let mut c = cut(&h_enc);
         if let (Some((block, bias)), Some(ds)) = (&self.rk_spatial, &ds) {
             let want = layer == Some(SpatialLayer::Ranker);
-            let (out, tr) = self.spatial(p, block, bias, &c, ds, &grid, &s_pad, want);
+            let (out, tr) = self.spatial(cfg.heads, p, block, bias, &c, ds, &grid, &s_pad, want);
             c = out;
             trace = trace.or(tr);
         }
@@ -424,7 +577,6 @@ impl RankFormer {
         let c = self.rk_temporal.forward(p, &c, 1, args).out;
         let c_last = c.reshape(&[r * t, d]).index_select(0, &last_rows);
         let mut z = y_rank
-            .mean(&[2], false)
             .add(&c_last.reshape(&[m, 1, d]))
             .add(&e_rank.reshape(&[1, k, d]));
         if let Some(path) = &self.rk_path {

@@ -111,6 +111,15 @@ pub fn rotation_angle(rng: &mut ChaCha8Rng) -> f64 {
     rng.random_range(0.0..std::f64::consts::TAU)
 }
 
+/// One training window's augmentation `(rotation, mirror)` from a seeded stream: an angle
+/// when `rotate` (else 0), then a fair coin for the reflection when `mirror` (else no
+/// reflection). Nothing is drawn for what is off, so a run without augmentation draws
+/// nothing.
+pub fn augmentation(rng: &mut ChaCha8Rng, rotate: bool, mirror: bool) -> (f64, bool) {
+    let angle = if rotate { rotation_angle(rng) } else { 0.0 };
+    (angle, mirror && rng.random_bool(0.5))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -101,6 +101,18 @@ fn differences(values: &[Option<[f64; 2]>], dt: f64) -> Vec<Option<[f64; 2]>> {
 /// Builds the arrays of a window. `rotation` (radians) turns the whole scene about its
 /// reference first (training augmentation; pass 0 for validation and test).
 pub fn scene(window: &Window, config: &SceneConfig, rotation: f64) -> Scene {
+    scene_transformed(window, config, rotation, false)
+}
+
+/// [`scene`] with the whole scene first reflected across the horizontal line through its
+/// reference point when `mirror` (`y → −y`; training augmentation: a walker's world has no
+/// handedness), then turned by `rotation`.
+pub fn scene_transformed(
+    window: &Window,
+    config: &SceneConfig,
+    rotation: f64,
+    mirror: bool,
+) -> Scene {
     let obs = config.obs;
     let len = window.frames.len();
     let pred = len - obs;
@@ -136,6 +148,7 @@ pub fn scene(window: &Window, config: &SceneConfig, rotation: f64) -> Scene {
     let (sin, cos) = rotation.sin_cos();
     let turn = |p: [f64; 2]| {
         let (dx, dy) = (p[0] - scene_origin[0], p[1] - scene_origin[1]);
+        let dy = if mirror { -dy } else { dy };
         [
             scene_origin[0] + cos * dx - sin * dy,
             scene_origin[1] + sin * dx + cos * dy,
@@ -285,6 +298,31 @@ mod tests {
             (&b.world, &b.local, &b.obs_mask, &b.origin)
         );
         assert_ne!(a.future, b.future);
+    }
+
+    #[test]
+    fn mirror_reflects_positions_velocities_and_futures_across_the_reference() {
+        let cfg = SceneConfig {
+            obs: 3,
+            dt: 1.0,
+            reference: Reference::Scene,
+        };
+        let w = window(|t| Some([t as f64, 1.0 + 0.5 * t as f64]));
+        let (a, b) = (scene(&w, &cfg, 0.0), scene_transformed(&w, &cfg, 0.0, true));
+        for (sa, sb) in a.local.chunks(STATE_DIM).zip(b.local.chunks(STATE_DIM)) {
+            // x, vx, ax unchanged; y, vy, ay negated; heading negated.
+            for c in [0, 2, 4] {
+                assert_eq!(sa[c], sb[c]);
+            }
+            for c in [1, 3, 5, 6] {
+                assert_eq!(sa[c], -sb[c]);
+            }
+        }
+        for (fa, fb) in a.future.chunks(2).zip(b.future.chunks(2)) {
+            assert_eq!((fa[0], fa[1]), (fb[0], -fb[1]));
+        }
+        // The reference point itself does not move.
+        assert_eq!(a.origin, b.origin);
     }
 
     #[test]

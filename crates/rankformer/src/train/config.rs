@@ -41,11 +41,19 @@ pub struct TrainConfig {
     pub alpha: f64,
     /// How `d_ik` measures a mode against the truth (`mse`, the paper's; or `l2`).
     pub traj_distance: TrajDistance,
+    /// Weight of the last step's distance added to `d_ik` (`d_ik = ADE + w·FDE`; 0: the
+    /// paper's).
+    pub endpoint_weight: f64,
     /// Unset: `L_prob` teaches the ranker the winner (the paper's). A temperature τ (in the
     /// units of `d_ik`): the soft target `softmax_k(−d_ik/τ)` instead (`rankformer_loss`).
     pub ranker_temperature: Option<f64>,
     /// Rotate every training scene by a random angle about its reference point.
     pub rotate: bool,
+    /// Reflect each training scene across a line through its reference point with
+    /// probability ½ (`y → −y`, before any rotation).
+    pub mirror: bool,
+    /// The validation figure that picks `best.safetensors`.
+    pub select: Selection,
     /// Windows per forward pass in validation and evaluation.
     pub eval_batch_scenes: usize,
     /// Seconds between mid-epoch checkpoints of the resumable state (0: after every step);
@@ -70,8 +78,11 @@ impl Default for TrainConfig {
             eps_anneal_fraction: 0.5,
             alpha: 1.0,
             traj_distance: TrajDistance::Mse,
+            endpoint_weight: 0.0,
             ranker_temperature: None,
             rotate: false,
+            mirror: false,
+            select: Selection::Top1Ade,
             eval_batch_scenes: 32,
             checkpoint_seconds: 60.0,
         }
@@ -79,6 +90,14 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// How the loss measures `d_ik`.
+    pub fn distance(&self) -> crate::loss::DistanceSpec {
+        crate::loss::DistanceSpec {
+            kind: self.traj_distance,
+            endpoint_weight: self.endpoint_weight,
+        }
+    }
+
     /// ε at `step` (0-based) of `total` planned steps.
     pub fn eps_at(&self, step: u64, total: u64) -> f64 {
         let span = (self.eps_anneal_fraction * total as f64).max(1.0);
@@ -126,6 +145,7 @@ impl TrainConfig {
             ("weight_decay", self.weight_decay),
             ("clip_norm", self.clip_norm),
             ("alpha", self.alpha),
+            ("endpoint_weight", self.endpoint_weight),
             ("eps_anneal_fraction", self.eps_anneal_fraction),
             ("checkpoint_seconds", self.checkpoint_seconds),
         ] {
@@ -134,6 +154,35 @@ impl TrainConfig {
             }
         }
         Ok(())
+    }
+}
+
+/// Which validation figure picks the best checkpoint (lower is better for both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Selection {
+    /// Top-1 ADE: the most probable mode's error (a single prediction).
+    #[default]
+    Top1Ade,
+    /// minADE_K: each target's best mode (what a best-of-K table reports).
+    MinAde,
+}
+
+impl Selection {
+    /// The figure of `m` this selection minimises.
+    pub fn of(self, m: &trajdata::metrics::Metrics) -> f64 {
+        match self {
+            Selection::Top1Ade => m.top1_ade,
+            Selection::MinAde => m.min_ade,
+        }
+    }
+
+    /// The figure's name as printed.
+    pub fn name(self) -> &'static str {
+        match self {
+            Selection::Top1Ade => "top-1 ADE",
+            Selection::MinAde => "minADE",
+        }
     }
 }
 

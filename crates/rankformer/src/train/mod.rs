@@ -11,7 +11,7 @@ mod state;
 mod trainer;
 
 pub use collective::{Collective, SingleProcess};
-pub use config::{RunConfig, TrainConfig};
+pub use config::{RunConfig, Selection, TrainConfig};
 pub use error::TrainError;
 pub use ranker_tune::{
     RANKER_PREFIX, RankerSelect, RankerTuneConfig, RankerTuneEpoch, RankerTuned, tune_ranker,

@@ -17,9 +17,9 @@ use nn::optim::{AdamW, AdamWConfig, LrSchedule};
 use nn::{Mode, ParamStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trajdata::batch::{batch, rotation_angle, shuffled};
+use trajdata::batch::{augmentation, batch, shuffled};
 use trajdata::metrics::Metrics;
-use trajdata::scene::scene;
+use trajdata::scene::scene_transformed;
 
 use super::config::RunConfig;
 use super::error::{TrainError, clip_checked};
@@ -190,12 +190,8 @@ pub fn tune_ranker(
             let scenes: Vec<_> = indices
                 .iter()
                 .map(|&i| {
-                    let angle = if t.rotate {
-                        rotation_angle(&mut angles)
-                    } else {
-                        0.0
-                    };
-                    scene(&data.train[i], &data.scene, angle)
+                    let (angle, mirror) = augmentation(&mut angles, t.rotate, t.mirror);
+                    scene_transformed(&data.train[i], &data.scene, angle, mirror)
                 })
                 .collect();
             let refs: Vec<_> = scenes.iter().collect();
@@ -215,7 +211,7 @@ pub fn tune_ranker(
                 &x,
                 0.0,
                 1.0,
-                t.traj_distance,
+                t.distance(),
                 t.ranker_temperature,
             );
             let prob = loss.prob as f64;

@@ -401,9 +401,10 @@ impl<'a> Trainer<'a> {
             val_min_fde: m.min_fde,
             seconds: self.seconds(),
         };
-        let best = self.state.best.is_none_or(|(b, _)| m.top1_ade < b);
+        let figure = self.config.train.select.of(&m);
+        let best = self.state.best.is_none_or(|(b, _)| figure < b);
         if best {
-            self.state.best = Some((m.top1_ade, self.state.epoch));
+            self.state.best = Some((figure, self.state.epoch));
         }
         if best && self.group.is_root() {
             let val = serde_json::to_string(&m).expect("metrics serialise");

@@ -7,8 +7,8 @@ use autograd::Tape;
 use nn::Mode;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trajdata::batch::{batch, rotation_angle, shuffled};
-use trajdata::scene::scene;
+use trajdata::batch::{augmentation, batch, shuffled};
+use trajdata::scene::scene_transformed;
 
 use super::Trainer;
 use crate::input::{Decode, ModelInput};
@@ -37,15 +37,9 @@ impl Trainer<'_> {
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
         // Angles are drawn for the whole batch, in order, so a rank's share sees the angles
         // one process would give it.
-        let angles: Vec<f64> = indices
+        let augment: Vec<(f64, bool)> = indices
             .iter()
-            .map(|_| {
-                if t.rotate {
-                    rotation_angle(&mut rng)
-                } else {
-                    0.0
-                }
-            })
+            .map(|_| augmentation(&mut rng, t.rotate, t.mirror))
             .collect();
         // This rank's windows of the batch (in batch order), balanced by estimated cost.
         let costs: Vec<u64> = indices.iter().map(|&i| self.train_costs[i]).collect();
@@ -72,7 +66,15 @@ impl Trainer<'_> {
         } else {
             let scenes: Vec<_> = mine
                 .iter()
-                .map(|&at| scene(&self.data.train[indices[at]], &self.data.scene, angles[at]))
+                .map(|&at| {
+                    let (angle, mirror) = augment[at];
+                    scene_transformed(
+                        &self.data.train[indices[at]],
+                        &self.data.scene,
+                        angle,
+                        mirror,
+                    )
+                })
                 .collect();
             let refs: Vec<_> = scenes.iter().collect();
             let x = ModelInput::<f32>::from_batch_decoding(
@@ -87,7 +89,7 @@ impl Trainer<'_> {
                 &x,
                 eps,
                 t.alpha,
-                t.traj_distance,
+                t.distance(),
                 t.ranker_temperature,
             );
             let total = loss.total.value().item() as f64;

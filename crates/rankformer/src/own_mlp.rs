@@ -1,0 +1,78 @@
+//! The learned baseline: an MLP over the agent's own observed states (no neighbours, no
+//! attention), trained by the RankFormer's loss in the same agent frame.
+
+use autograd::{Float, Tensor};
+use nn::{Activation, Binding, Mlp, ParamStore};
+use rand::Rng;
+use trajdata::scene::STATE_DIM;
+
+use crate::config::{ModelConfig, TrajectoryBase};
+use crate::input::ModelInput;
+use crate::model::{ModelOutput, constant_velocity_base};
+
+/// Per observed frame: the 7 state values and a presence bit.
+const FRAME_WIDTH: usize = STATE_DIM + 1;
+
+/// `paths`: `T·8 → ffn → ffn → K·2·T_pred`; `scores`: `T·8 → ffn → K`.
+#[derive(Clone, Debug)]
+pub(crate) struct OwnMlp {
+    paths: Mlp,
+    scores: Mlp,
+}
+
+impl OwnMlp {
+    /// Builds the two MLPs (`mlp.paths`, `mlp.scores`) into `store`.
+    pub(crate) fn new<T: Float, R: Rng + ?Sized>(
+        store: &mut ParamStore<T>,
+        config: &ModelConfig,
+        rng: &mut R,
+    ) -> Self {
+        let width = config.obs * FRAME_WIDTH;
+        let (h, k) = (config.ffn, config.k);
+        Self {
+            paths: Mlp::new(
+                store,
+                "mlp.paths",
+                &[width, h, h, k * 2 * config.pred],
+                Activation::Relu,
+                rng,
+            ),
+            scores: Mlp::new(store, "mlp.scores", &[width, h, k], Activation::Relu, rng),
+        }
+    }
+
+    /// `[M, K, T_pred, 2]` paths and `[M, K]` log-probabilities of the decoded agents.
+    pub(crate) fn forward<T: Float>(
+        &self,
+        cfg: &ModelConfig,
+        p: &Binding<T>,
+        input: &ModelInput<T>,
+    ) -> ModelOutput<T> {
+        let (t, m, k, pred) = (input.obs, input.real_agents(), cfg.k, cfg.pred);
+        let local = input.local.data();
+        let mut flat = vec![T::ZERO; m * t * FRAME_WIDTH];
+        let mut last = vec![T::ZERO; m * STATE_DIM];
+        for (mi, &slot) in input.real.iter().enumerate() {
+            for ti in 0..t {
+                if !input.obs_mask[slot * t + ti] {
+                    continue;
+                }
+                let state = &local[(slot * t + ti) * STATE_DIM..][..STATE_DIM];
+                let at = (mi * t + ti) * FRAME_WIDTH;
+                flat[at..at + STATE_DIM].copy_from_slice(state);
+                flat[at + STATE_DIM] = T::ONE;
+            }
+            let lt = input.last_obs[mi];
+            last[mi * STATE_DIM..][..STATE_DIM]
+                .copy_from_slice(&local[(slot * t + lt) * STATE_DIM..][..STATE_DIM]);
+        }
+        let x = p.constant(Tensor::from_vec(flat, &[m, t * FRAME_WIDTH]));
+        let mut traj = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
+        if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
+            let last = Tensor::from_vec(last, &[m, STATE_DIM]);
+            traj = traj.add(&p.constant(constant_velocity_base(&last, pred, cfg.dt)));
+        }
+        let log_probs = self.scores.forward(p, &x).log_softmax(-1);
+        ModelOutput { traj, log_probs }
+    }
+}
