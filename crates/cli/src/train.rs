@@ -40,9 +40,14 @@ pub struct TrainArgs {
     /// uninterrupted run).
     #[arg(long)]
     resume: bool,
-    /// Turn spatial (inter-agent) attention off in the encoder and the ranker (ablation).
+    /// Turn every inter-agent path off (ablation): spatial attention in the encoder and the
+    /// ranker, and the decoder's neighbour tokens.
     #[arg(long)]
     no_spatial: bool,
+    /// The validation figure that picks `best.safetensors`: `top1-ade` (a single
+    /// prediction) or `min-ade` (each target's best mode, for best-of-K tables).
+    #[arg(long, value_parser = ["top1-ade", "min-ade"])]
+    select: Option<String>,
     /// Wall-clock budget: the step count is planned from the speed of the first steps so the
     /// schedules end within it, and the best-on-validation checkpoint is kept.
     #[arg(long)]
@@ -113,6 +118,12 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
     }
     if args.no_spatial {
         flagged.model.spatial = false;
+        flagged.model.neighbours = 0;
+    }
+    match args.select.as_deref() {
+        Some("min-ade") => t.select = rankformer::train::Selection::MinAde,
+        Some(_) => t.select = rankformer::train::Selection::Top1Ade,
+        None => {}
     }
     let data = if args.resume && args.data.is_unset() {
         config

@@ -128,12 +128,12 @@ impl Default for ModelConfig {
             dt: 0.4,
             trajectory_base: TrajectoryBase::ConstantVelocity,
             ordered_modes: false,
-            agent_frame: AgentFrame::Translation,
+            agent_frame: AgentFrame::Heading,
             separate_ranker: false,
             ranker_sees_paths: false,
-            decoder: DecoderKind::Steps,
+            decoder: DecoderKind::Modes,
             architecture: Architecture::Rankformer,
-            neighbours: 0,
+            neighbours: 8,
         }
     }
 }

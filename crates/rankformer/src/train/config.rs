@@ -77,7 +77,7 @@ impl Default for TrainConfig {
             eps_start: 0.5,
             eps_anneal_fraction: 0.5,
             alpha: 1.0,
-            traj_distance: TrajDistance::Mse,
+            traj_distance: TrajDistance::L2,
             endpoint_weight: 0.0,
             ranker_temperature: None,
             rotate: false,
