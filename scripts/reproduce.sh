@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Reproduce the paper's tables: trains every run below and writes docs/results.md.
 #
+# Writes docs/results.md and, beside it, docs/results.json (one record per run and part).
+#
 #   scripts/reproduce.sh [--data <root>] [--runs <dir>] [--out <file.md>] [--jobs N]
 #                        [--only <group>/<variant>]
 #
@@ -109,5 +111,5 @@ echo "$(wc -l < "$list") runs, $jobs at a time, into $runs"
 xargs -P "$jobs" -L 1 bash -c 'run_one "$0" "$1" "$2" "${@:3}"' < <(awk -v b="$bin" -v r="$runs" '{ $1 = $1 " " b " " r; print }' "$list")
 echo "training: $(( (SECONDS - start) / 60 )) min"
 [ -z "$only" ] || exit 0
-"$bin" report --runs "$runs" --out "$out" --notes docs/results-tried.md --command "scripts/reproduce.sh${args:+ $args}"
+"$bin" report --runs "$runs" --out "$out" --json "${out%.md}.json" --notes docs/results-tried.md --command "scripts/reproduce.sh${args:+ $args}"
 echo "all: $(( (SECONDS - start) / 60 )) min → $out"

@@ -174,12 +174,12 @@ fn model_report(
     })
 }
 
-const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde,top1_hit_rate,ranker_nll,top1_mode_share";
+const CSV_HEADER: &str = "model,split,protocol,windows,targets,k,top1_ade,top1_fde,min_ade,min_fde,joint_min_ade,joint_min_fde,top1_hit_rate,ranker_nll,top1_mode_share,best_fixed_hit_rate";
 
 fn csv_row(r: &EvalRecord) -> String {
     let m = &r.metrics;
     format!(
-        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
         r.model,
         r.split,
         r.protocol,
@@ -194,7 +194,8 @@ fn csv_row(r: &EvalRecord) -> String {
         m.joint_min_fde,
         m.top1_hit_rate,
         m.ranker_nll,
-        m.top1_mode_share
+        m.top1_mode_share,
+        m.best_fixed_hit_rate
     )
 }
 
@@ -260,10 +261,11 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
             if m.k > 1 {
                 println!(
                     "  the most probable mode is the best of the {} for {:.1}% of targets \
-                     (a uniform guess: {:.1}%)",
+                     (a uniform guess: {:.1}%; the best fixed mode index: {:.1}%)",
                     m.k,
                     100.0 * m.top1_hit_rate,
-                    100.0 / m.k as f64
+                    100.0 / m.k as f64,
+                    100.0 * m.best_fixed_hit_rate
                 );
                 println!(
                     "  ranker: −ln π of the best mode {:.3} (uniform: ln {} = {:.3}); one mode \

@@ -90,6 +90,17 @@ fn report_tables_carry_each_runs_eval_figures() {
             &[&ped[..], &["--k", "3", "--seed", seed]].concat(),
         );
     }
+    let mlp_config = dir.join("tiny_mlp.toml");
+    std::fs::write(
+        &mlp_config,
+        TINY.replace("[model]\n", "[model]\narchitecture = \"own_mlp\"\n"),
+    )
+    .unwrap();
+    train(
+        &mlp_config,
+        &runs.join("zara1/mlp-k1"),
+        &[&ped[..], &["--k", "1"]].concat(),
+    );
     let sim = ["--dataset", "synthetic", "--sim-minutes", "3"];
     train(
         &config,
@@ -105,11 +116,14 @@ fn report_tables_carry_each_runs_eval_figures() {
     let md = dir.join("results.md");
     let notes = dir.join("tried.md");
     std::fs::write(&notes, "## What was tried\n\nA probe: 0.123/0.456.\n").unwrap();
+    let json = dir.join("results.json");
     ok(bin()
         .args(["report", "--runs"])
         .arg(&runs)
         .arg("--out")
         .arg(&md)
+        .arg("--json")
+        .arg(&json)
         .arg("--notes")
         .arg(&notes));
     let doc = std::fs::read_to_string(&md).unwrap();
@@ -129,6 +143,9 @@ fn report_tables_carry_each_runs_eval_figures() {
         .find(|l| l.starts_with("| zara1 |"))
         .expect("a zara1 row");
     assert!(row.contains(&cell(&k1, "top1_ade", "top1_fde")), "{row}");
+    // The learned baseline beside them.
+    let mlp = eval_json(&runs.join("zara1/mlp-k1"));
+    assert!(row.contains(&cell(&mlp, "top1_ade", "top1_fde")), "{row}");
     // CV beside them is eval's CV on the same windows.
     let cv = &k1["baselines"][0];
     assert_eq!(cv["model"], "cv");
@@ -154,8 +171,9 @@ fn report_tables_carry_each_runs_eval_figures() {
 
     // Table (c): the ranker's figures, the seeds' means of eval's.
     let ranker = format!(
-        "| zara1 | {:.1}% | {:.3} | {:.1}% |",
+        "| zara1 | {:.1}% | {:.1}% | {:.3} | {:.1}% |",
         100.0 * mean("top1_hit_rate"),
+        100.0 * mean("best_fixed_hit_rate"),
         mean("ranker_nll"),
         100.0 * mean("top1_mode_share")
     );
@@ -177,12 +195,38 @@ fn report_tables_carry_each_runs_eval_figures() {
     assert!(doc.contains(&top1), "{doc}\nwanted {top1}");
     assert!(doc.contains(&oracle), "{doc}\nwanted {oracle}");
     assert!(doc.contains("| ours | no | 1 | single mode |"));
+    // The lane-change line of the K=3 simulator run.
+    assert!(
+        doc.contains("`k3`: the top-1 mode changes lane for"),
+        "{doc}"
+    );
+    // results.json: one record per run and part, with eval's metric names and values.
+    let records: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let find = |variant: &str, part: &str| {
+        records
+            .iter()
+            .find(|r| r["split"] == "zara1" && r["variant"] == variant && r["part"] == part)
+            .unwrap_or_else(|| panic!("no record zara1/{variant}/{part}"))
+    };
+    let rec = find("k6-seed0", "test");
+    assert_eq!(
+        (rec["model"].as_str(), rec["k"].as_u64()),
+        (Some("full"), Some(3))
+    );
+    assert_eq!(rec["top1_ade"], s0["top1_ade"]);
+    assert_eq!(rec["min_fde"], s0["min_fde"]);
+    assert_eq!(find("mlp-k1", "test")["model"], "mlp");
+    assert_eq!(find("k1-nospatial", "val")["model"], "no-spatial");
+    assert!(find("k6-seed1", "val")["top1_ade"].as_f64().unwrap() > 0.0);
     // Training table: one row per run.
     assert_eq!(
         doc.lines()
-            .filter(|l| l.starts_with("| zara1 | k") || l.starts_with("| sim | k"))
+            .filter(|l| l.starts_with("| zara1 | k")
+                || l.starts_with("| zara1 | mlp")
+                || l.starts_with("| sim | k"))
             .count(),
-        5
+        6
     );
 
     // The hand-written notes come last, verbatim, marked as not made by the command.

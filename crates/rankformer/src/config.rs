@@ -67,6 +67,91 @@ pub struct ModelConfig {
     pub neighbours: usize,
 }
 
+/// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
+/// agent and head).
+pub const MAX_MODES: usize = 256;
+
+/// The largest number of `f32` parameters a config may describe (1 GiB of weights; AdamW
+/// needs three times that).
+pub const MAX_PARAMETERS: usize = 1 << 28;
+
+impl ModelConfig {
+    /// Checks that a network can be built from the config: every size positive where it
+    /// must be, `d_model` a multiple of `heads`, and the sizes within what a CPU process can
+    /// hold.
+    ///
+    /// # Errors
+    /// A message naming the field (`model.heads: …`).
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |field: &str, why: String| Err(format!("model.{field}: {why}"));
+        for (field, v) in [
+            ("d_model", self.d_model),
+            ("heads", self.heads),
+            ("ffn", self.ffn),
+            ("k", self.k),
+            ("bias_hidden", self.bias_hidden),
+            ("obs", self.obs),
+            ("pred", self.pred),
+        ] {
+            if v == 0 {
+                return bad(field, "must be at least 1".into());
+            }
+        }
+        if !self.d_model.is_multiple_of(self.heads) {
+            return bad(
+                "heads",
+                format!(
+                    "{} heads do not divide d_model = {}",
+                    self.heads, self.d_model
+                ),
+            );
+        }
+        if self.k > MAX_MODES {
+            return bad("k", format!("{} modes; at most {MAX_MODES}", self.k));
+        }
+        if self.neighbours > 1024 {
+            return bad(
+                "neighbours",
+                format!("{} neighbour tokens; at most 1024", self.neighbours),
+            );
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return bad(
+                "dt",
+                format!("{} is not a positive number of seconds", self.dt),
+            );
+        }
+        let params = self.parameter_estimate();
+        if params > MAX_PARAMETERS as f64 {
+            return bad(
+                "d_model",
+                format!(
+                    "d_model = {}, ffn = {}, {} + {} layers describe about {:.2e} parameters \
+                     ({:.1} GiB of f32 weights, four times that to train); at most {:.2e}",
+                    self.d_model,
+                    self.ffn,
+                    self.enc_layers,
+                    self.dec_layers,
+                    params,
+                    params * 4.0 / (1u64 << 30) as f64,
+                    MAX_PARAMETERS as f64
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// An upper estimate of the parameter count (in `f64`, so no size can overflow it).
+    fn parameter_estimate(&self) -> f64 {
+        let (d, f) = (self.d_model as f64, self.ffn as f64);
+        let block = 8.0 * d * d + 2.0 * d * f + 8.0 * d + f;
+        let blocks = 2.0 * self.enc_layers as f64 + self.dec_layers as f64 + 3.0;
+        let io = (self.k as f64 + 2.0 * self.pred as f64 + 16.0 * self.obs as f64) * (d + f)
+            + self.k as f64 * 2.0 * self.pred as f64 * f;
+        blocks * block + io + 4.0 * d * d
+    }
+}
+
 /// The trajectory decoder's query layout.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -135,5 +220,42 @@ impl Default for ModelConfig {
             architecture: Architecture::Rankformer,
             neighbours: 8,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn error(change: impl FnOnce(&mut ModelConfig)) -> String {
+        let mut c = ModelConfig::default();
+        change(&mut c);
+        c.validate().expect_err("an invalid config")
+    }
+
+    #[test]
+    fn configs_a_network_cannot_be_built_from_name_their_field() {
+        assert!(ModelConfig::default().validate().is_ok());
+        assert!(error(|c| c.d_model = 0).starts_with("model.d_model:"));
+        assert!(error(|c| c.heads = 0).starts_with("model.heads:"));
+        assert!(error(|c| c.d_model = 66).starts_with("model.heads: 4 heads do not divide"));
+        assert!(error(|c| c.ffn = 0).starts_with("model.ffn:"));
+        assert!(error(|c| c.k = 1000).starts_with("model.k: 1000 modes"));
+        assert!(error(|c| c.dt = f64::NAN).starts_with("model.dt:"));
+        let huge = error(|c| c.d_model = 100_000);
+        assert!(
+            huge.starts_with("model.d_model:") && huge.contains("GiB"),
+            "{huge}"
+        );
+        // The estimate bounds the real count from above for the default model.
+        let mut store = nn::ParamStore::<f32>::new();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+        crate::RankFormer::new(&mut store, &ModelConfig::default(), &mut rng);
+        let real = store.num_elements() as f64;
+        let estimate = ModelConfig::default().parameter_estimate();
+        assert!(
+            estimate >= real && estimate < 3.0 * real,
+            "{estimate} vs {real}"
+        );
     }
 }

@@ -15,6 +15,7 @@ mod config;
 pub mod explain;
 mod input;
 mod loss;
+pub mod manoeuvre;
 mod model;
 mod neighbours;
 mod own_mlp;

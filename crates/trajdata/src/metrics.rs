@@ -13,7 +13,7 @@
 //! min-ADE mode (`ln K` for a uniform ranker), and how often the most probable mode is one
 //! and the same mode index (1 for a ranker that has collapsed to a constant choice).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Predictions for one target agent: `modes[k][t]` positions and `probs[k]`.
 #[derive(Clone, Debug)]
@@ -41,10 +41,12 @@ pub struct MetricsAccumulator {
     ranker_nll: f64,
     /// Per mode index: targets whose most probable mode it is.
     picks: Vec<usize>,
+    /// Per mode index: targets whose min-ADE mode it is.
+    wins: Vec<usize>,
 }
 
 /// Final metrics.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Windows evaluated.
     pub windows: usize,
@@ -70,11 +72,18 @@ pub struct Metrics {
     /// Mean `−ln π` of each target's min-ADE mode (π normalised): what the ranker knows
     /// about which mode comes closest, argmax or not (`ln K` for a uniform ranker, 0 for
     /// K = 1).
+    #[serde(default)]
     pub ranker_nll: f64,
     /// Share of targets whose most probable mode is the mode index chosen most often:
     /// 1 when the ranker always picks the same index (a constant choice, so top-1 is one
     /// fixed mode's error), as low as 1/K when its choices spread over all modes.
+    #[serde(default)]
     pub top1_mode_share: f64,
+    /// Share of targets whose min-ADE mode is the mode index that is most often the
+    /// min-ADE one: the hit rate of the best constant choice, what `top1_hit_rate` must
+    /// beat for the ranker to know more than which mode is best on average.
+    #[serde(default)]
+    pub best_fixed_hit_rate: f64,
 }
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -132,6 +141,7 @@ impl MetricsAccumulator {
         }
         if self.picks.len() < k {
             self.picks.resize(k, 0);
+            self.wins.resize(k, 0);
         }
         let mut joint_ade = vec![0.0; k];
         let mut joint_fde = vec![0.0; k];
@@ -158,6 +168,7 @@ impl MetricsAccumulator {
                 self.top1_hits += 1;
             }
             self.picks[best] += 1;
+            self.wins[winner] += 1;
             let total: f64 = p.probs.iter().sum();
             self.ranker_nll -= (p.probs[winner] / total).ln();
             self.min_ade += best_ade;
@@ -174,7 +185,8 @@ impl MetricsAccumulator {
     }
 
     /// The running sums as numbers (`windows, targets, k, top-1 ADE, top-1 FDE, min ADE, min
-    /// FDE, joint ADE, joint FDE, top-1 hits, ranker NLL`, then the `k` per-mode pick counts):
+    /// FDE, joint ADE, joint FDE, top-1 hits, ranker NLL`, then the `k` per-mode pick counts,
+    /// then the `k` per-mode win counts):
     /// what ranks add up when a validation is sharded. [`from_sums`](Self::from_sums) takes
     /// them back.
     pub fn sums(&self, k: usize) -> Vec<f64> {
@@ -192,6 +204,7 @@ impl MetricsAccumulator {
             self.ranker_nll,
         ];
         out.extend((0..k).map(|i| self.picks.get(i).copied().unwrap_or(0) as f64));
+        out.extend((0..k).map(|i| self.wins.get(i).copied().unwrap_or(0) as f64));
         out
     }
 
@@ -200,13 +213,13 @@ impl MetricsAccumulator {
     /// since sums add it up.
     ///
     /// # Panics
-    /// If `sums` does not hold the 11 sums and `k` pick counts.
+    /// If `sums` does not hold the 11 sums and `k` pick and `k` win counts.
     #[track_caller]
     pub fn from_sums(sums: &[f64], k: usize) -> Self {
         assert_eq!(
             sums.len(),
-            11 + k,
-            "from_sums: {} sums for k = {k} (expected 11 + k)",
+            11 + 2 * k,
+            "from_sums: {} sums for k = {k} (expected 11 + 2k)",
             sums.len()
         );
         Self {
@@ -221,7 +234,11 @@ impl MetricsAccumulator {
             joint_fde: sums[8],
             top1_hits: sums[9].round() as usize,
             ranker_nll: sums[10],
-            picks: sums[11..].iter().map(|v| v.round() as usize).collect(),
+            picks: sums[11..11 + k]
+                .iter()
+                .map(|v| v.round() as usize)
+                .collect(),
+            wins: sums[11 + k..].iter().map(|v| v.round() as usize).collect(),
         }
     }
 
@@ -241,6 +258,7 @@ impl MetricsAccumulator {
             top1_hit_rate: self.top1_hits as f64 / n,
             ranker_nll: self.ranker_nll / n,
             top1_mode_share: self.picks.iter().copied().max().unwrap_or(0) as f64 / n,
+            best_fixed_hit_rate: self.wins.iter().copied().max().unwrap_or(0) as f64 / n,
         }
     }
 }
@@ -273,6 +291,8 @@ mod tests {
         assert!((m.ranker_nll - (-(0.2f64.ln()) - 0.1f64.ln()) / 2.0).abs() < 1e-12);
         // Picks: mode 1 once, mode 0 once.
         assert!((m.top1_mode_share - 0.5).abs() < 1e-12);
+        // Winners: mode 0 once, mode 1 once: the best constant choice hits one of two.
+        assert!((m.best_fixed_hit_rate - 0.5).abs() < 1e-12);
     }
 
     #[test]
@@ -287,6 +307,8 @@ mod tests {
         let m = acc.finish();
         assert_eq!(m.top1_mode_share, 1.0);
         assert_eq!(m.top1_hit_rate, 0.0);
+        // Mode 1 is every target's best: a constant choice of it would hit all of them.
+        assert_eq!(m.best_fixed_hit_rate, 1.0);
         assert!((m.ranker_nll - (8.0f64 / 2.0).ln()).abs() < 1e-12);
     }
 

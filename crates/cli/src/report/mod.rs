@@ -14,10 +14,12 @@ use trajdata::metrics::Metrics;
 use crate::data_args::DataArgs;
 use crate::figures::curves::read_metrics;
 
+mod pedestrian;
 mod published;
 mod ranker;
+mod records;
 
-use published::{PAPER, published_k1_table};
+use pedestrian::pedestrian_tables;
 
 /// Options of `rankformer report`.
 #[derive(Args)]
@@ -32,6 +34,10 @@ pub struct ReportArgs {
     /// The command line that made the runs, quoted in the document.
     #[arg(long, default_value = "scripts/reproduce.sh")]
     command: String,
+    /// The same figures as a JSON list of records, one per run and part (written
+    /// atomically).
+    #[arg(long)]
+    json: Option<PathBuf>,
     /// A hand-written Markdown file appended after the tables (what was tried, and why);
     /// its figures are not made by the command, and the document says so.
     #[arg(long)]
@@ -40,7 +46,13 @@ pub struct ReportArgs {
 
 /// One evaluated run.
 struct RunResult {
+    /// Test-part metrics (validation for a data set without a test part, see `part`).
     metrics: Metrics,
+    /// The validation metrics of the checkpoint, as training recorded them when it was
+    /// selected.
+    val: Option<Metrics>,
+    /// Lane changes against the top-1 choice (vehicle groups only).
+    lateral: Option<rankformer::manoeuvre::LateralAgreement>,
     part: &'static str,
     epochs: usize,
     best_epoch: Option<usize>,
@@ -56,6 +68,8 @@ struct Group {
     runs: BTreeMap<String, RunResult>,
     cv: Metrics,
     linear: Metrics,
+    /// CV and linear on the validation part (where there is one beside the test part).
+    val_baselines: Option<(Metrics, Metrics)>,
     protocol: String,
 }
 
@@ -64,6 +78,7 @@ const SEEDS: [&str; 3] = ["k6-seed0", "k6-seed1", "k6-seed2"];
 
 fn evaluate_run(
     dir: &Path,
+    lane_change: Option<f64>,
 ) -> Result<(RunResult, DataArgs, Vec<trajdata::window::Window>), String> {
     let best = rankformer::train::RunDir::new(dir).best();
     let m = crate::model_data::load(&best, &DataArgs::unset(), true)?;
@@ -73,11 +88,31 @@ fn evaluate_run(
         Err(_) => (m.data.windows(Part::Val)?, "val"),
     };
     let metrics = m.evaluate(&windows);
+    let lateral = lane_change.map(|threshold| {
+        let predictions = rankformer::predict::predict_windows(
+            &m.loaded.model,
+            &m.loaded.store,
+            &windows,
+            &m.scene,
+            m.loaded.config.train.eval_batch_scenes,
+            rankformer::Decode::Targets,
+        );
+        rankformer::manoeuvre::lateral_agreement(&predictions, threshold)
+    });
+    let val = m
+        .loaded
+        .metadata
+        .get("rankformer.val")
+        .and_then(|v| serde_json::from_str(v).ok());
     let rows = read_metrics(&dir.join("metrics.csv"))?;
+    let column = match m.loaded.config.train.select {
+        rankformer::train::Selection::Top1Ade => "val_top1_ade",
+        rankformer::train::Selection::MinAde => "val_min_ade",
+    };
     let best_epoch = rows
         .iter()
         .filter_map(|r| {
-            let ade = r.values.iter().find(|v| v.0 == "val_top1_ade")?.1;
+            let ade = r.values.iter().find(|v| v.0 == column)?.1;
             Some((r.epoch as usize, ade))
         })
         .min_by(|a, b| a.1.total_cmp(&b.1))
@@ -89,6 +124,8 @@ fn evaluate_run(
     Ok((
         RunResult {
             metrics,
+            val,
+            lateral,
             part,
             epochs: rows.len(),
             best_epoch,
@@ -103,7 +140,11 @@ fn evaluate_run(
     ))
 }
 
-fn read_group(dir: &Path) -> Result<Option<Group>, String> {
+/// Half the simulator's lane width (3.5 m): a vehicle whose future ends farther than this to
+/// the side has changed lanes.
+const SIM_LANE_CHANGE: f64 = 1.75;
+
+fn read_group(dir: &Path, lane_change: Option<f64>) -> Result<Option<Group>, String> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Ok(None);
     };
@@ -116,13 +157,21 @@ fn read_group(dir: &Path) -> Result<Option<Group>, String> {
     let mut runs = BTreeMap::new();
     let mut baselines = None;
     for name in names {
-        let (run, data, windows) = evaluate_run(&dir.join(&name))?;
+        let (run, data, windows) = evaluate_run(&dir.join(&name), lane_change)?;
         if baselines.is_none() {
             let config = data.config()?;
+            let val_baselines = match (run.part, data.windows(Part::Val)) {
+                ("test", Ok(val)) => Some((
+                    baseline_eval(Baseline::Cv, &val, config.obs),
+                    baseline_eval(Baseline::Linear, &val, config.obs),
+                )),
+                _ => None,
+            };
             baselines = Some((
                 baseline_eval(Baseline::Cv, &windows, config.obs),
                 baseline_eval(Baseline::Linear, &windows, config.obs),
                 config.protocol.name().to_string(),
+                val_baselines,
             ));
         }
         eprintln!(
@@ -133,20 +182,23 @@ fn read_group(dir: &Path) -> Result<Option<Group>, String> {
         );
         runs.insert(name, run);
     }
-    Ok(baselines.map(|(cv, linear, protocol)| Group {
-        runs,
-        cv,
-        linear,
-        protocol,
-    }))
+    Ok(
+        baselines.map(|(cv, linear, protocol, val_baselines)| Group {
+            runs,
+            cv,
+            linear,
+            val_baselines,
+            protocol,
+        }),
+    )
 }
 
-fn pair(a: f64, f: f64) -> String {
+pub(super) fn pair(a: f64, f: f64) -> String {
     format!("{a:.2}/{f:.2}")
 }
 
 /// Mean and sample standard deviation.
-fn mean_sd(v: &[f64]) -> (f64, f64) {
+pub(super) fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     let mean = v.iter().sum::<f64>() / n;
     let var = if v.len() > 1 {
@@ -155,225 +207,6 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
         0.0
     };
     (mean, var.sqrt())
-}
-
-/// `top-1` or `min` ADE/FDE of a variant, "—" when absent.
-fn cell(g: &Group, variant: &str, min: bool) -> Option<[f64; 2]> {
-    g.runs.get(variant).map(|r| {
-        let m = &r.metrics;
-        if min {
-            [m.min_ade, m.min_fde]
-        } else {
-            [m.top1_ade, m.top1_fde]
-        }
-    })
-}
-
-fn seeds_cell(g: &Group, min: bool) -> Option<([f64; 2], [f64; 2], usize)> {
-    let vals: Vec<[f64; 2]> = SEEDS.iter().filter_map(|s| cell(g, s, min)).collect();
-    if vals.is_empty() {
-        return None;
-    }
-    let (a, sa) = mean_sd(&vals.iter().map(|v| v[0]).collect::<Vec<_>>());
-    let (f, sf) = mean_sd(&vals.iter().map(|v| v[1]).collect::<Vec<_>>());
-    Some(([a, f], [sa, sf], vals.len()))
-}
-
-fn show(v: Option<[f64; 2]>) -> String {
-    v.map_or("—".into(), |v| pair(v[0], v[1]))
-}
-
-fn show_seeds(v: Option<([f64; 2], [f64; 2], usize)>) -> String {
-    v.map_or("—".into(), |(m, s, n)| {
-        format!("{} ± {:.2}/{:.2} (n={n})", pair(m[0], m[1]), s[0], s[1])
-    })
-}
-
-/// Column averages over the splits that have every column's value.
-struct Averager(Vec<Vec<[f64; 2]>>);
-
-impl Averager {
-    fn add(&mut self, col: usize, v: Option<[f64; 2]>) {
-        if let Some(v) = v {
-            while self.0.len() <= col {
-                self.0.push(Vec::new());
-            }
-            self.0[col].push(v);
-        }
-    }
-    fn get(&self, col: usize, splits: usize) -> String {
-        match self.0.get(col) {
-            Some(v) if v.len() == splits => {
-                let n = v.len() as f64;
-                pair(
-                    v.iter().map(|x| x[0]).sum::<f64>() / n,
-                    v.iter().map(|x| x[1]).sum::<f64>() / n,
-                )
-            }
-            Some(v) if !v.is_empty() => format!("({} of {splits} splits)", v.len()),
-            _ => "—".into(),
-        }
-    }
-    fn mean(&self, col: usize) -> Option<[f64; 2]> {
-        let v = self.0.get(col)?;
-        let n = v.len() as f64;
-        (!v.is_empty()).then(|| {
-            [
-                v.iter().map(|x| x[0]).sum::<f64>() / n,
-                v.iter().map(|x| x[1]).sum::<f64>() / n,
-            ]
-        })
-    }
-}
-
-fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)]) {
-    let n = groups.len();
-    let first = &groups[0].1;
-    let k20 = groups.iter().any(|g| g.1.runs.contains_key("k20"));
-    let _ = writeln!(
-        doc,
-        "## ETH/UCY, leave-one-out (protocol `{}`: 8 observed + 12 predicted frames at 0.4 s, \
-         targets present in all 20 frames, windows with ≥ 2 targets; metres; test part; model \
-         selected on val top-1 ADE)\n",
-        first.protocol
-    );
-    let _ = writeln!(
-        doc,
-        "### (a) top-1 ADE/FDE (the mode with the highest probability)\n"
-    );
-    let _ = writeln!(
-        doc,
-        "| split | CV | linear | ours K=1 w/o spa. | ours K=6 w/o spa. | ours K=6 full (mean ± sd over seeds) | paper K=1 w/o spa. | paper K=6 w/o spa. | paper K=6 full |"
-    );
-    let _ = writeln!(doc, "|---|---|---|---|---|---|---|---|---|");
-    let mut avg = Averager(Vec::new());
-    let mut ours_top1 = Vec::new();
-    for (split, g) in groups {
-        let paper = PAPER.iter().find(|p| p.0 == *split).map(|p| p.1);
-        let cv = Some([g.cv.top1_ade, g.cv.top1_fde]);
-        let lin = Some([g.linear.top1_ade, g.linear.top1_fde]);
-        let (k1, k6n) = (
-            cell(g, "k1-nospatial", false),
-            cell(g, "k6-nospatial", false),
-        );
-        let full = seeds_cell(g, false);
-        if let Some(f) = full {
-            ours_top1.push((*split, f.0));
-        }
-        let cols = [
-            cv,
-            lin,
-            k1,
-            k6n,
-            full.map(|f| f.0),
-            paper.map(|p| p[0]),
-            paper.map(|p| p[1]),
-            paper.map(|p| p[2]),
-        ];
-        for (i, c) in cols.iter().enumerate() {
-            avg.add(i, *c);
-        }
-        let _ = writeln!(
-            doc,
-            "| {split} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            show(cv),
-            show(lin),
-            show(k1),
-            show(k6n),
-            show_seeds(full),
-            show(cols[5]),
-            show(cols[6]),
-            show(cols[7])
-        );
-    }
-    let _ = writeln!(
-        doc,
-        "| **average** | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-        avg.get(0, n),
-        avg.get(1, n),
-        avg.get(2, n),
-        avg.get(3, n),
-        avg.get(4, n),
-        avg.get(5, n),
-        avg.get(6, n),
-        avg.get(7, n)
-    );
-    if let (Some(cv), Some(full)) = (avg.mean(0), avg.mean(4)) {
-        let _ = writeln!(
-            doc,
-            "Full model K=6, top-1, five-split average against constant velocity: ADE {:+.1}%, FDE {:+.1}% \
-             (the target is −30% or better).\n",
-            100.0 * (full[0] / cv[0] - 1.0),
-            100.0 * (full[1] / cv[1] - 1.0)
-        );
-    }
-    if !ours_top1.is_empty() {
-        published_k1_table(doc, &ours_top1);
-    }
-    let _ = writeln!(
-        doc,
-        "### (b) min-over-K ADE/FDE (per agent: each agent's best mode)\n"
-    );
-    let _ = writeln!(
-        doc,
-        "| split | ours K=6 w/o spa. | ours K=6 full (mean ± sd over seeds) | ours K=20 full | paper K=6 w/o spa. | paper K=6 full | joint min₆ (full, seed 0) |"
-    );
-    let _ = writeln!(doc, "|---|---|---|---|---|---|---|");
-    let mut avg = Averager(Vec::new());
-    for (split, g) in groups {
-        let paper = PAPER.iter().find(|p| p.0 == *split).map(|p| p.1);
-        let k6n = cell(g, "k6-nospatial", true);
-        let full = seeds_cell(g, true);
-        let k20v = cell(g, "k20", true);
-        let joint = g
-            .runs
-            .get("k6-seed0")
-            .map(|r| [r.metrics.joint_min_ade, r.metrics.joint_min_fde]);
-        let cols = [
-            k6n,
-            full.map(|f| f.0),
-            k20v,
-            paper.map(|p| p[3]),
-            paper.map(|p| p[4]),
-            joint,
-        ];
-        for (i, c) in cols.iter().enumerate() {
-            avg.add(i, *c);
-        }
-        let _ = writeln!(
-            doc,
-            "| {split} | {} | {} | {} | {} | {} | {} |",
-            show(k6n),
-            show_seeds(full),
-            show(k20v),
-            show(cols[3]),
-            show(cols[4]),
-            show(joint)
-        );
-    }
-    let _ = writeln!(
-        doc,
-        "| **average** | {} | {} | {} | {} | {} | {} |\n",
-        avg.get(0, n),
-        avg.get(1, n),
-        avg.get(2, n),
-        avg.get(3, n),
-        avg.get(4, n),
-        avg.get(5, n)
-    );
-    if let Some(full) = avg.mean(1) {
-        let _ = writeln!(
-            doc,
-            "Full model min₆ five-split average {} against Social-STGCNN's best-of-20 0.44/0.75: {}.{}\n",
-            pair(full[0], full[1]),
-            if full[0] < 0.44 && full[1] < 0.75 {
-                "better on both"
-            } else {
-                "not better on both"
-            },
-            if k20 { "" } else { " (no K=20 runs found)" }
-        );
-    }
 }
 
 fn training_table(doc: &mut String, groups: &[(&str, Group)]) {
@@ -460,6 +293,36 @@ fn vehicle_table(doc: &mut String, title: &str, g: &Group) {
     }
     let _ = writeln!(doc);
     spatial_effect(doc, g);
+    lane_changes(doc, g);
+}
+
+/// For each multimodal run with lane-change counts: how often its top-1 choice changes lane
+/// when the vehicle does, and when it does not.
+fn lane_changes(doc: &mut String, g: &Group) {
+    let lines: Vec<String> = g
+        .runs
+        .iter()
+        .filter(|(_, r)| r.metrics.k > 1)
+        .filter_map(|(variant, r)| {
+            let a = r.lateral?;
+            Some(format!(
+                "`{variant}`: the top-1 mode changes lane for {:.1}% of the {} targets that do \
+                 and for {:.1}% of the {} that keep their lane",
+                100.0 * a.change_recall(),
+                a.changes,
+                100.0 * a.false_change_rate(),
+                a.keeps
+            ))
+        })
+        .collect();
+    if !lines.is_empty() {
+        let _ = writeln!(
+            doc,
+            "Does the top-1 choice follow the manoeuvre? A lane change is a future that ends more \
+             than {SIM_LANE_CHANGE} m (half a lane) to the side of the last observed position. {}.\n",
+            lines.join("; ")
+        );
+    }
 }
 
 /// For each K run both with and without spatial interactions: the top-1 change that
@@ -499,12 +362,12 @@ fn spatial_effect(doc: &mut String, g: &Group) {
 pub fn run(args: &ReportArgs) -> Result<(), String> {
     let mut groups = Vec::new();
     for split in SPLITS {
-        if let Some(g) = read_group(&args.runs.join(split))? {
+        if let Some(g) = read_group(&args.runs.join(split), None)? {
             groups.push((split, g));
         }
     }
-    let sim = read_group(&args.runs.join("sim"))?;
-    let vtp = read_group(&args.runs.join("vtp"))?;
+    let sim = read_group(&args.runs.join("sim"), Some(SIM_LANE_CHANGE))?;
+    let vtp = read_group(&args.runs.join("vtp"), None)?;
     if groups.is_empty() && sim.is_none() && vtp.is_none() {
         return Err(format!(
             "{}: no finished run (no <group>/<variant>/best.safetensors)",
@@ -529,8 +392,9 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
         }
     );
     if !groups.is_empty() {
-        pedestrian_tables(&mut doc, &groups);
+        pedestrian_tables(&mut doc, &groups, pedestrian::Part::Test);
         ranker::ranker_table(&mut doc, &groups);
+        pedestrian_tables(&mut doc, &groups, pedestrian::Part::Val);
     }
     let mut all: Vec<(&str, Group)> = groups;
     if let Some(g) = sim {
@@ -554,6 +418,9 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
         all.push(("vtp", g));
     }
     training_table(&mut doc, &all);
+    if let Some(json) = &args.json {
+        records::write(json, &all)?;
+    }
     if let Some(notes) = &args.notes {
         let text = std::fs::read_to_string(notes)
             .map_err(|e| format!("{} (--notes): {e}", notes.display()))?;

@@ -8,7 +8,7 @@ use super::{Group, SEEDS, mean_sd};
 /// the mean `−ln π` of the best mode against a uniform ranker's `ln K`, and how often the
 /// most probable mode is the one mode index chosen most often (100%: a constant choice).
 pub(super) fn ranker_table(doc: &mut String, groups: &[(&str, Group)]) {
-    let rows: Vec<(&str, [f64; 3], usize, usize)> = groups
+    let rows: Vec<(&str, [f64; 4], usize, usize)> = groups
         .iter()
         .filter_map(|(split, g)| {
             let runs: Vec<_> = SEEDS.iter().filter_map(|s| g.runs.get(*s)).collect();
@@ -22,6 +22,7 @@ pub(super) fn ranker_table(doc: &mut String, groups: &[(&str, Group)]) {
                     mean(|m| m.top1_hit_rate),
                     mean(|m| m.ranker_nll),
                     mean(|m| m.top1_mode_share),
+                    mean(|m| m.best_fixed_hit_rate),
                 ],
                 k,
                 runs.len(),
@@ -37,23 +38,26 @@ pub(super) fn ranker_table(doc: &mut String, groups: &[(&str, Group)]) {
     );
     let _ = writeln!(
         doc,
-        "| split | most probable mode is the best | −ln π of the best mode (uniform: ln {k} = {:.3}) | targets whose most probable mode is the most chosen index |",
+        "| split | most probable mode is the best | the best fixed mode index is the best | −ln π of the best mode (uniform: ln {k} = {:.3}) | targets whose most probable mode is the most chosen index |",
         (k as f64).ln()
     );
-    let _ = writeln!(doc, "|---|---|---|---|");
-    for (split, [hit, nll, share], _, _) in &rows {
+    let _ = writeln!(doc, "|---|---|---|---|---|");
+    for (split, [hit, nll, share, fixed], _, _) in &rows {
         let _ = writeln!(
             doc,
-            "| {split} | {:.1}% | {nll:.3} | {:.1}% |",
+            "| {split} | {:.1}% | {:.1}% | {nll:.3} | {:.1}% |",
             100.0 * hit,
+            100.0 * fixed,
             100.0 * share
         );
     }
     let _ = writeln!(
         doc,
-        "\nA uniform guess finds the best mode for {:.1}% of targets. Where the last column is \
-         100% the ranker chose the same mode index for every target: top-1 is then that one \
-         mode's error, whatever the scene.\n",
+        "\nA uniform guess finds the best mode for {:.1}% of targets; the second column is what \
+         the best constant choice of one mode index finds, what a ranker that reads the scene \
+         must beat (the first column above the second). Where the last column is 100% the \
+         ranker chose the same mode index for every target: top-1 is then that one mode's \
+         error, whatever the scene.\n",
         100.0 / k as f64
     );
 }

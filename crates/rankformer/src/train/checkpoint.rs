@@ -134,10 +134,18 @@ fn config_of(path: &Path, meta: &BTreeMap<String, String>) -> Result<RunConfig, 
             path: path.to_path_buf(),
             message: format!("no `{CONFIG_KEY}` in the metadata: not a rankformer checkpoint"),
         })?;
-    RunConfig::from_toml(text).map_err(|message| CheckpointError::Invalid {
+    let config = RunConfig::from_toml(text).map_err(|message| CheckpointError::Invalid {
         path: path.to_path_buf(),
         message: format!("metadata `{CONFIG_KEY}`: {message}"),
-    })
+    })?;
+    config
+        .model
+        .validate()
+        .map_err(|message| CheckpointError::Invalid {
+            path: path.to_path_buf(),
+            message: format!("metadata `{CONFIG_KEY}`: {message}"),
+        })?;
+    Ok(config)
 }
 
 /// Loads weights into `store` (built from the checkpoint's own config) and returns the

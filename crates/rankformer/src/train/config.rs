@@ -119,6 +119,12 @@ impl TrainConfig {
         if self.epochs == 0 {
             return bad("epochs", "must be at least 1");
         }
+        if self.epochs > 1_000_000 {
+            return bad(
+                "epochs",
+                "at most 1000000 (with --max-minutes the budget decides)",
+            );
+        }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad("lr", "must be a positive number");
         }

@@ -101,6 +101,7 @@ pub fn train_on(
     group: &dyn Collective,
 ) -> Result<TrainSummary, TrainError> {
     config.train.validate().map_err(TrainError::Config)?;
+    config.model.validate().map_err(TrainError::Config)?;
     if data.train.is_empty() {
         return Err(TrainError::EmptySplit(
             "the training part has no window to train on".into(),
