@@ -139,9 +139,7 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
         return Err("--reps and --scenes must be positive".into());
     }
     let mut data = args.data.clone();
-    if data.is_unset() {
-        data.set_split("zara1");
-    }
+    data.default_split("zara1");
     // The reference batch is drawn from windows with at least one target (train.py's default).
     data.default_min_targets(1);
     let windows = data.windows(trajdata::eth_ucy::Part::Train)?;

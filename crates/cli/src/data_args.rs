@@ -153,6 +153,14 @@ impl DataArgs {
         self.min_targets.get_or_insert(n);
     }
 
+    /// Sets the ETH/UCY split unless a flag set one (for commands with a default split:
+    /// with `RANKFORMER_DATA` set and no `--split`, they still run).
+    pub fn default_split(&mut self, split: &str) {
+        if self.dataset == DatasetArg::EthUcy && self.split.is_none() {
+            self.set_split(split);
+        }
+    }
+
     /// Sets the split (for commands with a default one).
     pub fn set_split(&mut self, split: &str) {
         self.split = Some(split.to_string());

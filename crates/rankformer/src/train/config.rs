@@ -54,6 +54,10 @@ pub struct TrainConfig {
     pub mirror: bool,
     /// The validation figure that picks `best.safetensors`.
     pub select: Selection,
+    /// Shards of each training batch, each with its own forward and backward on its own
+    /// tape, run in parallel on the rayon workers and added in shard order: the shards, not
+    /// the thread count, fix the numbers (1 or 2 threads give the same run).
+    pub shards: usize,
     /// Windows per forward pass in validation and evaluation.
     pub eval_batch_scenes: usize,
     /// Seconds between mid-epoch checkpoints of the resumable state (0: after every step);
@@ -83,6 +87,7 @@ impl Default for TrainConfig {
             rotate: false,
             mirror: false,
             select: Selection::Top1Ade,
+            shards: 2,
             eval_batch_scenes: 32,
             checkpoint_seconds: 60.0,
         }
@@ -112,6 +117,9 @@ impl TrainConfig {
         let bad = |field: &str, why: &str| Err(format!("train.{field}: {why}"));
         if self.batch_scenes == 0 {
             return bad("batch_scenes", "must be at least 1");
+        }
+        if self.shards == 0 {
+            return bad("shards", "must be at least 1");
         }
         if self.eval_batch_scenes == 0 {
             return bad("eval_batch_scenes", "must be at least 1");

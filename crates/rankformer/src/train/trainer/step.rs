@@ -4,6 +4,7 @@
 use std::time::Instant;
 
 use autograd::Tape;
+use rayon::prelude::*;
 use nn::Mode;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -22,6 +23,78 @@ fn mix(seed: u64, step: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
+}
+
+/// One shard's gradient of its mean loss and its loss parts `[total, traj, prob]`.
+struct ShardResult {
+    grads: Vec<autograd::Tensor<f32>>,
+    parts: [f64; 3],
+}
+
+impl ShardResult {
+    /// Scales gradients and parts by `w` (the shard's share of the targets).
+    fn weighted(mut self, w: f64) -> Self {
+        if w != 1.0 {
+            let wf = w as f32;
+            for g in &mut self.grads {
+                g.data_mut().iter_mut().for_each(|x| *x *= wf);
+            }
+            self.parts = self.parts.map(|v| v * w);
+        }
+        self
+    }
+}
+
+/// What a shard's forward and backward read (shared, read-only, by the rayon workers).
+struct ShardContext<'a> {
+    config: &'a crate::train::RunConfig,
+    data: &'a crate::train::TrainData,
+    model: &'a crate::model::RankFormer,
+    store: &'a nn::ParamStore<f32>,
+}
+
+impl ShardContext<'_> {
+    /// Forward and backward of the windows `at` (positions in the step's `indices`) on a
+    /// tape of their own.
+    fn gradients(
+        &self,
+        at: &[usize],
+        indices: &[usize],
+        augment: &[(f64, bool)],
+        eps: f64,
+        seed: u64,
+    ) -> ShardResult {
+        let t = &self.config.train;
+        let scenes: Vec<_> = at
+            .iter()
+            .map(|&i| {
+                let (angle, mirror) = augment[i];
+                scene_transformed(&self.data.train[indices[i]], &self.data.scene, angle, mirror)
+            })
+            .collect();
+        let refs: Vec<_> = scenes.iter().collect();
+        let x = ModelInput::<f32>::from_batch_decoding(
+            &batch(&refs, t.max_agents),
+            Decode::Targets,
+            self.config.model.agent_frame,
+        );
+        let tape = Tape::new();
+        let p = self.store.bind(&tape, Mode::Train { seed });
+        let loss = rankformer_loss(
+            &self.model.forward(&p, &x),
+            &x,
+            eps,
+            t.alpha,
+            t.distance(),
+            t.ranker_temperature,
+        );
+        let total = loss.total.value().item() as f64;
+        let grads = p.gradients(&tape.backward(&loss.total));
+        ShardResult {
+            grads,
+            parts: [total, loss.traj as f64, loss.prob as f64],
+        }
+    }
 }
 
 impl Trainer<'_> {
@@ -64,51 +137,73 @@ impl Trainer<'_> {
                 .collect();
             (zeros, [0.0f64; 3])
         } else {
-            let scenes: Vec<_> = mine
-                .iter()
-                .map(|&at| {
-                    let (angle, mirror) = augment[at];
-                    scene_transformed(
-                        &self.data.train[indices[at]],
-                        &self.data.scene,
-                        angle,
-                        mirror,
-                    )
+            // This rank's windows split again into `train.shards` fixed shards (balanced by
+            // cost, independent of the thread count), each with its own forward and backward
+            // on its own tape, in parallel on the rayon workers; the shards' gradients, each
+            // weighted by its share of the targets, are added in shard order. So the same
+            // seed gives the same numbers on 1 or 2 threads.
+            let shard_of = balance(
+                &mine
+                    .iter()
+                    .map(|&at| costs[at])
+                    .collect::<Vec<_>>(),
+                t.shards.clamp(1, mine.len()),
+            );
+            let shards: Vec<Vec<usize>> = (0..t.shards.clamp(1, mine.len()))
+                .map(|s| {
+                    mine.iter()
+                        .zip(&shard_of)
+                        .filter(|&(_, &r)| r == s)
+                        .map(|(&at, _)| at)
+                        .collect()
+                })
+                .filter(|v: &Vec<usize>| !v.is_empty())
+                .collect();
+            let single = shards.len() == 1;
+            let ctx = ShardContext {
+                config: &self.config,
+                data: self.data,
+                model: &self.model,
+                store: &self.store,
+            };
+            let target_counts = &self.target_counts;
+            let results: Vec<ShardResult> = shards
+                .par_iter()
+                .enumerate()
+                .map(|(s, windows)| {
+                    let shard_targets: usize =
+                        windows.iter().map(|&at| target_counts[indices[at]]).sum();
+                    // One shard keeps the step's own seed (the numbers of earlier versions).
+                    let seed = if single {
+                        step_seed
+                    } else {
+                        mix(step_seed, s as u64)
+                    };
+                    ctx.gradients(windows, indices, &augment, eps, seed)
+                        .weighted(shard_targets as f64 / local_targets.max(1) as f64)
                 })
                 .collect();
-            let refs: Vec<_> = scenes.iter().collect();
-            let x = ModelInput::<f32>::from_batch_decoding(
-                &batch(&refs, t.max_agents),
-                Decode::Targets,
-                self.config.model.agent_frame,
-            );
-            let tape = Tape::new();
-            let p = self.store.bind(&tape, Mode::Train { seed: step_seed });
-            let loss = rankformer_loss(
-                &self.model.forward(&p, &x),
-                &x,
-                eps,
-                t.alpha,
-                t.distance(),
-                t.ranker_temperature,
-            );
-            let total = loss.total.value().item() as f64;
-            let mut grads = p.gradients(&tape.backward(&loss.total));
-            drop(p);
+            let mut results = results.into_iter();
+            let first = results.next().expect("at least one shard");
+            let (mut grads, mut parts) = (first.grads, first.parts);
+            for r in results {
+                for (g, h) in grads.iter_mut().zip(&r.grads) {
+                    g.data_mut()
+                        .iter_mut()
+                        .zip(h.data())
+                        .for_each(|(a, b)| *a += b);
+                }
+                for (a, b) in parts.iter_mut().zip(r.parts) {
+                    *a += b;
+                }
+            }
             if self.group.size() > 1 {
                 let w = weight as f32;
                 for g in &mut grads {
                     g.data_mut().iter_mut().for_each(|x| *x *= w);
                 }
             }
-            (
-                grads,
-                [
-                    total * weight,
-                    loss.traj as f64 * weight,
-                    loss.prob as f64 * weight,
-                ],
-            )
+            (grads, parts.map(|v| v * weight))
         };
         let [mut total, mut traj, mut prob] = parts;
         if self.group.size() > 1 {
