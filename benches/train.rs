@@ -48,7 +48,7 @@ fn bencher() -> TrainBencher {
             obs: cut.obs,
             pred: cut.pred,
             dt: 0.5,
-            ..Default::default()
+            ..rankformer::ModelConfig::paper()
         };
         TrainBencher::new(&config, &bench_batch(&w, 8, &scene))
     }

@@ -163,6 +163,10 @@ mod gradcheck {
     }
 
     fn check_config(config: &ModelConfig) {
+        check_with(config, rankformer::TrajDistance::Mse.into());
+    }
+
+    fn check_with(config: &ModelConfig, distance: rankformer::DistanceSpec) {
         let (mut store, model) = model_of(config);
         // Biases start at zero, and zero-valued inputs (padding, the last observed position,
         // e_k − e_k) would then put ReLUs exactly on their kink, where finite differences are
@@ -194,15 +198,7 @@ mod gradcheck {
         autograd::gradcheck::check_gradients(
             |v: &[Var<f64>]| {
                 let p = Binding::from_vars(v[0].tape(), v.to_vec(), Mode::Eval);
-                rankformer_loss(
-                    &model.forward(&p, &x),
-                    &x,
-                    0.2,
-                    1.0,
-                    rankformer::TrajDistance::Mse,
-                    None,
-                )
-                .total
+                rankformer_loss(&model.forward(&p, &x), &x, 0.2, 1.0, distance, None).total
             },
             &values,
             &config,
@@ -226,6 +222,38 @@ mod gradcheck {
     #[test]
     fn whole_loss_without_spatial_attention() {
         check(false);
+    }
+
+    /// The paper's decoder (`K·T_pred` step tokens, world axes, no neighbour tokens).
+    #[test]
+    fn whole_loss_of_the_papers_model() {
+        check_config(&ModelConfig {
+            decoder: rankformer::DecoderKind::Steps,
+            agent_frame: rankformer::AgentFrame::Translation,
+            neighbours: 0,
+            ..tiny(true)
+        });
+    }
+
+    /// The learned baseline over the agent's own states.
+    #[test]
+    fn whole_loss_of_the_own_states_mlp() {
+        check_config(&ModelConfig {
+            architecture: rankformer::Architecture::OwnMlp,
+            ..tiny(false)
+        });
+    }
+
+    /// The L2 distance with an endpoint term (`d_ik = ADE + w·FDE`), on the default model.
+    #[test]
+    fn whole_loss_with_the_l2_distance_and_an_endpoint_term() {
+        check_with(
+            &tiny(true),
+            rankformer::DistanceSpec {
+                kind: rankformer::TrajDistance::L2,
+                endpoint_weight: 0.7,
+            },
+        );
     }
 
     #[test]
@@ -394,4 +422,51 @@ fn soft_ranker_target_is_the_softmax_of_negative_distances() {
     );
     let sharp = rankformer_loss(&out, &x, eps, 1.0, mse, Some(1e-9));
     assert!((sharp.prob - hard.prob).abs() < 1e-9);
+}
+
+/// `d_ik = ADE_ik + w·FDE_ik` with the L2 distance: `L_traj` at ε = 0 is the mean over targets
+/// of the smallest such sum, recomputed here from the outputs.
+#[test]
+fn endpoint_term_adds_the_last_steps_distance_to_the_winner_and_l_traj() {
+    let (store, model) = model_of(&tiny(true));
+    let x = input();
+    let tape = Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let w = 0.7;
+    let spec = rankformer::DistanceSpec {
+        kind: rankformer::TrajDistance::L2,
+        endpoint_weight: w,
+    };
+    let loss = rankformer_loss(&out, &x, 0.0, 1.0, spec, None);
+    let (traj, future, k) = (out.traj.value(), &x.future, 3);
+    let pred = traj.shape()[2];
+    let mut expected = 0.0;
+    let mut targets = 0;
+    for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+        let best = (0..k)
+            .map(|m| {
+                let step = |s: usize| {
+                    let at = |c: usize| {
+                        traj.data()[((i * k + m) * pred + s) * 2 + c]
+                            - future.data()[(i * pred + s) * 2 + c]
+                    };
+                    (at(0).powi(2) + at(1).powi(2) + 1e-6).sqrt()
+                };
+                (0..pred).map(step).sum::<f64>() / pred as f64 + w * step(pred - 1)
+            })
+            .fold(f64::INFINITY, f64::min);
+        expected += best;
+        targets += 1;
+    }
+    expected /= targets as f64;
+    assert!(
+        (loss.traj - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        loss.traj
+    );
+    let plain = rankformer_loss(&out, &x, 0.0, 1.0, rankformer::TrajDistance::L2, None);
+    assert!(
+        loss.traj > plain.traj + 1e-6,
+        "the endpoint term adds to L_traj"
+    );
 }

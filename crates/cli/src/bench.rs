@@ -151,7 +151,8 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
         obs: cut.obs,
         pred: cut.pred,
         dt: data.scene_config()?.dt,
-        ..Default::default()
+        // The paper's model: the work PyTorch's model.py does.
+        ..rankformer::ModelConfig::paper()
     };
     let b = rankformer::bench::bench_batch(&windows, args.scenes, &data.scene_config()?);
     let r = rankformer::bench::bench_train(&config, &b, args.reps);

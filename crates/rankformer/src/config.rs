@@ -76,6 +76,19 @@ pub const MAX_MODES: usize = 256;
 pub const MAX_PARAMETERS: usize = 1 << 28;
 
 impl ModelConfig {
+    /// The paper's model as sessions 1–7 built it and PyTorch's `model.py` anchor does
+    /// (`scripts/paper.toml`): `K·T_pred` decoder query tokens with a displacement per step,
+    /// world axes (translated agent frames, world-frame `Δs_ij`), no decoder neighbour
+    /// tokens. What the benchmarks time, for equal work beside PyTorch.
+    pub fn paper() -> Self {
+        Self {
+            decoder: DecoderKind::Steps,
+            agent_frame: AgentFrame::Translation,
+            neighbours: 0,
+            ..Self::default()
+        }
+    }
+
     /// Checks that a network can be built from the config: every size positive where it
     /// must be, `d_model` a multiple of `heads`, and the sizes within what a CPU process can
     /// hold.
@@ -231,6 +244,17 @@ mod tests {
         let mut c = ModelConfig::default();
         change(&mut c);
         c.validate().expect_err("an invalid config")
+    }
+
+    #[test]
+    fn the_paper_config_file_is_the_paper_constructor() {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../scripts/paper.toml"
+        ))
+        .expect("scripts/paper.toml");
+        let run = crate::train::RunConfig::from_toml(&text).expect("a valid config");
+        assert_eq!(run.model, ModelConfig::paper());
     }
 
     #[test]

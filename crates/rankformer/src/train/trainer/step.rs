@@ -4,10 +4,10 @@
 use std::time::Instant;
 
 use autograd::Tape;
-use rayon::prelude::*;
 use nn::Mode;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use trajdata::batch::{augmentation, batch, shuffled};
 use trajdata::scene::scene_transformed;
 
@@ -69,7 +69,12 @@ impl ShardContext<'_> {
             .iter()
             .map(|&i| {
                 let (angle, mirror) = augment[i];
-                scene_transformed(&self.data.train[indices[i]], &self.data.scene, angle, mirror)
+                scene_transformed(
+                    &self.data.train[indices[i]],
+                    &self.data.scene,
+                    angle,
+                    mirror,
+                )
             })
             .collect();
         let refs: Vec<_> = scenes.iter().collect();
@@ -143,10 +148,7 @@ impl Trainer<'_> {
             // weighted by its share of the targets, are added in shard order. So the same
             // seed gives the same numbers on 1 or 2 threads.
             let shard_of = balance(
-                &mine
-                    .iter()
-                    .map(|&at| costs[at])
-                    .collect::<Vec<_>>(),
+                &mine.iter().map(|&at| costs[at]).collect::<Vec<_>>(),
                 t.shards.clamp(1, mine.len()),
             );
             let shards: Vec<Vec<usize>> = (0..t.shards.clamp(1, mine.len()))
