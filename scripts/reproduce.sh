@@ -65,13 +65,13 @@ for split in $splits; do
     echo "$split/mlp-k6 $mlp --k 6" >> "$list"
     echo "$split/mlp-k20 $mlp --k 20 --select min-ade" >> "$list"
 done
-sim="--dataset synthetic --sim-minutes 30 --epochs $e_sim"
+sim="--dataset synthetic --sim-minutes 30 --config scripts/vehicles.toml --epochs $e_sim"
 echo "sim/k1-nospatial $sim --k 1 --no-spatial" >> "$list"
 echo "sim/k5-nospatial $sim --k 5 --no-spatial" >> "$list"
 echo "sim/k1 $sim --k 1" >> "$list"
 echo "sim/k5 $sim --k 5" >> "$list"
 if [ -d "$data/vtp_tl/train" ]; then
-    echo "vtp/k5 --dataset csv --data $data/vtp_tl --k 5 --epochs $e_vtp" >> "$list"
+    echo "vtp/k5 --dataset csv --data $data/vtp_tl --config scripts/vehicles.toml --k 5 --epochs $e_vtp" >> "$list"
 fi
 # `--only <group>/<variant>`: that one run by itself (same command, same numbers), no report.
 if [ -n "$only" ]; then

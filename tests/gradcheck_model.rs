@@ -23,6 +23,8 @@ fn tiny(spatial: bool) -> ModelConfig {
         obs: 3,
         pred: 2,
         spatial,
+        // The decoder's neighbour tokens are an inter-agent path: on with `spatial`.
+        neighbours: if spatial { 2 } else { 0 },
         ..ModelConfig::default()
     }
 }

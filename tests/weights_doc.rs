@@ -33,7 +33,7 @@ fn the_weights_document_lists_every_reference_tensor_and_its_shape() {
         .collect();
     assert_eq!(
         built.len(),
-        185,
+        181,
         "the reference model's tensor count changed"
     );
     assert_eq!(

@@ -63,7 +63,9 @@ pub struct ModelConfig {
     /// Not in the paper: the trajectory decoder also cross-attends to each decoded agent's
     /// nearest `neighbours` agents at its last observed frame, one token each (their encoded
     /// history plus an MLP of their position and motion in the agent's own frame,
-    /// `decoder.neighbour`). 0: the decoder reads the agent's own history only (the paper's).
+    /// `decoder.neighbour`). 0 (the default, and the paper's): the decoder reads the
+    /// agent's own history only. Pedestrians gain from 8 (`scripts/eth_ucy.toml`), vehicles
+    /// lose (`docs/paper-map.md`).
     pub neighbours: usize,
 }
 
@@ -231,7 +233,7 @@ impl Default for ModelConfig {
             ranker_sees_paths: false,
             decoder: DecoderKind::Modes,
             architecture: Architecture::Rankformer,
-            neighbours: 8,
+            neighbours: 0,
         }
     }
 }
