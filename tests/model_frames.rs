@@ -94,6 +94,21 @@ fn slow_agents_keep_the_world_axes() {
     }
 }
 
+/// A small network of `config` in f64, its parameters drawn from `seed`.
+fn build(
+    config: &rankformer::ModelConfig,
+    seed: u64,
+) -> (nn::ParamStore<f64>, rankformer::RankFormer) {
+    use rand::SeedableRng;
+    let mut store = nn::ParamStore::<f64>::new();
+    let model = rankformer::RankFormer::new(
+        &mut store,
+        config,
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+    );
+    (store, model)
+}
+
 /// A crowd of `n` walkers (more slots than `window`'s three).
 fn crowd(n: usize) -> Window {
     let mut w = window([1.0, 1.2, 0.8], 0.02);
@@ -115,8 +130,7 @@ fn crowd(n: usize) -> Window {
 #[test]
 fn predictions_do_not_depend_on_the_other_scenes_of_a_batch() {
     use autograd::Tape;
-    use nn::{Mode, ParamStore};
-    use rand::SeedableRng;
+    use nn::Mode;
     let config = rankformer::ModelConfig {
         d_model: 16,
         heads: 2,
@@ -125,12 +139,7 @@ fn predictions_do_not_depend_on_the_other_scenes_of_a_batch() {
         k: 3,
         ..Default::default()
     };
-    let mut store = ParamStore::<f64>::new();
-    let model = rankformer::RankFormer::new(
-        &mut store,
-        &config,
-        &mut rand_chacha::ChaCha8Rng::seed_from_u64(3),
-    );
+    let (store, model) = build(&config, 3);
     let cfg = SceneConfig::default();
     let a = scene(&window([1.0, 1.5, 0.7], 0.03), &cfg, 0.0);
     let b = scene(&crowd(9), &cfg, 0.0);
@@ -168,8 +177,7 @@ fn predictions_do_not_depend_on_the_other_scenes_of_a_batch() {
 #[test]
 fn heading_frame_models_do_not_see_the_scene_rotation() {
     use autograd::Tape;
-    use nn::{Mode, ParamStore};
-    use rand::SeedableRng;
+    use nn::Mode;
     for (frame, invariant) in [
         (AgentFrame::Heading, true),
         (AgentFrame::Translation, false),
@@ -185,12 +193,7 @@ fn heading_frame_models_do_not_see_the_scene_rotation() {
             agent_frame: frame,
             ..Default::default()
         };
-        let mut store = ParamStore::<f64>::new();
-        let model = rankformer::RankFormer::new(
-            &mut store,
-            &config,
-            &mut rand_chacha::ChaCha8Rng::seed_from_u64(5),
-        );
+        let (store, model) = build(&config, 5);
         let run = |rotation: f64| {
             let s = scene(&crowd(7), &SceneConfig::default(), rotation);
             let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame);
@@ -223,8 +226,7 @@ fn heading_frame_models_do_not_see_the_scene_rotation() {
 #[test]
 fn neighbour_tokens_do_not_depend_on_the_order_of_agents() {
     use autograd::Tape;
-    use nn::{Mode, ParamStore};
-    use rand::SeedableRng;
+    use nn::Mode;
     let config = rankformer::ModelConfig {
         d_model: 16,
         heads: 2,
@@ -237,15 +239,14 @@ fn neighbour_tokens_do_not_depend_on_the_order_of_agents() {
         spatial: false,
         ..Default::default()
     };
-    let mut store = ParamStore::<f64>::new();
-    let model = rankformer::RankFormer::new(
-        &mut store,
-        &config,
-        &mut rand_chacha::ChaCha8Rng::seed_from_u64(9),
-    );
+    let (store, model) = build(&config, 9);
     let predict = |w: &Window| {
         let s = scene(w, &SceneConfig::default(), 0.0);
-        let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame());
+        let x = ModelInput::<f64>::from_batch_decoding(
+            &batch(&[&s], None),
+            Decode::All,
+            AgentFrame::Heading,
+        );
         let tape = Tape::no_grad();
         let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
         // Per agent id: its K paths.
@@ -262,9 +263,6 @@ fn neighbour_tokens_do_not_depend_on_the_order_of_agents() {
         rows.sort_by_key(|r| r.0);
         rows
     };
-    fn frame() -> AgentFrame {
-        AgentFrame::Heading
-    }
     let w = crowd(8);
     let mut reversed = w.clone();
     reversed.agents.reverse();
