@@ -31,6 +31,9 @@ epochs = 2
 batch_scenes = 4
 warmup_steps = 2
 checkpoint_seconds = 0.0
+# One tape a rank: the comparison is of the MPI split alone (in-process shards regroup the
+# same windows, which moves the sums by rounding; cli_train checks shards on their own).
+shards = 1
 "#;
 
 fn train_args(config: &Path, out: &Path) -> Vec<String> {

@@ -282,3 +282,36 @@ struct RunConfigView {
     sim_seed: i64,
     metrics: Vec<String>,
 }
+
+/// In-process data parallelism: with `train.shards = 2` a run on 1 thread and on 2 threads
+/// writes byte-identical checkpoints and the same metrics (the shards, not the threads, fix
+/// the numbers), and the shards are real: one shard gives other weights.
+#[test]
+fn shards_give_the_same_run_on_one_and_two_threads() {
+    let dir = scratch("shards");
+    let two = config_file(&dir, "shards = 2\n");
+    let mut runs = Vec::new();
+    for threads in ["1", "2"] {
+        let out = dir.join(format!("threads{threads}"));
+        let (code, _, err) = run(train_cmd(&two, &out).env("RAYON_NUM_THREADS", threads));
+        assert_eq!(code, 0, "{err}");
+        runs.push(out);
+    }
+    assert_eq!(
+        std::fs::read(runs[0].join("best.safetensors")).unwrap(),
+        std::fs::read(runs[1].join("best.safetensors")).unwrap()
+    );
+    assert_eq!(
+        metrics_without_time(&runs[0]),
+        metrics_without_time(&runs[1])
+    );
+    let one = config_file(&dir, "shards = 1\n");
+    let out = dir.join("one-shard");
+    let (code, _, err) = run(train_cmd(&one, &out).env("RAYON_NUM_THREADS", "2"));
+    assert_eq!(code, 0, "{err}");
+    assert_ne!(
+        weight_bits(&out.join("best.safetensors")),
+        weight_bits(&runs[0].join("best.safetensors"))
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
