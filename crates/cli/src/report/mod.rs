@@ -382,7 +382,7 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
          Every number is ours unless a column says *paper* (the claims of \
          `rankformer.tex`, copied, never re-measured). Runs use the thread count in the \
          training table; the same seed and thread count give the same numbers. What was tried \
-         to get here, and why the model sits near constant velocity on top-1: {}\n",
+         to get here, and what limits the model: {}\n",
         args.command,
         args.runs.display(),
         if args.notes.is_some() {
