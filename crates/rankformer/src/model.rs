@@ -408,6 +408,27 @@ impl Transformer {
         (memory, Tensor::from_vec(pad, &[m, t + slots]))
     }
 
+    /// The decoder blocks over queries `y` (attention along `axis`), each cross-attending to
+    /// `memory` with its padding, then the decoder's final LayerNorm.
+    fn decode<T: Float>(
+        &self,
+        p: &Binding<T>,
+        mut y: Var<T>,
+        axis: isize,
+        memory: &Var<T>,
+        memory_pad: &Tensor<bool>,
+    ) -> Var<T> {
+        for block in &self.decoder {
+            let args = BlockArgs {
+                memory: Some(memory),
+                memory_padding: Some(memory_pad),
+                ..Default::default()
+            };
+            y = block.forward(p, &y, axis, args).out;
+        }
+        self.dec_ln.forward(p, &y)
+    }
+
     /// The forward pass (see [`RankFormer::forward_traced`]).
     fn forward_traced<T: Float>(
         &self,
@@ -507,7 +528,7 @@ impl Transformer {
         // `pooled` [M, K, d]: each mode's decoder features, what the ranker reads.
         let (pooled, mut traj) = match cfg.decoder {
             DecoderKind::Steps => {
-                let mut y = query
+                let y = query
                     .reshape(&[m, 1, 1, d])
                     .add(&e.reshape(&[1, k, 1, d]))
                     .add(&pe_pred.reshape(&[1, 1, pred, d]));
@@ -517,29 +538,13 @@ impl Transformer {
                 let memory_pad = Tensor::from_fn(&[m * k, lm], |i| {
                     memory_pad.data()[repeated[i / lm] * lm + i % lm]
                 });
-                for block in &self.decoder {
-                    let args = BlockArgs {
-                        memory: Some(&memory),
-                        memory_padding: Some(&memory_pad),
-                        ..Default::default()
-                    };
-                    y = block.forward(p, &y, 2, args).out;
-                }
-                let y = self.dec_ln.forward(p, &y);
+                let y = self.decode(p, y, 2, &memory, &memory_pad);
                 let traj = self.head.forward(p, &y).cumsum(2);
                 (y.mean(&[2], false), traj)
             }
             DecoderKind::Modes => {
-                let mut y = query.reshape(&[m, 1, d]).add(&e.reshape(&[1, k, d]));
-                for block in &self.decoder {
-                    let args = BlockArgs {
-                        memory: Some(&memory),
-                        memory_padding: Some(&memory_pad),
-                        ..Default::default()
-                    };
-                    y = block.forward(p, &y, 1, args).out;
-                }
-                let y = self.dec_ln.forward(p, &y);
+                let y = query.reshape(&[m, 1, d]).add(&e.reshape(&[1, k, d]));
+                let y = self.decode(p, y, 1, &memory, &memory_pad);
                 let traj = self.head.forward(p, &y).reshape(&[m, k, pred, 2]);
                 (y, traj)
             }

@@ -147,11 +147,9 @@ impl Trainer<'_> {
             // on its own tape, in parallel on the rayon workers; the shards' gradients, each
             // weighted by its share of the targets, are added in shard order. So the same
             // seed gives the same numbers on 1 or 2 threads.
-            let shard_of = balance(
-                &mine.iter().map(|&at| costs[at]).collect::<Vec<_>>(),
-                t.shards.clamp(1, mine.len()),
-            );
-            let shards: Vec<Vec<usize>> = (0..t.shards.clamp(1, mine.len()))
+            let count = t.shards.clamp(1, mine.len());
+            let shard_of = balance(&mine.iter().map(|&at| costs[at]).collect::<Vec<_>>(), count);
+            let shards: Vec<Vec<usize>> = (0..count)
                 .map(|s| {
                     mine.iter()
                         .zip(&shard_of)
