@@ -31,6 +31,11 @@ fn tiny(spatial: bool) -> ModelConfig {
 
 /// Two scenes: 3 and 2 agents (one context agent seen once, so padding and masks are used).
 fn input() -> ModelInput<f64> {
+    input_in(rankformer::AgentFrame::Translation)
+}
+
+/// [`input`]'s two scenes, each agent's states in `frame`.
+fn input_in(frame: rankformer::AgentFrame) -> ModelInput<f64> {
     let track = |x0: f64,
                  y0: f64,
                  vx: f64,
@@ -92,7 +97,7 @@ fn input() -> ModelInput<f64> {
         ..Default::default()
     };
     let (a, b) = (scene(&w1, &cfg, 0.0), scene(&w2, &cfg, 0.0));
-    ModelInput::from_batch(&batch(&[&a, &b], None))
+    ModelInput::from_batch_decoding(&batch(&[&a, &b], None), rankformer::Decode::All, frame)
 }
 
 fn model(spatial: bool) -> (ParamStore<f64>, RankFormer) {
@@ -191,7 +196,11 @@ mod gradcheck {
                 &shape,
             );
         }
-        let x = input();
+        let x = if config.agent_frame == rankformer::AgentFrame::HeadingSpeed {
+            input_in(config.agent_frame)
+        } else {
+            input()
+        };
         let config = GradCheckConfig {
             max_elements_per_input: Some(3),
             ..Default::default()
@@ -233,6 +242,18 @@ mod gradcheck {
             decoder: rankformer::DecoderKind::Steps,
             agent_frame: rankformer::AgentFrame::Translation,
             neighbours: 0,
+            ..tiny(true)
+        });
+    }
+
+    /// Speed-scaled heading frames (every length in units of the agent's speed, the paths
+    /// scaled back) with the decoder's queries made from the whole observed history.
+    #[test]
+    fn whole_loss_in_speed_scaled_frames_with_history_queries() {
+        check_config(&ModelConfig {
+            agent_frame: rankformer::AgentFrame::HeadingSpeed,
+            decoder_query: rankformer::DecoderQuery::History,
+            neighbours: 2,
             ..tiny(true)
         });
     }
@@ -284,6 +305,7 @@ fn adamw_steps_fit_a_tiny_batch() {
         obs: x64.obs,
         local: to32(&x64.local),
         frame_angle: x64.frame_angle.clone(),
+        frame_scale: x64.frame_scale.clone(),
         world: to32(&x64.world),
         obs_mask: x64.obs_mask.clone(),
         encoded: x64.encoded.clone(),

@@ -275,3 +275,75 @@ fn neighbour_tokens_do_not_depend_on_the_order_of_agents() {
     let (c, d) = (predict(&crowd(8)), predict(&crowd(3)));
     assert!(max_diff(&c[0].1, &d[0].1) > 1e-6);
 }
+
+/// With speed-scaled heading frames every length the model reads for an agent is in units
+/// of its observed speed, so scaling every length of a scene by `c` (people walking `c`
+/// times as fast and as far apart) scales every predicted path by `c` and leaves the mode
+/// probabilities unchanged. Plain heading frames do not: the check can fail.
+#[test]
+fn speed_scaled_frames_scale_predictions_with_the_scene() {
+    use autograd::Tape;
+    use nn::Mode;
+    let scaled = |w: &Window, c: f64| {
+        let mut w = w.clone();
+        for a in &mut w.agents {
+            for p in a.positions.iter_mut().flatten() {
+                *p = [p[0] * c, p[1] * c];
+            }
+        }
+        w
+    };
+    for (frame, equivariant) in [
+        (AgentFrame::HeadingSpeed, true),
+        (AgentFrame::Heading, false),
+    ] {
+        let config = rankformer::ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ffn: 24,
+            bias_hidden: 8,
+            k: 3,
+            neighbours: 4,
+            agent_frame: frame,
+            ..Default::default()
+        };
+        let (store, model) = build(&config, 11);
+        let run = |c: f64| {
+            let s = scene(&scaled(&crowd(7), c), &SceneConfig::default(), 0.0);
+            let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame);
+            // Every agent of the crowd walks faster than the floor at both scales.
+            for &slot in &x.real {
+                assert!(frame != AgentFrame::HeadingSpeed || x.frame_scale[slot] > 0.6);
+            }
+            let tape = Tape::no_grad();
+            let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+            (out.traj.value().clone(), out.log_probs.value().clone())
+        };
+        let (t1, p1) = run(1.0);
+        for c in [1.7, 2.5] {
+            let (tc, pc) = run(c);
+            let back: Vec<f64> = tc.data().iter().map(|v| v / c).collect();
+            let change = max_diff(t1.data(), &back).max(max_diff(p1.data(), pc.data()));
+            if equivariant {
+                assert!(change < 1e-3, "speed-scaled frames, scale {c}: {change}");
+            } else {
+                assert!(change > 1e-3, "heading frames, scale {c}: {change}");
+            }
+        }
+    }
+}
+
+#[test]
+fn observed_speed_is_the_mean_speed_of_present_frames() {
+    let w = window([1.5, 0.9, 0.3], 0.0);
+    let x = input(&w, 0.0, AgentFrame::HeadingSpeed);
+    // Agents 0 and 1 walk straight at 1.5 and 0.9 m/s; agent 2 at 0.3, below the floor.
+    let expect = [1.5, 0.9, rankformer::MIN_SCALE_SPEED];
+    for (&slot, want) in x.real.iter().zip(expect) {
+        assert!((x.frame_scale[slot] - want).abs() < 1e-4, "slot {slot}");
+    }
+    // Own positions are in units of that speed: agent 0's frame before the last is one
+    // 0.4 s step behind it, along −x.
+    let st = &x.local.data()[6 * 7..7 * 7];
+    assert!((st[0] + 0.4).abs() < 1e-4, "{st:?}");
+}

@@ -103,22 +103,28 @@ fn attention(args: &AttentionArgs) -> Result<(), String> {
     match args.format {
         Format::Json => {
             let text = serde_json::to_string_pretty(&records).map_err(|e| e.to_string())?;
-            println!("{text}");
+            say!("{text}");
         }
         Format::Table => {
-            println!(
+            say!(
                 "threads {}, measured bandwidth {:.1} GB/s, GEMM {:.1} GFLOP/s",
                 rayon_threads(),
                 floors.bandwidth_gbs,
                 floors.gemm_gflops
             );
-            println!(
+            say!(
                 "{:<9} {:<17} {:>11} {:>8} {:>12} {:>13} {:>9}",
-                "shape", "pass", "median µs", "GFLOP/s", "mem floor µs", "flop floor µs", "× floor"
+                "shape",
+                "pass",
+                "median µs",
+                "GFLOP/s",
+                "mem floor µs",
+                "flop floor µs",
+                "× floor"
             );
             for r in &records {
                 let floor = r.memory_floor_us.max(r.compute_floor_us);
-                println!(
+                say!(
                     "{:<9} {:<17} {:>11.1} {:>8.2} {:>12.1} {:>13.1} {:>9.1}",
                     r.shape,
                     r.pass,
@@ -157,9 +163,9 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
     let b = rankformer::bench::bench_batch(&windows, args.scenes, &data.scene_config()?);
     let r = rankformer::bench::bench_train(&config, &b, args.reps);
     match args.format {
-        Format::Json => println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?),
+        Format::Json => say!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?),
         Format::Table => {
-            println!(
+            say!(
                 "bench batch: {} scenes, N_max={}, agents={}, targets={}, padded slots={}, \
                  {} threads, median of {}",
                 r.scenes,
@@ -170,13 +176,15 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
                 r.threads,
                 r.reps
             );
-            println!(
+            say!(
                 "  train step  {:>8.2} ms (decoding targets)   {:>8.2} ms (decoding all agents)",
-                r.train_step_ms, r.train_step_all_agents_ms
+                r.train_step_ms,
+                r.train_step_all_agents_ms
             );
-            println!(
+            say!(
                 "  inference   {:>8.2} ms (decoding all agents) {:>8.2} ms (decoding targets)",
-                r.inference_ms, r.inference_targets_ms
+                r.inference_ms,
+                r.inference_targets_ms
             );
         }
     }

@@ -118,12 +118,12 @@ fn stats(args: &StatsArgs) -> Result<(), String> {
             } else {
                 serde_json::to_string_pretty(&records)
             };
-            println!("{}", json.map_err(|e| e.to_string())?);
+            say!("{}", json.map_err(|e| e.to_string())?);
         }
         Format::Table => {
             for r in &records {
                 let s = &r.stats;
-                println!(
+                say!(
                     "{} / {}: {} files, {} rows, {} agents, {} windows, {} targets (protocol {}, {}+{} frames)",
                     r.split,
                     r.part.dir(),
@@ -136,17 +136,31 @@ fn stats(args: &StatsArgs) -> Result<(), String> {
                     s.obs,
                     s.pred
                 );
-                println!(
+                say!(
                     "  {:<28} {:>7} {:>7} {:>7} {:>5} {:>5} {:>8} {:>8}",
-                    "file", "rows", "agents", "frames", "step", "gaps", "windows", "targets"
+                    "file",
+                    "rows",
+                    "agents",
+                    "frames",
+                    "step",
+                    "gaps",
+                    "windows",
+                    "targets"
                 );
                 for f in &s.per_file {
                     let step = f
                         .frame_step
                         .map_or_else(|| "-".to_string(), |s| s.to_string());
-                    println!(
+                    say!(
                         "  {:<28} {:>7} {:>7} {:>7} {:>5} {:>5} {:>8} {:>8}",
-                        f.file, f.rows, f.agents, f.frames, step, f.gaps, f.windows, f.targets
+                        f.file,
+                        f.rows,
+                        f.agents,
+                        f.frames,
+                        step,
+                        f.gaps,
+                        f.windows,
+                        f.targets
                     );
                 }
             }

@@ -143,7 +143,7 @@ pub fn run(args: &DemoArgs) -> Result<(), String> {
             }
         }
         if epoch == 1 || epoch % 5 == 0 || epoch == args.epochs {
-            println!("epoch {epoch:>3}  train mse {:.5}", epoch_loss / n as f32);
+            say!("epoch {epoch:>3}  train mse {:.5}", epoch_loss / n as f32);
         }
     }
     let tape = Tape::no_grad();
@@ -158,7 +158,7 @@ pub fn run(args: &DemoArgs) -> Result<(), String> {
         let (i, c) = (k / (2 * PRED), k % 2);
         last[i * 2 * OBS + 2 * (OBS - 1) + c]
     });
-    println!(
+    say!(
         "held-out ADE over {PRED} steps: MLP {:.4}  constant velocity {:.4}",
         ade(pred.value(), &test_y),
         ade(&cv, &test_y)

@@ -223,19 +223,19 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
         .chain(&report.baselines)
         .collect();
     match format {
-        EvalFormat::Json => println!(
+        EvalFormat::Json => say!(
             "{}",
             serde_json::to_string_pretty(report).map_err(|e| e.to_string())?
         ),
         EvalFormat::Csv => {
-            println!("{CSV_HEADER}");
+            say!("{CSV_HEADER}");
             for r in all {
-                println!("{}", csv_row(r));
+                say!("{}", csv_row(r));
             }
         }
         EvalFormat::Table => {
             let m = &report.main.metrics;
-            println!(
+            say!(
                 "{} test (protocol {}, {} windows, {} targets{}; metres):",
                 report.main.split,
                 report.main.protocol,
@@ -247,7 +247,7 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
                     ""
                 }
             );
-            println!(
+            say!(
                 "  {:<12} {:>9} {:>9} {:>9} {:>9}",
                 "model",
                 "top-1 ADE",
@@ -256,10 +256,10 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
                 format!("minFDE_{}", m.k)
             );
             for r in all {
-                println!("{}", table_row(r));
+                say!("{}", table_row(r));
             }
             if m.k > 1 {
-                println!(
+                say!(
                     "  the most probable mode is the best of the {} for {:.1}% of targets \
                      (a uniform guess: {:.1}%; the best fixed mode index: {:.1}%)",
                     m.k,
@@ -267,7 +267,7 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
                     100.0 / m.k as f64,
                     100.0 * m.best_fixed_hit_rate
                 );
-                println!(
+                say!(
                     "  ranker: −ln π of the best mode {:.3} (uniform: ln {} = {:.3}); one mode \
                      index is the most probable for {:.1}% of targets",
                     m.ranker_nll,
@@ -283,21 +283,21 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
 
 fn print_all(reports: &[SplitReport], format: EvalFormat) -> Result<(), String> {
     match format {
-        EvalFormat::Json => println!(
+        EvalFormat::Json => say!(
             "{}",
             serde_json::to_string_pretty(reports).map_err(|e| e.to_string())?
         ),
         EvalFormat::Csv => {
-            println!("{CSV_HEADER}");
+            say!("{CSV_HEADER}");
             for r in reports {
                 for e in std::iter::once(&r.main).chain(&r.baselines) {
-                    println!("{}", csv_row(e));
+                    say!("{}", csv_row(e));
                 }
             }
         }
         EvalFormat::Table => {
             let k = reports.first().map_or(0, |r| r.main.metrics.k);
-            println!(
+            say!(
                 "ETH/UCY test, top-1 ADE/FDE and minADE_{k}/minFDE_{k} (metres; protocol {}):",
                 reports.first().map_or("", |r| r.main.protocol.as_str())
             );
@@ -314,7 +314,7 @@ fn print_all(reports: &[SplitReport], format: EvalFormat) -> Result<(), String> 
             for m in &models {
                 print!(" {:>23}", format!("{m} top-1"));
             }
-            println!(" {:>23}", format!("rankformer min_{k}"));
+            say!(" {:>23}", format!("rankformer min_{k}"));
             let mut sums = vec![[0.0f64; 2]; models.len() + 1];
             for r in reports {
                 print!("  {:<8}", r.main.split);
@@ -327,7 +327,7 @@ fn print_all(reports: &[SplitReport], format: EvalFormat) -> Result<(), String> 
                     sums[i][1] += e.metrics.top1_fde;
                 }
                 let m = &r.main.metrics;
-                println!(" {:>23}", format!("{:.3}/{:.3}", m.min_ade, m.min_fde));
+                say!(" {:>23}", format!("{:.3}/{:.3}", m.min_ade, m.min_fde));
                 sums[models.len()][0] += m.min_ade;
                 sums[models.len()][1] += m.min_fde;
             }
@@ -336,7 +336,7 @@ fn print_all(reports: &[SplitReport], format: EvalFormat) -> Result<(), String> 
             for s in &sums {
                 print!(" {:>23}", format!("{:.3}/{:.3}", s[0] / n, s[1] / n));
             }
-            println!();
+            say!();
         }
     }
     Ok(())

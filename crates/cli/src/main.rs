@@ -1,5 +1,25 @@
 //! `rankformer`: train, evaluate and inspect RankFormer trajectory predictors.
 
+/// `println!` that reports a failed write to standard output (a full disk, a closed pipe) as
+/// the command's error instead of panicking: `say!(...)` is `writeln!` to stdout, `?`-ed
+/// into the enclosing function's `Result<_, String>`.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)
+            .map_err(|e| format!("standard output: {e}"))?
+    }};
+}
+
+/// A progress line on standard output that the work does not depend on: a failed write is
+/// dropped (training goes on; the final [`say!`] reports a standard output that is gone).
+macro_rules! progress {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
+
 mod bench;
 mod data;
 mod data_args;

@@ -240,7 +240,7 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let root = group.is_root();
     let log = |s: String| {
         if root {
-            println!("{s}")
+            progress!("{s}")
         }
     };
     log(format!(

@@ -70,7 +70,7 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
         val: source.data.windows(Part::Val)?,
         scene: source.scene,
     };
-    println!(
+    say!(
         "tune the ranker of {} on {}: {} training / {} validation windows, {} epochs, lr {:e}",
         source.checkpoint.display(),
         source.data.label(),
@@ -81,7 +81,7 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
     );
     let config = &source.loaded.config;
     let mut print = |e: &RankerTuneEpoch| {
-        println!(
+        progress!(
             "epoch {:>3}  L_prob {}  val top-1 ADE/FDE {:.3}/{:.3}  min ADE/FDE {:.3}/{:.3}  \
              hit rate {:.1}%  −ln π(best) {:.3}  mode share {:.1}%  {:.0} s",
             e.epoch,
@@ -113,7 +113,7 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
     let table = out.with_extension("csv");
     nn::fs::atomic_write(&table, epochs_csv(&tuned.epochs).as_bytes())
         .map_err(|e| format!("{}: {e}", table.display()))?;
-    println!(
+    say!(
         "best validation {} at epoch {} (0: the run's own ranker) → {}",
         match tune.select {
             RankerSelect::Top1Ade => "top-1 ADE",
@@ -122,7 +122,7 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
         tuned.best_epoch,
         out.display()
     );
-    println!("evaluate: rankformer eval --checkpoint {}", out.display());
+    say!("evaluate: rankformer eval --checkpoint {}", out.display());
     Ok(())
 }
 

@@ -315,3 +315,77 @@ fn shards_give_the_same_run_on_one_and_two_threads() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A run directory is one process's: a second `train` into a directory that another process
+/// holds is refused (the test holds the lock as a running training would), and what a killed
+/// write left behind is removed when the directory is taken.
+#[test]
+fn a_run_directory_held_by_another_process_is_refused() {
+    let dir = scratch("lock");
+    let config = config_file(&dir, "");
+    let out = dir.join("run");
+    std::fs::create_dir_all(&out).unwrap();
+    let held = nn::fs::DirLock::acquire(&out).unwrap();
+    let (code, _, err) = run(&mut train_cmd(&config, &out));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("in use by another process"), "{err}");
+    assert!(
+        !out.join("config.toml").exists(),
+        "nothing written while held"
+    );
+    drop(held);
+    let stale = out.join(".last.safetensors.tmp.4242");
+    std::fs::write(&stale, b"half a checkpoint").unwrap();
+    let (code, _, err) = run(&mut train_cmd(&config, &out));
+    assert_eq!(code, 0, "{err}");
+    assert!(!stale.exists(), "a killed write's temporary is removed");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--resume` continues the run whose directory it is: a `last.safetensors` copied in from
+/// another run (another K) is refused, naming the file that disagrees, and nothing changes.
+#[test]
+fn resume_refuses_a_checkpoint_from_another_run() {
+    let dir = scratch("foreign");
+    let config = config_file(&dir, "");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    assert_eq!(run(&mut train_cmd(&config, &a)).0, 0);
+    assert_eq!(run(train_cmd(&config, &b).args(["--k", "2"])).0, 0);
+    std::fs::copy(b.join("last.safetensors"), a.join("last.safetensors")).unwrap();
+    let before = std::fs::read(a.join("config.toml")).unwrap();
+    let (code, _, err) = run(bin()
+        .args(["train", "--quiet", "--resume", "--out"])
+        .arg(&a));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("is not of the run") && err.contains("model.k: 3 ≠ 2"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(a.join("config.toml")).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A standard output that cannot be written (here `/dev/full`) is reported as the command's
+/// error with a non-zero exit, not a panic.
+#[cfg(target_os = "linux")]
+#[test]
+fn eval_reports_a_full_standard_output() {
+    let dir = scratch("full");
+    let config = config_file(&dir, "");
+    let out = dir.join("run");
+    assert_eq!(run(&mut train_cmd(&config, &out)).0, 0);
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let (code, _, err) = run(bin()
+        .args(["eval", "--run"])
+        .arg(&out)
+        .stdout(Stdio::from(full)));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("standard output") && !err.contains("panicked"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

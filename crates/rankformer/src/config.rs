@@ -67,6 +67,8 @@ pub struct ModelConfig {
     /// agent's own history only. Pedestrians gain from 8 (`scripts/eth_ucy.toml`), vehicles
     /// lose (`docs/paper-map.md`).
     pub neighbours: usize,
+    /// What each decoded agent's query tokens start from (before `e_k` is added).
+    pub decoder_query: DecoderQuery,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -183,6 +185,19 @@ pub enum DecoderKind {
     Modes,
 }
 
+/// What the trajectory decoder's query tokens are made from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecoderQuery {
+    /// `decoder.input(s_i,T)`: an MLP of the agent's last observed state (`7 → d → d`).
+    #[default]
+    LastState,
+    /// `decoder.input` of the agent's whole observed history, flattened (`T·8 → d → d`:
+    /// per frame the state and a presence bit), what the own-states MLP baseline reads: a
+    /// short path from the exact observed values to the proposals, beside the encoder's.
+    History,
+}
+
 /// Which network a configuration builds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -234,6 +249,7 @@ impl Default for ModelConfig {
             decoder: DecoderKind::Modes,
             architecture: Architecture::Rankformer,
             neighbours: 0,
+            decoder_query: DecoderQuery::LastState,
         }
     }
 }

@@ -29,11 +29,47 @@ pub enum AgentFrame {
     /// (agents slower than [`MIN_ALIGN_SPEED`] keep the world axes). Modes then mean the same
     /// manoeuvre for every agent ("straight", "veer left").
     Heading,
+    /// [`Heading`](Self::Heading), and every length the model reads for the agent (its own
+    /// states, `Δs_ij` with it as the query, its neighbours' offsets and motion) divided by
+    /// its observed speed `σ_i` ([`observed_speed`], at least [`MIN_SCALE_SPEED`]); its
+    /// predicted displacements are multiplied back by `σ_i`. Scaling every length of a scene
+    /// by `c` then scales every prediction by `c` (for agents above the floor), so a scene
+    /// whose people walk twice as fast as the training scenes' is not outside what the model
+    /// has seen (SingularTrajectory's normalisation).
+    HeadingSpeed,
+}
+
+impl AgentFrame {
+    /// Whether the frame turns each agent's axes to its heading.
+    pub fn rotates(self) -> bool {
+        matches!(self, Self::Heading | Self::HeadingSpeed)
+    }
 }
 
 /// Below this speed (m/s) at the last observed frame an agent's heading is noise and its
 /// frame is not rotated.
 pub const MIN_ALIGN_SPEED: f64 = 0.2;
+
+/// The smallest speed scale `σ_i` of [`AgentFrame::HeadingSpeed`] (dataset units per
+/// second): a standing agent's lengths are divided by this, not by its near-zero speed.
+pub const MIN_SCALE_SPEED: f64 = 0.5;
+
+/// The mean observed speed of one agent: the mean of `|v_t|` over its present observed
+/// frames (`local` `[T, 7]` states, velocities by backward differences, the first seen
+/// frame repeating the first step). 0 when it is never present.
+pub fn observed_speed(local: &[f32], present: &[bool]) -> f64 {
+    let (mut sum, mut frames) = (0.0, 0usize);
+    for (t, _) in present.iter().enumerate().filter(|(_, p)| **p) {
+        let st = &local[t * STATE_DIM..][..STATE_DIM];
+        sum += (st[2] as f64).hypot(st[3] as f64);
+        frames += 1;
+    }
+    if frames == 0 {
+        0.0
+    } else {
+        sum / frames as f64
+    }
+}
 
 /// A padded batch as tensors: `S` scenes × `N` agent slots × `T` observed frames.
 #[derive(Clone, Debug)]
@@ -49,6 +85,9 @@ pub struct ModelInput<T> {
     pub local: Tensor<T>,
     /// `[S·N]` rotation (radians) from each slot's frame back to the world axes.
     pub frame_angle: Vec<f64>,
+    /// `[S·N]` length unit of each slot's frame (`σ_i` in [`AgentFrame::HeadingSpeed`],
+    /// else 1): what the model reads for the agent is divided by it.
+    pub frame_scale: Vec<f64>,
     /// `[S, N, T, 7]` world-frame states (for `Δs_ij`).
     pub world: Tensor<T>,
     /// `[S, N, T]` presence.
@@ -74,13 +113,23 @@ impl<T: Float> ModelInput<T> {
     }
 
     /// Converts a batch, decoding the agents `decode` selects, each agent's states and future
-    /// in its `frame`.
+    /// in its `frame` (the future's lengths always in the batch's units).
     pub fn from_batch_decoding(b: &Batch, decode: Decode, frame: AgentFrame) -> Self {
         let (obs, pred) = (b.obs, b.pred);
         let slots = b.scenes * b.agents;
+        let frame_scale: Vec<f64> = (0..slots)
+            .map(|slot| {
+                if frame != AgentFrame::HeadingSpeed || !b.agent_mask[slot] {
+                    return 1.0;
+                }
+                let states = &b.local[slot * obs * STATE_DIM..(slot + 1) * obs * STATE_DIM];
+                let present = &b.obs_mask[slot * obs..(slot + 1) * obs];
+                observed_speed(states, present).max(MIN_SCALE_SPEED)
+            })
+            .collect();
         let frame_angle: Vec<f64> = (0..slots)
             .map(|slot| {
-                if frame == AgentFrame::Translation || !b.agent_mask[slot] {
+                if !frame.rotates() || !b.agent_mask[slot] {
                     return 0.0;
                 }
                 let st = &b.local[(slot * obs + b.last_obs[slot]) * STATE_DIM..][..STATE_DIM];
@@ -94,6 +143,17 @@ impl<T: Float> ModelInput<T> {
             .collect();
         let mut local = b.local.clone();
         let mut future_all = b.future.clone();
+        for (slot, &scale) in frame_scale.iter().enumerate() {
+            if scale == 1.0 {
+                continue;
+            }
+            for t in (0..obs).filter(|&t| b.obs_mask[slot * obs + t]) {
+                let st = &mut local[(slot * obs + t) * STATE_DIM..][..STATE_DIM];
+                for v in &mut st[..6] {
+                    *v = (*v as f64 / scale) as f32;
+                }
+            }
+        }
         for (slot, &angle) in frame_angle.iter().enumerate() {
             if angle == 0.0 {
                 continue;
@@ -144,6 +204,7 @@ impl<T: Float> ModelInput<T> {
             encoded: (0..slots).filter(|&i| b.agent_mask[i]).collect(),
             local: convert(&local, &shape),
             frame_angle,
+            frame_scale,
             world: convert(&b.world, &shape),
             obs_mask: b.obs_mask.clone(),
             last_obs: real.iter().map(|&s| b.last_obs[s]).collect(),

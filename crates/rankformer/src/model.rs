@@ -11,14 +11,15 @@ use nn::{
 use rand::Rng;
 use trajdata::scene::STATE_DIM;
 
-use crate::config::{Architecture, DecoderKind, ModelConfig, TrajectoryBase};
+use crate::config::{Architecture, DecoderKind, DecoderQuery, ModelConfig, TrajectoryBase};
 use crate::input::{AgentFrame, ModelInput};
 use crate::neighbours::{NEIGHBOUR_DIM, nearest_neighbours};
-use crate::own_mlp::OwnMlp;
+use crate::own_mlp::{FRAME_WIDTH, OwnMlp, own_histories};
 
 /// What the network predicts for the `M` real agents of a batch.
 pub struct ModelOutput<T: Float> {
-    /// `[M, K, T_pred, 2]` positions relative to each agent's last observed position.
+    /// `[M, K, T_pred, 2]` positions relative to each agent's last observed position, in its
+    /// frame's axes and the data's units.
     pub traj: Var<T>,
     /// `[M, K]` log-probabilities of the modes.
     pub log_probs: Var<T>,
@@ -52,6 +53,7 @@ fn relative_states<T: Float>(
     input: &ModelInput<T>,
     heading_frames: bool,
 ) -> RelativeStates<T> {
+    // In speed-scaled frames each query agent's row is in units of its own speed.
     let (s, n, t) = (input.scenes, input.agents, input.obs);
     let wd = input.world.data();
     let present = |si: usize, a: usize, ti: usize| input.obs_mask[(si * n + a) * t + ti];
@@ -68,6 +70,7 @@ fn relative_states<T: Float>(
                 // change when the whole scene is rotated.
                 let angle = input.frame_angle[si * n + i];
                 let (sin, cos) = (-angle).sin_cos();
+                let unit = input.frame_scale[si * n + i];
                 for j in (0..n).filter(|&j| present(si, j, ti)) {
                     cell_pairs[((si * t + ti) * n + i) * n + j] = values.len() / STATE_DIM;
                     let mut ds = [T::ZERO; STATE_DIM];
@@ -82,6 +85,11 @@ fn relative_states<T: Float>(
                         }
                         let h = ds[6].to_f64();
                         ds[6] = T::from_f64(h.sin().atan2(h.cos()));
+                    }
+                    if unit != 1.0 {
+                        for v in &mut ds[..6] {
+                            *v = T::from_f64(v.to_f64() / unit);
+                        }
                     }
                     values.extend_from_slice(&ds);
                 }
@@ -212,10 +220,19 @@ impl RankFormer {
             "RankFormer: batch has {} observed frames, the model {}",
             input.obs, cfg.obs
         );
-        match &self.net {
+        let (mut out, trace) = match &self.net {
             Network::Transformer(net) => net.forward_traced(cfg, p, input, layer),
             Network::OwnMlp(net) => (net.forward(cfg, p, input), None),
+        };
+        if cfg.agent_frame == AgentFrame::HeadingSpeed {
+            // Displacements come out in units of each agent's speed σ_i; back to the data's.
+            let m = input.real_agents();
+            let units = Tensor::from_fn(&[m, 1, 1, 1], |mi| {
+                T::from_f64(input.frame_scale[input.real[mi]])
+            });
+            out.traj = out.traj.mul(&p.constant(units));
         }
+        (out, trace)
     }
 }
 
@@ -268,7 +285,11 @@ impl Transformer {
         }
         let enc_ln = LayerNorm::new(store, "encoder.ln", d);
         let intent = Embedding::new(store, "decoder.intent", config.k, d, rng);
-        let dec_input = mlp(store, "decoder.input", STATE_DIM, d, d, rng);
+        let query_width = match config.decoder_query {
+            DecoderQuery::LastState => STATE_DIM,
+            DecoderQuery::History => config.obs * FRAME_WIDTH,
+        };
+        let dec_input = mlp(store, "decoder.input", query_width, d, d, rng);
         let decoder = (0..config.dec_layers)
             .map(|l| AttentionBlock::new(store, &format!("decoder.layers.{l}"), block(true), rng))
             .collect();
@@ -492,7 +513,7 @@ impl Transformer {
         let mut h = self.spatial_encoding.forward(p, &local).add(&pe_obs);
         let ds = cfg
             .spatial
-            .then(|| relative_states(p, input, cfg.agent_frame == AgentFrame::Heading));
+            .then(|| relative_states(p, input, cfg.agent_frame.rotates()));
         for l in 0..cfg.enc_layers {
             let args = BlockArgs {
                 key_padding: Some(&t_pad),
@@ -520,7 +541,12 @@ impl Transformer {
             .reshape(&[r * t, STATE_DIM])
             .index_select(0, &last_rows);
         let e = self.intent.all(p);
-        let query = self.dec_input.forward(p, &last_state);
+        let query = match cfg.decoder_query {
+            DecoderQuery::LastState => self.dec_input.forward(p, &last_state),
+            DecoderQuery::History => self
+                .dec_input
+                .forward(p, &p.constant(own_histories(input).0)),
+        };
         // What the decoder cross-attends to, per decoded agent [M, Lm, d]: its own encoded
         // history, then (with `neighbours`) one token per nearest neighbour.
         let (memory, memory_pad) = self.decoder_memory(cfg, p, input, &h_enc, &row_of, &t_pad);

@@ -40,7 +40,8 @@ pub(crate) fn nearest_neighbours<T: Float>(input: &ModelInput<T>, slots: usize) 
         let (scene, ti) = (slot / n, input.last_obs[mi]);
         let own = state(slot, ti);
         let (sin, cos) = (-input.frame_angle[slot]).sin_cos();
-        let turn = |x: f64, y: f64| [cos * x - sin * y, sin * x + cos * y];
+        let unit = input.frame_scale[slot];
+        let turn = |x: f64, y: f64| [(cos * x - sin * y) / unit, (sin * x + cos * y) / unit];
         let mut found: Vec<(f64, usize, [f64; 4])> = (0..n)
             .map(|j| scene * n + j)
             .filter(|&js| js != slot && input.obs_mask[js * t + ti])
@@ -55,7 +56,7 @@ pub(crate) fn nearest_neighbours<T: Float>(input: &ModelInput<T>, slots: usize) 
             let dp = turn(other[0] - own[0], other[1] - own[1]);
             let dv = turn(other[2] - own[2], other[3] - own[3]);
             let v = turn(other[2], other[3]);
-            let row = [dp[0], dp[1], dv[0], dv[1], v[0], v[1], dist];
+            let row = [dp[0], dp[1], dv[0], dv[1], v[0], v[1], dist / unit];
             let at = (mi * slots + q) * NEIGHBOUR_DIM;
             for (c, value) in row.into_iter().enumerate() {
                 features[at + c] = T::from_f64(value);

@@ -11,7 +11,35 @@ use crate::input::ModelInput;
 use crate::model::{ModelOutput, constant_velocity_base};
 
 /// Per observed frame: the 7 state values and a presence bit.
-const FRAME_WIDTH: usize = STATE_DIM + 1;
+pub(crate) const FRAME_WIDTH: usize = STATE_DIM + 1;
+
+/// The decoded agents' own observed histories, flattened: `[M, T·8]` (per frame the state in
+/// the agent's frame and a presence bit, zeros where absent), and `[M, 7]` the state of each
+/// agent's last observed frame.
+pub(crate) fn own_histories<T: Float>(input: &ModelInput<T>) -> (Tensor<T>, Tensor<T>) {
+    let (t, m) = (input.obs, input.real_agents());
+    let local = input.local.data();
+    let mut flat = vec![T::ZERO; m * t * FRAME_WIDTH];
+    let mut last = vec![T::ZERO; m * STATE_DIM];
+    for (mi, &slot) in input.real.iter().enumerate() {
+        for ti in 0..t {
+            if !input.obs_mask[slot * t + ti] {
+                continue;
+            }
+            let state = &local[(slot * t + ti) * STATE_DIM..][..STATE_DIM];
+            let at = (mi * t + ti) * FRAME_WIDTH;
+            flat[at..at + STATE_DIM].copy_from_slice(state);
+            flat[at + STATE_DIM] = T::ONE;
+        }
+        let lt = input.last_obs[mi];
+        last[mi * STATE_DIM..][..STATE_DIM]
+            .copy_from_slice(&local[(slot * t + lt) * STATE_DIM..][..STATE_DIM]);
+    }
+    (
+        Tensor::from_vec(flat, &[m, t * FRAME_WIDTH]),
+        Tensor::from_vec(last, &[m, STATE_DIM]),
+    )
+}
 
 /// `paths`: `T·8 → ffn → ffn → K·2·T_pred`; `scores`: `T·8 → ffn → K`.
 #[derive(Clone, Debug)]
@@ -48,28 +76,11 @@ impl OwnMlp {
         p: &Binding<T>,
         input: &ModelInput<T>,
     ) -> ModelOutput<T> {
-        let (t, m, k, pred) = (input.obs, input.real_agents(), cfg.k, cfg.pred);
-        let local = input.local.data();
-        let mut flat = vec![T::ZERO; m * t * FRAME_WIDTH];
-        let mut last = vec![T::ZERO; m * STATE_DIM];
-        for (mi, &slot) in input.real.iter().enumerate() {
-            for ti in 0..t {
-                if !input.obs_mask[slot * t + ti] {
-                    continue;
-                }
-                let state = &local[(slot * t + ti) * STATE_DIM..][..STATE_DIM];
-                let at = (mi * t + ti) * FRAME_WIDTH;
-                flat[at..at + STATE_DIM].copy_from_slice(state);
-                flat[at + STATE_DIM] = T::ONE;
-            }
-            let lt = input.last_obs[mi];
-            last[mi * STATE_DIM..][..STATE_DIM]
-                .copy_from_slice(&local[(slot * t + lt) * STATE_DIM..][..STATE_DIM]);
-        }
-        let x = p.constant(Tensor::from_vec(flat, &[m, t * FRAME_WIDTH]));
+        let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
+        let (flat, last) = own_histories(input);
+        let x = p.constant(flat);
         let mut traj = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
         if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
-            let last = Tensor::from_vec(last, &[m, STATE_DIM]);
             traj = traj.add(&p.constant(constant_velocity_base(&last, pred, cfg.dt)));
         }
         let log_probs = self.scores.forward(p, &x).log_softmax(-1);

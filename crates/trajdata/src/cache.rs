@@ -1,7 +1,6 @@
 //! An optional on-disk cache of cut windows (bincode), keyed by the bytes of every input file
 //! and the settings, so any change to either recomputes.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -55,8 +54,8 @@ pub fn cache_key(files: &[PathBuf], settings: &str) -> Result<u64, DataError> {
 }
 
 /// Windows from `cache` if it holds them for exactly these files and settings; otherwise
-/// computes them, stores them (atomically; a failed store is not an error) and returns them.
-/// The flag says whether the cache was used. An unreadable or stale cache is recomputed.
+/// computes them, stores them (atomically) and returns them. The flag says whether the
+/// cache was used. An unreadable, corrupt or stale cache file is recomputed and replaced.
 ///
 /// # Errors
 /// Whatever `compute` or reading the input files returns.
@@ -67,6 +66,15 @@ pub fn cached_windows(
     compute: impl FnOnce() -> Result<Vec<Window>, DataError>,
 ) -> Result<(Vec<Window>, bool), DataError> {
     let key = cache_key(files, settings)?;
+    if cache.is_dir() {
+        return Err(DataError::Invalid {
+            message: format!(
+                "{}: the cache is a directory; give a file path (e.g. {}/windows.bin)",
+                cache.display(),
+                cache.display()
+            ),
+        });
+    }
     if let Ok(bytes) = std::fs::read(cache)
         && let Ok((file, _)) =
             bincode::serde::decode_from_slice::<CacheFile, _>(&bytes, bincode::config::standard())
@@ -81,9 +89,15 @@ pub fn cached_windows(
         key,
         windows,
     };
-    if let Ok(bytes) = bincode::serde::encode_to_vec(&file, bincode::config::standard()) {
-        let _ = write_atomic(cache, &bytes);
-    }
+    let bytes = bincode::serde::encode_to_vec(&file, bincode::config::standard()).map_err(|e| {
+        DataError::Invalid {
+            message: format!("{}: cannot encode the windows: {e}", cache.display()),
+        }
+    })?;
+    write_atomic(cache, &bytes).map_err(|source| DataError::Io {
+        path: cache.to_path_buf(),
+        source,
+    })?;
     Ok((file.windows, false))
 }
 
@@ -91,11 +105,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
-    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path)
+    fsio::atomic_write(path, bytes)
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 //! the pool waits, and the zeros would leave the cache before the workers overwrite them.
 
 use std::mem::MaybeUninit;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::iter::Either;
 use rayon::prelude::*;
@@ -12,18 +12,20 @@ use rayon::prelude::*;
 use crate::element::Float;
 
 /// `len` elements, none initialised yet; every chunk handed out by [`Self::chunks`] must go
-/// through [`Chunk::zeroed`] before [`Self::into_vec`] (checked: a chunk dropped without it
-/// marks the buffer, and `into_vec` panics; the normal path touches no shared state).
+/// through [`Chunk::zeroed`] (or [`Chunk::tiled`]) before [`Self::into_vec`]. Sound by
+/// construction: each chunk adds the elements it initialised to a counter (one atomic add a
+/// chunk; each hand-out starts it again), and `into_vec` panics unless the latest hand-out
+/// initialised the whole buffer — whatever the caller did with the iterator (dropped early,
+/// `take(1)`, chunks dropped unwritten).
 pub struct Output<T> {
     data: Vec<MaybeUninit<T>>,
-    handed_out: bool,
-    missed: AtomicBool,
+    initialised: AtomicUsize,
 }
 
 /// One chunk of an [`Output`], not yet initialised.
 pub struct Chunk<'a, T> {
     data: &'a mut [MaybeUninit<T>],
-    missed: &'a AtomicBool,
+    initialised: &'a AtomicUsize,
 }
 
 impl<T: Float> Output<T> {
@@ -34,8 +36,7 @@ impl<T: Float> Output<T> {
         unsafe { data.set_len(len) };
         Self {
             data,
-            handed_out: false,
-            missed: AtomicBool::new(false),
+            initialised: AtomicUsize::new(0),
         }
     }
 
@@ -56,18 +57,20 @@ impl<T: Float> Output<T> {
             "Output::chunks: {} elements do not make {count} chunks of {size}",
             self.data.len()
         );
-        self.handed_out = true;
-        let missed = &self.missed;
+        // Count this hand-out's chunks only: they partition the buffer, so a count equal to
+        // its length means every element (earlier hand-outs' borrows have ended).
+        *self.initialised.get_mut() = 0;
+        let initialised = &self.initialised;
         if self.data.is_empty() || size == 0 {
             Either::Left(rayon::iter::repeat_n((), count).map(move |()| Chunk {
                 data: &mut [],
-                missed,
+                initialised,
             }))
         } else {
             Either::Right(
                 self.data
                     .par_chunks_mut(size)
-                    .map(move |data| Chunk { data, missed }),
+                    .map(move |data| Chunk { data, initialised }),
             )
         }
     }
@@ -75,16 +78,20 @@ impl<T: Float> Output<T> {
     /// The initialised elements.
     ///
     /// # Panics
-    /// If some chunk was never initialised (a bug in the caller; checked, not assumed).
+    /// If some element was never initialised (a bug in the caller; checked, not assumed).
     pub fn into_vec(self) -> Vec<T> {
+        let written = self.initialised.load(Ordering::Acquire);
         assert!(
-            (self.handed_out || self.data.is_empty()) && !self.missed.load(Ordering::Acquire),
-            "Output::into_vec: some chunks were never initialised"
+            written == self.data.len(),
+            "Output::into_vec: some chunks were never initialised ({written} of {} elements)",
+            self.data.len()
         );
         let mut data = std::mem::ManuallyDrop::new(self.data);
         let (ptr, len, cap) = (data.as_mut_ptr(), data.len(), data.capacity());
-        // SAFETY: every chunk was handed out and none dropped unwritten (checked above), so
-        // every element was written; MaybeUninit<T> has T's layout.
+        // SAFETY: chunks are disjoint (`par_chunks_mut`) and each adds its length to
+        // `initialised` only after writing all its elements (`tiled`), so a count equal to
+        // the length (checked above) means every element was written; the Acquire load pairs
+        // with the Release adds. MaybeUninit<T> has T's layout.
         unsafe { Vec::from_raw_parts(ptr.cast::<T>(), len, cap) }
     }
 }
@@ -100,8 +107,8 @@ impl<'a, T: Float> Chunk<'a, T> {
     ///
     /// # Panics
     /// If the chunk's length is not a multiple of the pattern's.
-    pub fn tiled(mut self, pattern: &[T]) -> &'a mut [T] {
-        let data = std::mem::take(&mut self.data);
+    pub fn tiled(self, pattern: &[T]) -> &'a mut [T] {
+        let data = self.data;
         assert!(
             !pattern.is_empty() && data.len().is_multiple_of(pattern.len()),
             "Chunk::tiled: {} elements are not whole copies of a {}-element pattern",
@@ -119,17 +126,9 @@ impl<'a, T: Float> Chunk<'a, T> {
                 }
             }
         }
+        self.initialised.fetch_add(data.len(), Ordering::Release);
         // SAFETY: every element was just written.
         unsafe { &mut *(data as *mut [MaybeUninit<T>] as *mut [T]) }
-    }
-}
-
-impl<T> Drop for Chunk<'_, T> {
-    fn drop(&mut self) {
-        // Still holding elements: this chunk was never zeroed.
-        if !self.data.is_empty() {
-            self.missed.store(true, Ordering::Release);
-        }
     }
 }
 
@@ -220,6 +219,33 @@ mod tests {
             if i == 0 {
                 chunk.zeroed();
             }
+        });
+        out.into_vec();
+    }
+
+    /// A caller that stops driving the chunks early (here `take(1)`: the other chunks are
+    /// never even made) cannot get uninitialised memory out of the safe API.
+    #[test]
+    #[should_panic(expected = "4 of 12 elements")]
+    fn chunks_never_made_are_caught() {
+        let mut out = Output::<f32>::new(12);
+        out.chunks(4, 3).take(1).for_each(|chunk| {
+            chunk.zeroed();
+        });
+        out.into_vec();
+    }
+
+    /// Two partial hand-outs whose counts add up to the length still leave elements
+    /// unwritten: only the latest hand-out counts.
+    #[test]
+    #[should_panic(expected = "8 of 12 elements")]
+    fn partial_hand_outs_do_not_add_up() {
+        let mut out = Output::<f32>::new(12);
+        out.chunks(4, 3).take(1).for_each(|chunk| {
+            chunk.zeroed();
+        });
+        out.chunks(8, 2).take(1).for_each(|chunk| {
+            chunk.zeroed();
         });
         out.into_vec();
     }

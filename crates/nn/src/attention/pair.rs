@@ -20,9 +20,9 @@ use autograd::Float;
 use autograd::kernels::reduce::sum_slice;
 use autograd::shape::broadcast_strides;
 
-use super::path::{Path, a_bt, gemm, mat};
 #[cfg(target_arch = "x86_64")]
-use super::path::{avx512_c_b, f32s, f32s_mut};
+use super::path::{Avx512Cpu, avx512_c_b, f32s, f32s_mut};
+use super::path::{Path, a_bt, gemm, mat};
 use super::rows::Rows;
 use super::small;
 
@@ -199,7 +199,7 @@ impl<T: Float> PairScratch<T> {
         // `Kᵀ` and `Vᵀ`: the AVX-512 path's 16-key panels (`[Lk/16 rounded up, 16, 16]`),
         // the small path's padded `[dh, LANES]`, nothing for faer.
         let transposed = match path {
-            Path::Avx512 => lk.div_ceil(16) * 256,
+            Path::Avx512(_) => lk.div_ceil(16) * 256,
             Path::Small => dh * small::LANES,
             Path::Faer => 0,
         };
@@ -307,11 +307,14 @@ impl<'a, T: Float> Problem<'a, T> {
         &self,
         path: Path,
         (b, h): (usize, usize),
-    ) -> Option<super::avx512::ScoreTerms<'a>> {
+    ) -> Option<(Avx512Cpu, super::avx512::ScoreTerms<'a>)> {
         let [_, _, lq, lk, _] = self.dims;
         // Short rows (the model's 8 and 12 keys) are faster with the generic code's one exp
         // over the whole block than with a row's horizontal maximum and sum.
-        if path != Path::Avx512 || lk < SHORT_ROW {
+        let Path::Avx512(cpu) = path else {
+            return None;
+        };
+        if lk < SHORT_ROW {
             return None;
         }
         let bias = match self.bias {
@@ -332,11 +335,14 @@ impl<'a, T: Float> Problem<'a, T> {
                     .fold(0, |bits, j| bits | 1 << j)
             }
         };
-        Some(super::avx512::ScoreTerms {
-            alpha: f32s(std::slice::from_ref(&self.scale))[0],
-            bias,
-            excluded,
-        })
+        Some((
+            cpu,
+            super::avx512::ScoreTerms {
+                alpha: f32s(std::slice::from_ref(&self.scale))[0],
+                bias,
+                excluded,
+            },
+        ))
     }
 
     /// The fused score kernels' operands for pair `(b, h)`: its query rows as `(data, rows,
@@ -345,12 +351,14 @@ impl<'a, T: Float> Problem<'a, T> {
     #[allow(clippy::type_complexity)]
     fn fused_operands<'k>(
         &self,
+        _cpu: Avx512Cpu,
         (b, h): (usize, usize),
         kt: &'k mut [T],
     ) -> ((&'a [f32], usize, usize), (&'k [f32], usize)) {
         let (qs, ks, _) = self.blocks(b, h);
         let kt = f32s_mut(kt);
-        // SAFETY: only called on Path::Avx512 (`fused_terms`), so the CPU has AVX-512F.
+        // SAFETY: the `Avx512Cpu` token exists only on a CPU with AVX-512F; the kernel
+        // checks its slice bounds.
         unsafe { super::avx512::transpose_panels(f32s(ks.raw()), ks.rows, ks.stride, kt) };
         ((f32s(qs.raw()), qs.rows, qs.stride), (kt, ks.rows))
     }
@@ -431,11 +439,13 @@ pub fn forward_pair<T: Float>(
     let fused = problem.fused_terms(path, (b, h));
     #[cfg(not(target_arch = "x86_64"))]
     let fused: Option<()> = None;
-    if let Some(terms) = fused {
+    if let Some(fused) = fused {
         #[cfg(target_arch = "x86_64")]
         {
-            let (q, kt) = problem.fused_operands((b, h), &mut sc.kt);
-            // SAFETY: Path::Avx512 (required by `fused_terms`) means the CPU has AVX-512F.
+            let (cpu, terms) = fused;
+            let (q, kt) = problem.fused_operands(cpu, (b, h), &mut sc.kt);
+            // SAFETY: the `Avx512Cpu` token exists only on a CPU with AVX-512F; the kernel
+            // checks its slice bounds.
             unsafe {
                 super::avx512::scores_softmax(q, kt, &terms, f32s_mut(p), f32s_mut(stats));
             }
@@ -453,7 +463,7 @@ pub fn forward_pair<T: Float>(
     }
     match path {
         #[cfg(target_arch = "x86_64")]
-        Path::Avx512 => avx512_c_b(false, p, lq, vs, T::ONE, out),
+        Path::Avx512(cpu) => avx512_c_b(cpu, false, p, lq, vs, T::ONE, out),
         Path::Small => {
             let vp = small::padded_rows(vs, &mut sc.vp);
             small::c_b(p, lq, vp, dh, T::ONE, out);
@@ -513,11 +523,13 @@ pub fn backward_pair<T: Float>(
     let fused = problem.fused_terms(path, (b, h));
     #[cfg(not(target_arch = "x86_64"))]
     let fused: Option<()> = None;
-    if let Some(terms) = fused {
+    if let Some(fused) = fused {
         #[cfg(target_arch = "x86_64")]
         {
-            let (q, kt) = problem.fused_operands((b, h), &mut sc.kt);
-            // SAFETY: Path::Avx512 (required by `fused_terms`) means the CPU has AVX-512F.
+            let (cpu, terms) = fused;
+            let (q, kt) = problem.fused_operands(cpu, (b, h), &mut sc.kt);
+            // SAFETY: the `Avx512Cpu` token exists only on a CPU with AVX-512F; the kernel
+            // checks its slice bounds.
             unsafe {
                 super::avx512::scores_probabilities(q, kt, &terms, f32s(stats), f32s_mut(p));
             }
@@ -550,10 +562,10 @@ pub fn backward_pair<T: Float>(
             .for_each(|(x, &pj)| *x = pj * (*x - d_i));
     }
     #[cfg(target_arch = "x86_64")]
-    if path == Path::Avx512 {
-        avx512_c_b(true, p, lk, dos, T::ONE, dv);
-        avx512_c_b(false, dsb, lq, ks, problem.scale, dq);
-        avx512_c_b(true, dsb, lk, qs, problem.scale, dk);
+    if let Path::Avx512(cpu) = path {
+        avx512_c_b(cpu, true, p, lk, dos, T::ONE, dv);
+        avx512_c_b(cpu, false, dsb, lq, ks, problem.scale, dq);
+        avx512_c_b(cpu, true, dsb, lk, qs, problem.scale, dk);
         return;
     }
     if path == Path::Small {

@@ -10,11 +10,30 @@ use faer::{Accum, MatMut, MatRef, Par};
 use super::rows::Rows;
 use super::small;
 
+/// Proof that this CPU has AVX-512F: the field is private, so only [`Avx512Cpu::detect`]
+/// (which asks CPUID) can make one, and a safe function that holds one may call the
+/// `#[target_feature(enable = "avx512f")]` kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Avx512Cpu(());
+
+impl Avx512Cpu {
+    /// The token, if this CPU has AVX-512F (an atomic load after the first call).
+    #[inline]
+    pub fn detect() -> Option<Self> {
+        #[cfg(target_arch = "x86_64")]
+        if super::avx512::available() {
+            return Some(Self(()));
+        }
+        None
+    }
+}
+
 /// Which code computes a pair's products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Path {
-    /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, a CPU with AVX-512F.
-    Avx512,
+    /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, on a CPU with AVX-512F (the
+    /// token proves it).
+    Avx512(Avx512Cpu),
     /// [`small`]: at most `small::LANES` keys.
     Small,
     /// faer GEMMs.
@@ -29,9 +48,9 @@ impl Path {
         if is_f32::<T>()
             && dh == super::avx512::WIDTH
             && lk <= super::avx512::MAX_KEYS
-            && super::avx512::available()
+            && let Some(cpu) = Avx512Cpu::detect()
         {
-            return Path::Avx512;
+            return Path::Avx512(cpu);
         }
         if lk <= small::LANES {
             Path::Small
@@ -47,7 +66,7 @@ pub fn is_f32<T: Float>() -> bool {
     std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
 }
 
-/// `x` as `f32`s (the caller's [`Path::Avx512`] established that `T` is `f32`).
+/// `x` as `f32`s (for the AVX-512 kernels; checked, so any caller is sound).
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub fn f32s<T: Float>(x: &[T]) -> &[f32] {
@@ -92,10 +111,11 @@ pub fn a_bt<T: Float>(
 ) {
     match path {
         #[cfg(target_arch = "x86_64")]
-        Path::Avx512 => {
+        Path::Avx512(_cpu) => {
             let (bt, out) = (f32s_mut(bt), f32s_mut(out));
             let alpha = f32s(std::slice::from_ref(&alpha))[0];
-            // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
+            // SAFETY: the `Avx512Cpu` token exists only on a CPU with AVX-512F; the kernels
+            // check their slice bounds themselves.
             unsafe {
                 super::avx512::transpose_panels(f32s(b.raw()), b.rows, b.stride, bt);
                 super::avx512::a_bt(f32s(a.raw()), a.rows, a.stride, bt, b.rows, alpha, out);
@@ -110,10 +130,12 @@ pub fn a_bt<T: Float>(
 }
 
 /// `out = alpha · coef b` (`coef` `[rows, b.rows]`), or `alpha · coefᵀ b` if `transposed`
-/// (`coef` `[b.rows, rows]`), on the AVX-512 path; `out` is `[rows, 16]`, contiguous.
+/// (`coef` `[b.rows, rows]`), on the AVX-512 path (`_cpu` proves the CPU has it); `out` is
+/// `[rows, 16]`, contiguous.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub fn avx512_c_b<T: Float>(
+    _cpu: Avx512Cpu,
     transposed: bool,
     coef: &[T],
     rows: usize,
@@ -124,7 +146,8 @@ pub fn avx512_c_b<T: Float>(
     let (coef, out) = (f32s(coef), f32s_mut(out));
     let alpha = f32s(std::slice::from_ref(&alpha))[0];
     let b = (f32s(b.raw()), b.rows, b.stride);
-    // SAFETY: Path::Avx512 is only chosen when the CPU has AVX-512F.
+    // SAFETY: the `Avx512Cpu` token exists only on a CPU with AVX-512F; the kernels check
+    // their slice bounds themselves.
     unsafe {
         if transposed {
             super::avx512::ct_b(coef, rows, b, alpha, out);

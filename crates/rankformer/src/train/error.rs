@@ -22,6 +22,8 @@ pub enum TrainError {
     },
     /// A checkpoint could not be written or read.
     Checkpoint(CheckpointError),
+    /// The run directory is held by another process (`nn::fs::DirLock`).
+    Busy(String),
     /// A run file could not be written.
     Io {
         /// The file.
@@ -42,6 +44,7 @@ impl std::fmt::Display for TrainError {
                  train.clip_norm, or check the data"
             ),
             Self::Checkpoint(e) => e.fmt(f),
+            Self::Busy(m) => write!(f, "{m}"),
             Self::Io { path, source } => write!(f, "{}: {source}", path.display()),
         }
     }

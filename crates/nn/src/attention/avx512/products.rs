@@ -55,7 +55,11 @@ fn a_bt_panels<const NP: usize>(
     }
 }
 
-/// Rows `i..i + R` of [`a_bt`] with `NP` panels (the caller checked every bound).
+/// Rows `i..i + R` of [`a_bt`] with `NP` panels.
+///
+/// # Panics
+/// If `n` does not need exactly `NP` panels or `out` is too short (checked here, so the
+/// function is sound whoever calls it: a few compares a block of `R·NP` vector products).
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn a_bt_block<const R: usize, const NP: usize>(
@@ -67,6 +71,12 @@ fn a_bt_block<const R: usize, const NP: usize>(
     alpha: f32,
     out: &mut [f32],
 ) {
+    assert!(
+        n > (NP - 1) * WIDTH && n <= NP * WIDTH && out.len() >= (i + R) * n,
+        "a_bt_block: {n} keys for {NP} panels, {} outputs for rows {i}..{}",
+        out.len(),
+        i + R
+    );
     let acc = dot_block::<R, NP>(a, i, stride, panels);
     let scale = _mm512_set1_ps(alpha);
     for (r, acc) in acc.iter().enumerate() {
@@ -85,7 +95,10 @@ fn a_bt_block<const R: usize, const NP: usize>(
 }
 
 /// `Σ_c a[(i + r)·stride + c] · panel_p[c]` for `r < R`, `p < NP`: `R` rows of `A Bᵀ`, left
-/// in registers (the caller checked every bound).
+/// in registers.
+///
+/// # Panics
+/// If `a` does not hold rows `i..i + R` or `panels` `NP` panels (checked here).
 #[inline]
 #[target_feature(enable = "avx512f")]
 pub(super) fn dot_block<const R: usize, const NP: usize>(
@@ -94,6 +107,13 @@ pub(super) fn dot_block<const R: usize, const NP: usize>(
     stride: usize,
     panels: &[f32],
 ) -> [[__m512; NP]; R] {
+    assert!(
+        R > 0 && a.len() >= (i + R - 1) * stride + WIDTH && panels.len() >= NP * WIDTH * WIDTH,
+        "dot_block: {} elements for rows {i}..{} at stride {stride}, {} for {NP} panels",
+        a.len(),
+        i + R,
+        panels.len()
+    );
     let mut acc = [[_mm512_setzero_ps(); NP]; R];
     let (ap, bp) = (a.as_ptr(), panels.as_ptr());
     for c in 0..WIDTH {
@@ -180,7 +200,10 @@ fn coef_b(
     }
 }
 
-/// Output rows `i..i + R` of [`coef_b`] (the caller checked every bound).
+/// Output rows `i..i + R` of [`coef_b`].
+///
+/// # Panics
+/// If a slice does not hold what rows `i..i + R` read or write (checked here).
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn coef_b_block<const R: usize>(
@@ -191,6 +214,14 @@ fn coef_b_block<const R: usize>(
     alpha: f32,
     out: &mut [f32],
 ) {
+    assert!(
+        out.len() >= (i + R) * WIDTH
+            && (n == 0
+                || (b.len() >= (n - 1) * stride + WIDTH
+                    && coef.len() > (i + R - 1) * ri + (n - 1) * rj)),
+        "coef_b_block: slices too short for rows {i}..{} of {n} terms",
+        i + R
+    );
     let mut acc = [_mm512_setzero_ps(); R];
     let (cp, bp) = (coef.as_ptr(), b.as_ptr());
     for j in 0..n {

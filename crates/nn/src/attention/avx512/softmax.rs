@@ -73,6 +73,10 @@ pub struct ScoreTerms<'a> {
 
 /// Row `i`'s scores from its accumulators: `α·acc + bias`, lanes past `n` or excluded set to
 /// `-inf`; and the mask of lanes inside the row per vector.
+///
+/// # Panics
+/// If `n` does not need exactly `NP` vectors or the bias does not hold row `i` (checked
+/// here: the masks below are only inside the row when `n` fits `NP`).
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn score_row<const NP: usize>(
@@ -81,6 +85,12 @@ fn score_row<const NP: usize>(
     n: usize,
     terms: &ScoreTerms<'_>,
 ) -> ([__m512; NP], [__mmask16; NP]) {
+    assert!(
+        n > (NP - 1) * WIDTH
+            && n <= NP * WIDTH
+            && terms.bias.is_none_or(|b| b.len() >= (i + 1) * n),
+        "score_row: {n} keys for {NP} vectors, or a bias without row {i}"
+    );
     let alpha = _mm512_set1_ps(terms.alpha);
     let mut x = [_mm512_setzero_ps(); NP];
     let mut inside = [0 as __mmask16; NP];
@@ -89,7 +99,7 @@ fn score_row<const NP: usize>(
         let keep = inside[p] & !((terms.excluded >> (p * WIDTH)) as __mmask16);
         let mut v = _mm512_mul_ps(alpha, acc[p]);
         if let Some(bias) = terms.bias {
-            // SAFETY: the lanes of `inside[p]` are columns < n of row i (the caller checked).
+            // SAFETY: the lanes of `inside[p]` are columns < n of row i (checked above).
             let b =
                 unsafe { _mm512_maskz_loadu_ps(inside[p], bias.as_ptr().add(i * n + p * WIDTH)) };
             v = _mm512_add_ps(v, b);
@@ -184,6 +194,9 @@ fn each_score_row<const NP: usize>(
 }
 
 /// One row of [`scores_softmax`] from its accumulators.
+///
+/// # Panics
+/// As [`score_row`], or if `out` has no row `i` (checked here).
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn softmax_row<const NP: usize>(
@@ -195,6 +208,10 @@ fn softmax_row<const NP: usize>(
     stats: &mut [f32],
 ) {
     let (x, inside) = score_row::<NP>(acc, i, n, terms);
+    assert!(
+        out.len() >= (i + 1) * n,
+        "softmax_row: no row {i} in the output"
+    );
     let mut m = x[0];
     for v in &x[1..] {
         m = _mm512_max_ps(m, *v);
@@ -258,6 +275,9 @@ fn probability_panels<const NP: usize>(
 }
 
 /// One row of [`scores_probabilities`] from its accumulators.
+///
+/// # Panics
+/// As [`score_row`], or if `out` has no row `i` (checked here).
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn probability_row<const NP: usize>(
@@ -269,6 +289,10 @@ fn probability_row<const NP: usize>(
     out: &mut [f32],
 ) {
     let (x, inside) = score_row::<NP>(acc, i, n, terms);
+    assert!(
+        out.len() >= (i + 1) * n,
+        "probability_row: no row {i} in the output"
+    );
     let (max, inv) = (stats[2 * i], stats[2 * i + 1]);
     for p in 0..NP {
         let e = if max == f32::NEG_INFINITY {

@@ -64,6 +64,45 @@ struct Trainer<'a> {
     seconds_at_start: f64,
     /// Seconds of the latest validation pass.
     last_val_seconds: f64,
+    /// Rank 0's hold on the run directory: a second training into it is refused.
+    _lock: Option<nn::fs::DirLock>,
+}
+
+/// On resume: the run directory's `config.toml` and `best.safetensors` (where present) must
+/// be of the run that `last.safetensors` continues (`saved`, its config), so that a checkpoint
+/// copied in from another run is refused instead of mixing two runs in one directory.
+fn check_run_files_agree(dir: &RunDir, saved: &RunConfig) -> Result<(), TrainError> {
+    let foreign = |file: &std::path::Path, diff: Vec<String>| {
+        TrainError::Config(format!(
+            "--resume: {} is not of the run in {} ({} ≠ checkpoint): {}; resume the run \
+             it belongs to, or start a new one with another --out",
+            dir.last().display(),
+            dir.root().display(),
+            file.display(),
+            diff.join("; ")
+        ))
+    };
+    let config = dir.config();
+    if config.exists() {
+        let text = std::fs::read_to_string(&config).map_err(|source| TrainError::Io {
+            path: config.clone(),
+            source,
+        })?;
+        let recorded = RunConfig::from_toml(&text)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", config.display())))?;
+        let diff = recorded.differences(saved);
+        if !diff.is_empty() {
+            return Err(foreign(&config, diff));
+        }
+    }
+    let best = dir.best();
+    if best.exists() {
+        let diff = crate::train::checkpoint::read_config(&best)?.differences(saved);
+        if !diff.is_empty() {
+            return Err(foreign(&best, diff));
+        }
+    }
+    Ok(())
 }
 
 /// Trains `config` on `data` into `dir` (created if needed). With `resume`, continues the run
@@ -156,6 +195,18 @@ impl<'a> Trainer<'a> {
     ) -> Result<Self, TrainError> {
         let io = |path: std::path::PathBuf| move |source| TrainError::Io { path, source };
         std::fs::create_dir_all(dir.root()).map_err(io(dir.root().to_path_buf()))?;
+        // One process writes a run directory (MPI: rank 0); what a killed write left behind
+        // is removed once the directory is ours.
+        let lock = if group.is_root() {
+            let lock = nn::fs::DirLock::acquire(dir.root()).map_err(|e| match e {
+                nn::fs::LockError::Busy { .. } => TrainError::Busy(e.to_string()),
+                nn::fs::LockError::Io { path, source } => TrainError::Io { path, source },
+            })?;
+            nn::fs::remove_stale_temporaries(&lock).map_err(io(dir.root().to_path_buf()))?;
+            Some(lock)
+        } else {
+            None
+        };
         let mut store = ParamStore::new();
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.train.seed);
         let model = RankFormer::new(&mut store, &config.model, &mut init_rng);
@@ -177,6 +228,7 @@ impl<'a> Trainer<'a> {
                     diff.join("; ")
                 )));
             }
+            check_run_files_agree(dir, &saved)?;
             let resumed = load_resumable(&last, &mut store)?;
             (resumed.optimizer, resumed.state)
         } else {
@@ -236,6 +288,7 @@ impl<'a> Trainer<'a> {
             steps_per_epoch,
             session_start: Instant::now(),
             last_val_seconds: 0.0,
+            _lock: lock,
         })
     }
 
