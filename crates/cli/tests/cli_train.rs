@@ -171,6 +171,10 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run")));
     assert_eq!(code, 2);
     assert!(err.contains("train.clip_norm"), "{err}");
+    let config = config_file(&dir, "clip_norm = 0.0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run0")));
+    assert_eq!(code, 2);
+    assert!(err.contains("train.clip_norm: must be positive"), "{err}");
     let config = config_file(&dir, "learning_rate = 1.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run2")));
     assert_eq!(code, 2);

@@ -167,6 +167,13 @@ impl TrainConfig {
                 return bad(field, "must be a non-negative number");
             }
         }
+        if self.clip_norm == 0.0 {
+            return bad(
+                "clip_norm",
+                "must be positive: 0 would scale every gradient to zero and train nothing \
+                 (a large value turns clipping off)",
+            );
+        }
         Ok(())
     }
 }
