@@ -196,6 +196,20 @@ mod gradcheck {
                 &shape,
             );
         }
+        // Anchors apart, so that no two modes tie for a target's nearest anchor.
+        for p in store
+            .iter_mut()
+            .filter(|p| p.name == rankformer::anchors::ANCHORS_PARAM)
+        {
+            let n = p.value.numel();
+            let shape = p.value.shape().to_vec();
+            p.value = autograd::Tensor::from_vec(
+                (0..n)
+                    .map(|i| 0.3 * i as f64 - 0.1 * (i * i % 7) as f64)
+                    .collect(),
+                &shape,
+            );
+        }
         let x = if config.agent_frame == rankformer::AgentFrame::HeadingSpeed {
             input_in(config.agent_frame)
         } else {
@@ -277,6 +291,23 @@ mod gradcheck {
                 endpoint_weight: 0.7,
             },
         );
+    }
+
+    /// Modes anchored to fixed prototypes, each target training the mode of its nearest
+    /// anchor (the anchors get the loss's gradient, though training keeps them frozen).
+    #[test]
+    fn whole_loss_with_assigned_anchors() {
+        for architecture in [
+            rankformer::Architecture::Rankformer,
+            rankformer::Architecture::OwnMlp,
+        ] {
+            check_config(&ModelConfig {
+                anchors: rankformer::anchors::Anchors::KmeansAssigned,
+                agent_frame: rankformer::AgentFrame::Heading,
+                architecture,
+                ..tiny(true)
+            });
+        }
     }
 
     #[test]

@@ -3,6 +3,7 @@
 use nn::{Activation, AttentionKernel};
 use serde::{Deserialize, Serialize};
 
+use crate::anchors::Anchors;
 use crate::input::AgentFrame;
 
 /// Sizes and switches of a RankFormer.
@@ -69,6 +70,9 @@ pub struct ModelConfig {
     pub neighbours: usize,
     /// What each decoded agent's query tokens start from (before `e_k` is added).
     pub decoder_query: DecoderQuery,
+    /// Not in the paper: whether each mode is a residual to a k-means prototype of the
+    /// training futures (`decoder.anchors`), and which mode a target trains.
+    pub anchors: Anchors,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -250,6 +254,7 @@ impl Default for ModelConfig {
             architecture: Architecture::Rankformer,
             neighbours: 0,
             decoder_query: DecoderQuery::LastState,
+            anchors: Anchors::None,
         }
     }
 }

@@ -10,6 +10,7 @@
 //! - [`predict`]: predictions and metrics over windows.
 //! - [`train`]: the seeded, resumable training loop, checkpoints and run directories.
 
+pub mod anchors;
 pub mod bench;
 mod config;
 pub mod explain;

@@ -54,7 +54,8 @@ impl From<TrajDistance> for DistanceSpec {
 /// `L_prob = −mean_i Σ_k r_ik log π_ik` with `r = q` (the paper's), or, given a
 /// `ranker_temperature` τ, the soft target `r = (1 − ε)·softmax_k(−d_ik/τ) + ε/K` (no
 /// gradient): the ranker then learns how close each mode comes, not only which one is
-/// closest. With an endpoint weight `w` (see [`DistanceSpec`]), `d_ik` gains `w` times the
+/// closest. When the output carries `winner_paths` (anchored modes), `w_i` is the mode whose
+/// path there is nearest the future instead. With an endpoint weight `w` (see [`DistanceSpec`]), `d_ik` gains `w` times the
 /// last step's distance.
 ///
 /// # Panics
@@ -95,7 +96,10 @@ pub fn rankformer_loss<T: Float>(
         let end = step.narrow(2, pred - 1, 1).reshape(&[mt, k]);
         d = d.add(&end.mul_scalar(T::from_f64(distance.endpoint_weight)));
     }
-    let winners = d.argmin(1);
+    let winners = match &out.winner_paths {
+        None => d.argmin(1),
+        Some(paths) => reference_winners(paths, &input.future, &targets),
+    };
     let (eps_t, k_t) = (T::from_f64(eps), T::from_usize(k));
     let q = Tensor::from_fn(&[mt, k], |f| {
         let base = eps_t / k_t;
@@ -126,6 +130,38 @@ pub fn rankformer_loss<T: Float>(
         total,
         prob_term: l_prob,
     }
+}
+
+/// Per target (rows `targets` of `paths` `[M, K, P, 2]` and `future` `[M, P, 2]`): the mode
+/// whose path is nearest the future by mean Euclidean distance.
+fn reference_winners<T: Float>(
+    paths: &Tensor<T>,
+    future: &Tensor<T>,
+    targets: &[usize],
+) -> Tensor<usize> {
+    let (k, pred) = (paths.shape()[1], paths.shape()[2]);
+    let (pd, fd) = (paths.data(), future.data());
+    let best: Vec<usize> = targets
+        .iter()
+        .map(|&mi| {
+            let fut = &fd[mi * pred * 2..][..pred * 2];
+            let dist = |kk: usize| -> f64 {
+                let path = &pd[(mi * k + kk) * pred * 2..][..pred * 2];
+                path.chunks(2)
+                    .zip(fut.chunks(2))
+                    .map(|(a, b)| (a[0] - b[0]).to_f64().hypot((a[1] - b[1]).to_f64()))
+                    .sum()
+            };
+            (0..k)
+                .map(|kk| (kk, dist(kk)))
+                .fold(
+                    (0, f64::INFINITY),
+                    |b, (kk, v)| if v < b.1 { (kk, v) } else { b },
+                )
+                .0
+        })
+        .collect();
+    Tensor::from_vec(best, &[targets.len()])
 }
 
 /// `(1 − ε)·softmax_k(−d_ik/τ) + ε/K` per row of `d` (`[M, K]`).

@@ -5,12 +5,13 @@
 
 use autograd::{Float, Tensor, Var};
 use nn::{
-    AttentionBlock, Binding, BlockArgs, BlockConfig, Embedding, LayerNorm, Mlp, ParamStore,
-    TokenGrid, sinusoidal_encoding,
+    AttentionBlock, Binding, BlockArgs, BlockConfig, Embedding, LayerNorm, Mlp, ParamId,
+    ParamStore, TokenGrid, sinusoidal_encoding,
 };
 use rand::Rng;
 use trajdata::scene::STATE_DIM;
 
+use crate::anchors::{ANCHORS_PARAM, Anchors};
 use crate::config::{Architecture, DecoderKind, DecoderQuery, ModelConfig, TrajectoryBase};
 use crate::input::{AgentFrame, ModelInput};
 use crate::neighbours::{NEIGHBOUR_DIM, nearest_neighbours};
@@ -23,6 +24,10 @@ pub struct ModelOutput<T: Float> {
     pub traj: Var<T>,
     /// `[M, K]` log-probabilities of the modes.
     pub log_probs: Var<T>,
+    /// `[M, K, T_pred, 2]` paths (like `traj`, no gradient) that decide each target's
+    /// winner in place of the predictions: the anchored base paths under
+    /// [`Anchors::KmeansAssigned`]; `None`, the predictions decide (hard WTA).
+    pub winner_paths: Option<Tensor<T>>,
 }
 
 /// Which spatial attention layer an interpretation reads.
@@ -121,11 +126,30 @@ pub(crate) fn constant_velocity_base<T: Float>(
     })
 }
 
+/// `[M, K, T_pred, 2]`: each decoded agent's trajectory base plus every anchor (`a`,
+/// `[1, K, T_pred, 2]`), in its frame's units.
+fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<T>) -> Tensor<T> {
+    let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
+    let base = match cfg.trajectory_base {
+        TrajectoryBase::ConstantVelocity => {
+            constant_velocity_base(&own_histories(input).1, pred, cfg.dt)
+        }
+        TrajectoryBase::LastPosition => Tensor::zeros(&[m, 1, pred, 2]),
+    };
+    let (bd, ad) = (base.data(), a.data());
+    Tensor::from_fn(&[m, k, pred, 2], |f| {
+        let (mi, rest) = (f / (k * pred * 2), f % (pred * 2));
+        bd[mi * pred * 2 + rest] + ad[f % (k * pred * 2)]
+    })
+}
+
 /// The network's layers (parameters live in the `ParamStore` they were built into).
 #[derive(Clone, Debug)]
 pub struct RankFormer {
     config: ModelConfig,
     net: Network,
+    /// `decoder.anchors` (`[K, 2·T_pred]`) when the modes are anchored.
+    anchors: Option<ParamId>,
 }
 
 /// The layers of the configured architecture.
@@ -170,10 +194,25 @@ impl RankFormer {
             }
             Architecture::OwnMlp => Network::OwnMlp(OwnMlp::new(store, config, rng)),
         };
+        // Zeros until training sets them from the data (`anchors::kmeans`) and then frozen
+        // (the trainer never steps them); a checkpoint holds them.
+        let anchors = config.anchors.on().then(|| {
+            store.add(
+                ANCHORS_PARAM,
+                Tensor::zeros(&[config.k, 2 * config.pred]),
+                false,
+            )
+        });
         Self {
             config: config.clone(),
             net,
+            anchors,
         }
+    }
+
+    /// The anchors' parameter, when the modes are anchored.
+    pub fn anchors(&self) -> Option<ParamId> {
+        self.anchors
     }
 
     /// The configuration.
@@ -224,13 +263,27 @@ impl RankFormer {
             Network::Transformer(net) => net.forward_traced(cfg, p, input, layer),
             Network::OwnMlp(net) => (net.forward(cfg, p, input), None),
         };
+        let m = input.real_agents();
+        if let Some(id) = self.anchors {
+            // A parameter (its gradient is the loss's), that training keeps frozen.
+            let a = p.var(id).reshape(&[1, cfg.k, cfg.pred, 2]);
+            if cfg.anchors == Anchors::KmeansAssigned {
+                out.winner_paths = Some(anchored_base(cfg, input, a.value()));
+            }
+            out.traj = out.traj.add(&a);
+        }
         if cfg.agent_frame == AgentFrame::HeadingSpeed {
             // Displacements come out in units of each agent's speed σ_i; back to the data's.
-            let m = input.real_agents();
             let units = Tensor::from_fn(&[m, 1, 1, 1], |mi| {
                 T::from_f64(input.frame_scale[input.real[mi]])
             });
-            out.traj = out.traj.mul(&p.constant(units));
+            out.traj = out.traj.mul(&p.constant(units.clone()));
+            if let Some(w) = &mut out.winner_paths {
+                let per = cfg.k * cfg.pred * 2;
+                for (f, v) in w.data_mut().iter_mut().enumerate() {
+                    *v *= units.data()[f / per];
+                }
+            }
         }
         (out, trace)
     }
@@ -640,6 +693,7 @@ impl Transformer {
         let out = ModelOutput {
             traj,
             log_probs: logits.log_softmax(-1),
+            winner_paths: None,
         };
         (out, trace)
     }

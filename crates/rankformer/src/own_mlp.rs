@@ -84,6 +84,10 @@ impl OwnMlp {
             traj = traj.add(&p.constant(constant_velocity_base(&last, pred, cfg.dt)));
         }
         let log_probs = self.scores.forward(p, &x).log_softmax(-1);
-        ModelOutput { traj, log_probs }
+        ModelOutput {
+            traj,
+            log_probs,
+            winner_paths: None,
+        }
     }
 }

@@ -57,6 +57,8 @@ struct Trainer<'a> {
     dir: RunDir,
     model: RankFormer,
     store: ParamStore<f32>,
+    /// Per parameter of `store`: whether the optimiser steps it (the anchors are frozen).
+    trainable: Vec<bool>,
     optimizer: AdamW,
     state: TrainState,
     steps_per_epoch: u64,
@@ -66,6 +68,22 @@ struct Trainer<'a> {
     last_val_seconds: f64,
     /// Rank 0's hold on the run directory: a second training into it is refused.
     _lock: Option<nn::fs::DirLock>,
+}
+
+/// The anchors of a new run (`[K, 2·T_pred]`): the k-means centres of the training targets'
+/// futures relative to the trajectory base, drawn from the run's seed.
+fn kmeans_anchors(
+    config: &RunConfig,
+    data: &TrainData,
+) -> Result<autograd::Tensor<f32>, TrainError> {
+    let m = &config.model;
+    let rows = crate::anchors::base_residuals(&data.train, &data.scene, m, config.train.mirror);
+    let centres = crate::anchors::kmeans(&rows, 2 * m.pred, m.k, config.train.seed)
+        .map_err(|e| TrainError::Config(format!("model.anchors: {e}")))?;
+    Ok(autograd::Tensor::from_vec(
+        centres.into_iter().map(|v| v as f32).collect(),
+        &[m.k, 2 * m.pred],
+    ))
 }
 
 /// On resume: the run directory's `config.toml` and `best.safetensors` (where present) must
@@ -254,6 +272,9 @@ impl<'a> Trainer<'a> {
                 total_steps,
                 ..TrainState::default()
             };
+            if let Some(id) = model.anchors() {
+                *store.get_mut(id) = kmeans_anchors(config, data)?;
+            }
             (optimizer, state)
         };
         if group.is_root() {
@@ -280,6 +301,11 @@ impl<'a> Trainer<'a> {
             session_steps: 0,
             root_clock: 0.0,
             dir: dir.clone(),
+            trainable: store
+                .iter()
+                .enumerate()
+                .map(|(i, _)| model.anchors().is_none_or(|a| a.index() != i))
+                .collect(),
             model,
             store,
             optimizer,

@@ -231,6 +231,10 @@ impl Trainer<'_> {
             self.root_clock = flat[at + 3] as f64;
             self.reduce_seconds += reduce_start.elapsed().as_secs_f64();
         }
+        // Frozen parameters (the anchors) neither move nor count toward the clipped norm.
+        for (g, _) in grads.iter_mut().zip(&self.trainable).filter(|(_, t)| !**t) {
+            g.data_mut().fill(0.0);
+        }
         clip_checked(
             &mut grads,
             t.clip_norm,
@@ -238,7 +242,8 @@ impl Trainer<'_> {
             self.state.step + 1,
             self.state.epoch,
         )?;
-        self.optimizer.update(&mut self.store, &grads, lr);
+        self.optimizer
+            .update_masked(&mut self.store, &grads, lr, &self.trainable);
         self.state.step += 1;
         self.state.batch_in_epoch += 1;
         let sums = &mut self.state.epoch_sums;
