@@ -171,6 +171,21 @@ fn corrupt_file_is_a_format_error_naming_the_file() {
 }
 
 #[test]
+fn a_device_or_directory_is_refused_before_it_is_read() {
+    let (mut store, _) = block_model(1);
+    // `/dev/zero` never ends: reading it whole would exhaust memory.
+    let err = load_safetensors(&mut store, std::path::Path::new("/dev/zero"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("/dev/zero") && err.contains("not a regular file"),
+        "{err}"
+    );
+    let err = load_safetensors(&mut store, &std::env::temp_dir()).unwrap_err();
+    assert!(err.to_string().contains("not a regular file"), "{err}");
+}
+
+#[test]
 fn adamw_first_steps_match_the_closed_form() {
     // One decayed weight and one bias; gradient g = 2w (loss w²) for both.
     let mut store = ParamStore::<f32>::new();

@@ -60,28 +60,51 @@ fn read_predictions(path: &Path) -> Result<Predictions, String> {
         let windows = v["windows"]
             .as_array()
             .ok_or_else(|| format!("{}: no `windows` list", path.display()))?;
-        for w in windows {
+        let field = |at: String, what: &str| format!("{}: {at}: no {what}", path.display());
+        for (wi, w) in windows.iter().enumerate() {
+            let at = format!("windows[{wi}]");
             let key = (
-                w["file"].as_str().unwrap_or_default().to_string(),
-                w["start_frame"].as_i64().unwrap_or_default(),
+                w["file"]
+                    .as_str()
+                    .ok_or_else(|| field(at.clone(), "`file` string"))?
+                    .to_string(),
+                w["start_frame"]
+                    .as_i64()
+                    .ok_or_else(|| field(at.clone(), "integer `start_frame`"))?,
             );
             let agents = out.entry(key).or_default();
-            for a in w["agents"].as_array().into_iter().flatten() {
-                let modes = a["modes"].as_array().into_iter().flatten().map(|m| {
-                    let points = m["points"].as_array().into_iter().flatten();
-                    let points = points
-                        .map(|p| {
-                            [
-                                p[0].as_f64().unwrap_or(f64::NAN),
-                                p[1].as_f64().unwrap_or(f64::NAN),
-                            ]
+            let list = w["agents"]
+                .as_array()
+                .ok_or_else(|| field(at.clone(), "`agents` list"))?;
+            for (ai, a) in list.iter().enumerate() {
+                let at = format!("{at}.agents[{ai}]");
+                let id = a["agent_id"]
+                    .as_i64()
+                    .ok_or_else(|| field(at.clone(), "integer `agent_id`"))?;
+                let mut modes = Vec::new();
+                let list = a["modes"]
+                    .as_array()
+                    .ok_or_else(|| field(at.clone(), "`modes` list"))?;
+                for (mi, m) in list.iter().enumerate() {
+                    let at = format!("{at}.modes[{mi}]");
+                    let prob = m["prob"]
+                        .as_f64()
+                        .ok_or_else(|| field(at.clone(), "number `prob`"))?;
+                    let points = m["points"]
+                        .as_array()
+                        .ok_or_else(|| field(at.clone(), "`points` list"))?
+                        .iter()
+                        .map(|p| match (p[0].as_f64(), p[1].as_f64()) {
+                            (Some(x), Some(y)) => Ok([x, y]),
+                            _ => Err(field(at.clone(), "[x, y] numbers in every point")),
                         })
-                        .collect();
-                    (m["prob"].as_f64().unwrap_or(0.0), points)
-                });
-                agents.insert(a["agent_id"].as_i64().unwrap_or_default(), modes.collect());
+                        .collect::<Result<Vec<_>, _>>()?;
+                    modes.push((prob, points));
+                }
+                agents.insert(id, modes);
             }
         }
+        check_predictions(path, &out)?;
         return Ok(out);
     }
     let mut reader = csv::Reader::from_reader(text.as_bytes());
@@ -116,14 +139,58 @@ fn read_predictions(path: &Path) -> Result<Predictions, String> {
             .or_default()
             .entry(int(agent)?)
             .or_default();
-        let k = int(mode)? as usize;
+        let k = usize::try_from(int(mode)?)
+            .ok()
+            .filter(|&k| k < rankformer::MAX_MODES)
+            .ok_or_else(|| {
+                bad(
+                    line,
+                    &format!(
+                        "mode `{}` is not a mode index (0 to {})",
+                        &r[mode],
+                        rankformer::MAX_MODES - 1
+                    ),
+                )
+            })?;
         if modes.len() <= k {
             modes.resize(k + 1, (0.0, Vec::new()));
         }
         modes[k].0 = num(prob)?;
         modes[k].1.push([num(x)?, num(y)?]);
     }
+    check_predictions(path, &out)?;
     Ok(out)
+}
+
+/// Every point finite and within the readers' coordinate range, every probability in
+/// `[0, 1]`: a prediction file that is not gives an error naming the agent, not a figure
+/// drawn from NaN.
+fn check_predictions(path: &Path, out: &Predictions) -> Result<(), String> {
+    let limit = trajdata::eth_ucy::MAX_COORDINATE;
+    for ((file, start), agents) in out {
+        for (agent, modes) in agents {
+            for (k, (prob, points)) in modes.iter().enumerate() {
+                let at = || {
+                    format!(
+                        "{}: {file}@{start}, agent {agent}, mode {k}",
+                        path.display()
+                    )
+                };
+                if !(0.0..=1.0).contains(prob) {
+                    return Err(format!("{}: probability {prob} is not in [0, 1]", at()));
+                }
+                if let Some(p) = points.iter().find(|p| !p.iter().all(|v| v.abs() <= limit)) {
+                    return Err(format!(
+                        "{}: point ({}, {}) is not a finite coordinate within ±{limit:e}",
+                        at(),
+                        p[0],
+                        p[1]
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Runs `rankformer plot`.

@@ -142,6 +142,9 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
     flagged.model.obs = cut.obs;
     flagged.model.pred = cut.pred;
     flagged.model.dt = data.scene_config()?.dt;
+    if let Some(path) = args.config.as_ref().filter(|_| !args.resume) {
+        check_data_decided(path, &config.model, &flagged.model)?;
+    }
     flagged.data = toml::Table::try_from(&data).map_err(|e| e.to_string())?;
     if args.resume {
         let diff = config.differences(&flagged);
@@ -156,6 +159,49 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
         return Err("--k must be at least 1".into());
     }
     Ok((flagged, data))
+}
+
+/// `model.obs`, `model.pred` and `model.dt` come from the data (its protocol and frame
+/// rate): a `--config` file that sets one of them to another value is refused, not ignored.
+fn check_data_decided(
+    path: &Path,
+    file: &rankformer::ModelConfig,
+    data: &rankformer::ModelConfig,
+) -> Result<(), String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let given: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let model = given.get("model").and_then(|m| m.as_table());
+    let set = |key: &str| model.is_some_and(|m| m.contains_key(key));
+    let mut wrong = Vec::new();
+    if set("obs") && file.obs != data.obs {
+        wrong.push(format!(
+            "model.obs = {} but the data observes {} frames",
+            file.obs, data.obs
+        ));
+    }
+    if set("pred") && file.pred != data.pred {
+        wrong.push(format!(
+            "model.pred = {} but the data predicts {} frames",
+            file.pred, data.pred
+        ));
+    }
+    if set("dt") && file.dt != data.dt {
+        wrong.push(format!(
+            "model.dt = {} but the data's frames are {} s apart",
+            file.dt, data.dt
+        ));
+    }
+    if wrong.is_empty() {
+        return Ok(());
+    }
+    Err(format!(
+        "{}: {}; the data decides these (--obs, --pred, and its frame rate or --step): \
+         remove them from the file or make them agree",
+        path.display(),
+        wrong.join("; ")
+    ))
 }
 
 /// On resume: every key the `--config` file sets must equal the run's value.

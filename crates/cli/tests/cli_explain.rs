@@ -245,5 +245,38 @@ fn a_prediction_grid_draws_one_scene_per_window() {
         .filter(|n| n.has_tag_name("circle") && n.attribute("fill") == Some("#0000FF"))
         .count();
     assert_eq!(dots, 8);
+
+    // A prediction file with a NaN point or a negative mode index is refused, naming it.
+    let text = std::fs::read_to_string(&preds).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let good = lines[1].clone();
+    let mut fields: Vec<&str> = good.split(',').collect();
+    let last = fields.len() - 1;
+    fields[last] = "NaN";
+    lines[1] = fields.join(",");
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, lines.join("\n")).unwrap();
+    let plot_bad = |file: &Path| {
+        self::run(
+            bin()
+                .args(["plot", "--windows", "4", "--split", "hand", "--data"])
+                .arg(dir.join("data"))
+                .arg("--predictions")
+                .arg(file)
+                .arg("--out")
+                .arg(dir.join("bad.svg")),
+        )
+    };
+    let (code, err) = plot_bad(&bad);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("is not a finite coordinate"), "{err}");
+    let mut fields: Vec<&str> = good.split(',').collect();
+    fields[3] = "-1";
+    lines[1] = fields.join(",");
+    std::fs::write(&bad, lines.join("\n")).unwrap();
+    let (code, err) = plot_bad(&bad);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("mode `-1` is not a mode index"), "{err}");
+    assert!(!dir.join("bad.svg").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

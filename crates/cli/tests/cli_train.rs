@@ -179,10 +179,38 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run2")));
     assert_eq!(code, 2);
     assert!(err.contains("learning_rate"), "{err}");
+    // A learning rate that blows the loss up (finite) stops the run instead of ending it
+    // with exit 0 and garbage weights.
+    let config = config_file(&dir, "lr = 10.0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run4")));
+    assert_ne!(code, 0);
+    assert!(err.contains("training diverged"), "{err}");
     let config = config_file(&dir, "ranker_temperature = 0.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run3")));
     assert_eq!(code, 2);
     assert!(err.contains("train.ranker_temperature"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn model_sizes_the_data_decides_are_refused_when_they_disagree() {
+    let dir = scratch("datadecided");
+    let path = dir.join("frames.toml");
+    std::fs::write(&path, format!("{TINY_MODEL}obs = 11\ndt = 0.1\n{TRAIN}")).unwrap();
+    let (code, _, err) = run(&mut train_cmd(&path, &dir.join("run")));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("model.obs = 11 but the data observes 10 frames"),
+        "{err}"
+    );
+    assert!(
+        err.contains("model.dt = 0.1 but the data's frames are 0.5 s apart"),
+        "{err}"
+    );
+    // Values that agree with the data are fine.
+    std::fs::write(&path, format!("{TINY_MODEL}obs = 10\ndt = 0.5\n{TRAIN}")).unwrap();
+    let (code, _, err) = run(&mut train_cmd(&path, &dir.join("run2")));
+    assert_eq!(code, 0, "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

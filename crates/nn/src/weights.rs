@@ -275,11 +275,22 @@ pub fn load_params(
     Ok(())
 }
 
+/// The bytes of a weights file. Only a regular file (or a link to one) is read: a device
+/// such as `/dev/zero` or a pipe has no end to read to and is refused before any read.
 fn read(path: &Path) -> Result<Vec<u8>, WeightsError> {
-    std::fs::read(path).map_err(|source| WeightsError::Io {
+    let io = |source| WeightsError::Io {
         path: path.to_path_buf(),
         source,
-    })
+    };
+    if !std::fs::metadata(path).map_err(io)?.is_file() {
+        return Err(WeightsError::Format {
+            path: path.to_path_buf(),
+            message: "not a regular file (a directory, a device or a pipe); a checkpoint is a \
+                      safetensors file"
+                .into(),
+        });
+    }
+    std::fs::read(path).map_err(io)
 }
 
 fn format_error(path: &Path, e: safetensors::SafeTensorError) -> WeightsError {

@@ -184,7 +184,15 @@ pub fn read_csv(path: &Path, config: &CsvConfig) -> Result<Recording, DataError>
             None => parse_id(&record[cols[0]], "frame").map_err(err)?,
             Some(step) => {
                 let t = parse_coord(&record[cols[0]], "time").map_err(err)?;
-                (t / step).round() as i64
+                let frame = (t / step).round();
+                if frame.abs() > 9_007_199_254_740_992.0 {
+                    return Err(err(format!(
+                        "time `{}` is {frame:e} steps of {step}, beyond the 2^53 frames \
+                         the reader counts exactly",
+                        &record[cols[0]]
+                    )));
+                }
+                frame as i64
             }
         };
         let agent = parse_id(&record[cols[1]], "agent id").map_err(err)?;

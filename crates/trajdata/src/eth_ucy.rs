@@ -33,6 +33,15 @@ impl Part {
     }
 }
 
+/// The largest coordinate magnitude a reader accepts (after any unit scale): a billion
+/// metres or pixels, far beyond any scene, and small enough that squared distances stay
+/// finite in f32.
+pub const MAX_COORDINATE: f64 = 1e9;
+
+/// The largest id or frame magnitude a reader accepts: up to 2^53 every integer is exactly
+/// representable in the f64 it is parsed through.
+const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
+
 /// Parses an id written as a float (`"12.0"`); it must be integral.
 pub(crate) fn parse_id(field: &str, what: &str) -> Result<i64, String> {
     let v: f64 = field
@@ -41,8 +50,14 @@ pub(crate) fn parse_id(field: &str, what: &str) -> Result<i64, String> {
     if !v.is_finite() {
         return Err(format!("{what} `{field}` is not finite"));
     }
-    if v.fract() != 0.0 || v.abs() > 9.0e15 {
+    if v.fract() != 0.0 {
         return Err(format!("{what} `{field}` is not an integer"));
+    }
+    if v.abs() > MAX_EXACT_INTEGER {
+        return Err(format!(
+            "{what} `{field}` is beyond ±2^53 ({MAX_EXACT_INTEGER}), the largest integer \
+             the reader keeps exactly"
+        ));
     }
     Ok(v as i64)
 }
@@ -125,6 +140,14 @@ impl RowCollector {
             line,
             message,
         };
+        for (axis, v) in [("x", row.x), ("y", row.y)] {
+            if !(v.abs() <= MAX_COORDINATE) {
+                return Err(err(format!(
+                    "{axis} = {v:e} lies beyond ±{MAX_COORDINATE:e}, the largest coordinate \
+                     the reader accepts (positions are kept as f32 and squared by the metrics)"
+                )));
+            }
+        }
         if row.frame < self.last_frame {
             return Err(err(format!(
                 "frame {} comes after frame {}: time goes backwards",
@@ -195,8 +218,18 @@ pub fn part_files(root: &Path, split: &str, part: Part) -> Result<Vec<PathBuf>, 
     })?;
     let mut files: Vec<PathBuf> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "txt"))
+        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
         .collect();
+    if let Some(odd) = files.iter().find(|p| !p.is_file()) {
+        return Err(DataError::Invalid {
+            message: format!(
+                "{}: named like a data file but not a regular file (a directory, a device or \
+                 a broken link); move it out of {}",
+                odd.display(),
+                dir.display()
+            ),
+        });
+    }
     files.sort();
     if files.is_empty() {
         return Err(DataError::Empty {
@@ -235,6 +268,28 @@ mod tests {
     }
 
     #[test]
+    fn the_largest_exact_integer_is_an_id() {
+        let r = parse(&p(), "0 9007199254740992 1 2\n").unwrap();
+        assert_eq!(r.rows[0].agent, 1 << 53);
+    }
+
+    #[test]
+    fn a_directory_named_like_a_data_file_is_an_error() {
+        let root = std::env::temp_dir().join(format!("ethucy-dir-{}", std::process::id()));
+        let part = root.join("zara1").join("train");
+        std::fs::create_dir_all(part.join("odd.txt")).unwrap();
+        std::fs::write(part.join("a.txt"), "0 1 2 3\n").unwrap();
+        let e = part_files(&root, "zara1", Part::Train)
+            .unwrap_err()
+            .to_string();
+        let _ = std::fs::remove_dir_all(&root);
+        assert!(
+            e.contains("odd.txt: named like a data file but not a regular file"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn parses_float_ids_and_skips_blank_lines() {
         let r = parse(
             &p(),
@@ -263,6 +318,12 @@ mod tests {
             ("0 1 NaN 3\n", "scene.txt:1: x `NaN` is NaN or infinite"),
             ("0 1 2 inf\n", "scene.txt:1: y `inf` is NaN or infinite"),
             ("0 1.5 2 3\n", "scene.txt:1: ped_id `1.5` is not an integer"),
+            (
+                "0 1e16 2 3\n",
+                "scene.txt:1: ped_id `1e16` is beyond ±2^53 (9007199254740992)",
+            ),
+            ("0 1 1e300 3\n", "scene.txt:1: x = 1e300 lies beyond ±1e9"),
+            ("0 1 2 -2e9\n", "scene.txt:1: y = -2e9 lies beyond ±1e9"),
             (
                 "10 1 2 3\n0 1 2 3\n",
                 "scene.txt:2: frame 0 comes after frame 10",

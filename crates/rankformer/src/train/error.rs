@@ -11,7 +11,8 @@ pub enum TrainError {
     Config(String),
     /// A split has nothing to train or validate on.
     EmptySplit(String),
-    /// The loss or the gradient norm stopped being finite.
+    /// The loss or the gradient norm stopped being finite, or the loss blew up far above
+    /// its start.
     NonFinite {
         /// Optimiser step (1-based) that produced it.
         step: u64,
@@ -57,6 +58,29 @@ impl std::error::Error for TrainError {}
 ///
 /// # Errors
 /// [`TrainError::NonFinite`] naming `step` (1-based) and `epoch` (0-based).
+/// A step whose loss exceeds this multiple of the run's first step's loss has blown up
+/// (finite, but the weights are lost): training stops with [`TrainError::NonFinite`]. The
+/// loss is a sum of distances and a cross-entropy, so a healthy run stays below its start.
+pub const BLOW_UP_FACTOR: f64 = 1000.0;
+
+/// [`TrainError::NonFinite`] when `loss` is more than [`BLOW_UP_FACTOR`] times `first` (the
+/// run's first loss).
+pub(super) fn check_blow_up(
+    loss: f64,
+    first: f64,
+    step: u64,
+    epoch: u64,
+) -> Result<(), TrainError> {
+    if loss > BLOW_UP_FACTOR * first.abs().max(f64::MIN_POSITIVE) {
+        return Err(TrainError::NonFinite {
+            step,
+            epoch,
+            what: format!("loss {loss:.3e}, over {BLOW_UP_FACTOR}× the first step's {first:.3e}"),
+        });
+    }
+    Ok(())
+}
+
 pub(super) fn clip_checked(
     grads: &mut [autograd::Tensor<f32>],
     clip: f64,

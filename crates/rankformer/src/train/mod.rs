@@ -12,7 +12,7 @@ mod trainer;
 
 pub use collective::{Collective, SingleProcess};
 pub use config::{RunConfig, Selection, TrainConfig};
-pub use error::TrainError;
+pub use error::{BLOW_UP_FACTOR, TrainError};
 pub use ranker_tune::{
     RANKER_PREFIX, RankerSelect, RankerTuneConfig, RankerTuneEpoch, RankerTuned, tune_ranker,
 };

@@ -82,6 +82,10 @@ pub struct TrainState {
     /// Whether a time-budgeted plan was refined after the first epoch.
     #[serde(default)]
     pub replanned: bool,
+    /// The loss of the run's first step: a later loss far above it means the run blew up
+    /// ([`BLOW_UP_FACTOR`](super::BLOW_UP_FACTOR)).
+    #[serde(default)]
+    pub first_loss: Option<f64>,
 }
 
 impl TrainState {

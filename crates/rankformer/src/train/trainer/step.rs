@@ -15,7 +15,7 @@ use super::Trainer;
 use crate::input::{Decode, ModelInput};
 use crate::loss::rankformer_loss;
 use crate::train::balance::balance;
-use crate::train::error::{TrainError, clip_checked};
+use crate::train::error::{TrainError, check_blow_up, clip_checked};
 
 /// A per-step seed from the run seed (SplitMix64 finaliser).
 fn mix(seed: u64, step: u64) -> u64 {
@@ -230,6 +230,10 @@ impl Trainer<'_> {
             [total, traj, prob] = [flat[at] as f64, flat[at + 1] as f64, flat[at + 2] as f64];
             self.root_clock = flat[at + 3] as f64;
             self.reduce_seconds += reduce_start.elapsed().as_secs_f64();
+        }
+        if total.is_finite() {
+            let first = *self.state.first_loss.get_or_insert(total);
+            check_blow_up(total, first, self.state.step + 1, self.state.epoch)?;
         }
         // Frozen parameters (the anchors) neither move nor count toward the clipped norm.
         for (g, _) in grads.iter_mut().zip(&self.trainable).filter(|(_, t)| !**t) {
