@@ -141,7 +141,7 @@ impl RowCollector {
             message,
         };
         for (axis, v) in [("x", row.x), ("y", row.y)] {
-            if !(v.abs() <= MAX_COORDINATE) {
+            if !(v.is_finite() && v.abs() <= MAX_COORDINATE) {
                 return Err(err(format!(
                     "{axis} = {v:e} lies beyond ±{MAX_COORDINATE:e}, the largest coordinate \
                      the reader accepts (positions are kept as f32 and squared by the metrics)"
