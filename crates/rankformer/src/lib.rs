@@ -7,6 +7,7 @@
 //!   (inter-modal attention with `c_kl = MLP(e_k − e_l)`).
 //! - [`rankformer_loss`]: hard winner-takes-all with ε-greedy mixing.
 //!
+//! - [`predictor::Predictor`]: load a model once, predict from plain observed tracks.
 //! - [`predict`]: predictions and metrics over windows.
 //! - [`train`]: the seeded, resumable training loop, checkpoints and run directories.
 
@@ -21,6 +22,7 @@ mod model;
 mod neighbours;
 mod own_mlp;
 pub mod predict;
+pub mod predictor;
 pub mod train;
 
 pub use config::{

@@ -1,0 +1,89 @@
+//! Predicts from a file of observed tracks with a trained checkpoint, through the library
+//! entry point [`rankformer::predictor::Predictor`]:
+//!
+//! ```text
+//! cargo run --release -p rankformer --example predict_tracks -- \
+//!     runs/zara1/best.safetensors tracks.txt
+//! ```
+//!
+//! `tracks.txt` holds `frame agent_id x y` rows (tabs, spaces or commas; ETH/UCY's layout).
+//! Every agent seen at the latest frame with two or more observed frames gets its most
+//! probable future, printed as one line per agent.
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use rankformer::predictor::{Observation, Predictor};
+
+fn parse(path: &Path) -> Result<Vec<Observation>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let fields: Vec<&str> = line
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|f| !f.is_empty())
+            .collect();
+        if fields.is_empty() {
+            continue;
+        }
+        let bad = || {
+            format!(
+                "{}:{}: expected `frame agent_id x y`",
+                path.display(),
+                i + 1
+            )
+        };
+        let [frame, agent, x, y] = fields[..] else {
+            return Err(bad());
+        };
+        let num = |f: &str| f.parse::<f64>().map_err(|_| bad());
+        rows.push(Observation {
+            frame: num(frame)? as i64,
+            agent: num(agent)? as i64,
+            x: num(x)?,
+            y: num(y)?,
+        });
+    }
+    Ok(rows)
+}
+
+fn run() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let [checkpoint, tracks] = &args[..] else {
+        return Err("usage: predict_tracks <checkpoint.safetensors> <tracks.txt>".into());
+    };
+    let predictor = Predictor::load(Path::new(checkpoint)).map_err(|e| e.to_string())?;
+    let out = predictor
+        .predict(&parse(Path::new(tracks))?)
+        .map_err(|e| format!("{tracks}: {e}"))?;
+    for f in &out.agents {
+        let k = f.top();
+        let end = f.modes[k].last().copied().unwrap_or_default();
+        println!(
+            "agent {} after frame {}: most probable of {} modes (p = {:.2}) ends at ({:.2}, {:.2})",
+            f.agent,
+            f.after_frame,
+            f.modes.len(),
+            f.probs[k],
+            end[0],
+            end[1]
+        );
+    }
+    if !out.too_short.is_empty() {
+        println!(
+            "not predicted (one observed frame so far): {:?}",
+            out.too_short
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
