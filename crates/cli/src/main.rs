@@ -32,6 +32,7 @@ mod model_data;
 mod plot;
 mod predict;
 mod report;
+mod stream;
 mod train;
 mod tune_ranker;
 

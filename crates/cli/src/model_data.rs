@@ -53,12 +53,16 @@ pub struct ModelSource {
 impl ModelSource {
     /// Loads the named checkpoint with the data that fits it (see [`load`]).
     pub fn load(&self, flags: &DataArgs) -> Result<ModelOnData, String> {
-        let ckpt = match (&self.checkpoint, &self.run) {
-            (Some(c), _) => c.clone(),
-            (None, Some(r)) => rankformer::train::RunDir::new(r).best(),
-            (None, None) => return Err("pass --checkpoint <file> or --run <dir>".into()),
-        };
-        load(&ckpt, flags, self.run.is_some())
+        load(&self.checkpoint_path()?, flags, self.run.is_some())
+    }
+
+    /// The checkpoint named: `--checkpoint`, or the best of `--run`.
+    pub fn checkpoint_path(&self) -> Result<PathBuf, String> {
+        match (&self.checkpoint, &self.run) {
+            (Some(c), _) => Ok(c.clone()),
+            (None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
+            (None, None) => Err("pass --checkpoint <file> or --run <dir>".into()),
+        }
     }
 }
 

@@ -19,8 +19,18 @@ pub struct PredictArgs {
     #[command(flatten)]
     source: crate::model_data::ModelSource,
     /// Output file (written atomically).
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required_unless_present = "stream")]
+    out: Option<PathBuf>,
+    /// Read observation rows (`frame,agent_id,x,y`; commas, tabs or spaces) on standard
+    /// input as a tracker emits them, and after each completed frame write one JSON line of
+    /// predictions for every agent with enough history (world coordinates, K modes,
+    /// probabilities). A malformed row gets a message on standard error and is skipped.
+    #[arg(long, conflicts_with_all = ["out", "format"])]
+    stream: bool,
+    /// With `--stream`: frame numbers between two consecutive model frames (10 for ETH/UCY's
+    /// numbering). Default: the smallest gap between two frames seen.
+    #[arg(long, requires = "stream")]
+    frame_step: Option<i64>,
     /// Output format (default: from the file's extension, else csv).
     #[arg(long, value_enum)]
     format: Option<PredictFormat>,
@@ -139,6 +149,13 @@ fn csv_bytes(windows: &[Window], preds: &[WindowPrediction]) -> Result<Vec<u8>, 
 
 /// Runs `rankformer predict`.
 pub fn run(args: &PredictArgs) -> Result<(), String> {
+    if args.stream {
+        return crate::stream::run(&args.source.checkpoint_path()?, args.frame_step);
+    }
+    let out = args
+        .out
+        .as_ref()
+        .expect("clap requires --out without --stream");
     let m = args.source.load(&args.data)?;
     let which = part(args.source.part);
     let windows = m.data.windows(which)?;
@@ -157,7 +174,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
         m.loaded.config.train.eval_batch_scenes,
         Decode::Targets,
     );
-    let format = args.format.unwrap_or_else(|| format_of(&args.out));
+    let format = args.format.unwrap_or_else(|| format_of(out));
     let bytes = match format {
         PredictFormat::Csv => csv_bytes(&windows, &preds)?,
         PredictFormat::Json => {
@@ -196,7 +213,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
             serde_json::to_vec_pretty(&json).map_err(|e| e.to_string())?
         }
     };
-    nn::fs::atomic_write(&args.out, &bytes).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    nn::fs::atomic_write(out, &bytes).map_err(|e| format!("{}: {e}", out.display()))?;
     let targets: usize = preds
         .iter()
         .map(|p| p.target.iter().filter(|&&t| t).count())
@@ -208,7 +225,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
         windows.len(),
         targets,
         m.loaded.config.model.k,
-        args.out.display()
+        out.display()
     );
     Ok(())
 }

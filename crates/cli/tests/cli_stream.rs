@@ -1,0 +1,159 @@
+//! `rankformer predict --stream`: a replayed file gives, after each completed frame, the
+//! predictions `rankformer predict` makes for the window ending there; malformed rows are
+//! reported and skipped; the stream ends cleanly with its input.
+
+mod common;
+
+use common::{bin, ok, scratch};
+
+use std::io::Write;
+use std::path::Path;
+use std::process::Stdio;
+
+/// Two walkers for 25 frames (10 apart) and a third for the first 5, as `hand.txt` of the
+/// train, val and test parts.
+fn hand_scene(root: &Path) -> String {
+    let mut text = String::new();
+    for f in 0..25 {
+        let t = f as f64;
+        text.push_str(&format!("{}\t1\t{}\t{}\n", f * 10, 0.5 * t, 0.01 * t * t));
+        text.push_str(&format!("{}\t2\t{}\t1.0\n", f * 10, 12.0 - 0.45 * t));
+        if f < 5 {
+            text.push_str(&format!("{}\t3\t3.0\t{}\n", f * 10, -2.0 + 0.3 * t));
+        }
+    }
+    for part in ["train", "val", "test"] {
+        let dir = root.join("hand").join(part);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("hand.txt"), &text).unwrap();
+    }
+    text
+}
+
+const TINY: &str = r#"
+[model]
+d_model = 16
+heads = 2
+ffn = 32
+enc_layers = 1
+dec_layers = 1
+k = 2
+bias_hidden = 8
+[train]
+seed = 1
+epochs = 1
+batch_scenes = 2
+"#;
+
+fn stream(run: &Path, input: &str) -> (i32, String, String) {
+    let mut child = bin()
+        .args(["predict", "--stream", "--run"])
+        .arg(run)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+#[test]
+fn a_replayed_file_streams_the_predictions_of_predict() {
+    let dir = scratch("stream");
+    let text = hand_scene(&dir.join("data"));
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, TINY).unwrap();
+    let run = dir.join("run");
+    ok(bin()
+        .args(["train", "--quiet", "--split", "hand", "--data"])
+        .arg(dir.join("data"))
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&run));
+    let preds = dir.join("p.json");
+    ok(bin()
+        .args(["predict", "--run"])
+        .arg(&run)
+        .arg("--out")
+        .arg(&preds));
+    let reference: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&preds).unwrap()).unwrap();
+
+    // The file as a tracker would send it, with a header, a malformed row and a repeated row.
+    let mut input = String::from("frame,agent_id,x,y\n");
+    for (i, line) in text.lines().enumerate() {
+        input.push_str(&line.replace('\t', ","));
+        input.push('\n');
+        if i == 7 {
+            input.push_str("20,9,oops,1\n");
+            input.push_str(line);
+            input.push('\n');
+        }
+    }
+    let (code, out, err) = stream(&run, &input);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("line 10: x `oops` is not a number; skipped"),
+        "{err}"
+    );
+    assert!(err.contains("line 11: agent"), "{err}");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object a line"))
+        .collect();
+    assert_eq!(lines.len(), 25, "one line per completed frame");
+    assert_eq!(lines[0]["after_frame"], 0);
+    assert_eq!(lines[0]["agents"].as_array().unwrap().len(), 0);
+    assert_eq!(lines[0]["too_short"].as_array().unwrap().len(), 3);
+    // Every window of `predict` ends at frame start + 70: the stream's line for that frame
+    // holds the same modes for the same agents.
+    let mut compared = 0;
+    for w in reference["windows"].as_array().unwrap() {
+        let last = w["start_frame"].as_i64().unwrap() + 70;
+        let line = lines
+            .iter()
+            .find(|l| l["after_frame"].as_i64() == Some(last))
+            .unwrap();
+        for a in w["agents"].as_array().unwrap() {
+            let s = line["agents"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|s| s["agent_id"] == a["agent_id"])
+                .expect("the stream predicts every target");
+            for (k, mode) in a["modes"].as_array().unwrap().iter().enumerate() {
+                let (p, q) = (
+                    mode["prob"].as_f64().unwrap(),
+                    s["probs"][k].as_f64().unwrap(),
+                );
+                assert!((p - q).abs() < 1e-5, "prob {p} ≠ {q}");
+                for (pt, st) in mode["points"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .zip(s["modes"][k].as_array().unwrap())
+                {
+                    for c in 0..2 {
+                        let (u, v) = (pt[c].as_f64().unwrap(), st[c].as_f64().unwrap());
+                        assert!((u - v).abs() < 1e-4, "window ending {last}: {u} ≠ {v}");
+                    }
+                }
+            }
+            compared += 1;
+        }
+    }
+    assert!(compared >= 4, "{compared} agents compared");
+    let _ = std::fs::remove_dir_all(&dir);
+}
