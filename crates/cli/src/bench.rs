@@ -19,6 +19,9 @@ enum BenchTarget {
     /// One RankFormer training step (forward, backward, clipping, AdamW) and one inference
     /// forward on a fixed batch of 8 zara1 training windows, reference config.
     Train(Box<TrainBenchArgs>),
+    /// One streamed prediction per frame (`predict --stream`) for a scene of N walkers:
+    /// the per-frame latency.
+    Stream(crate::bench_stream::StreamBenchArgs),
 }
 
 #[derive(Args)]
@@ -70,6 +73,7 @@ pub fn run(args: &BenchArgs) -> Result<(), String> {
     match &args.target {
         BenchTarget::Attention(a) => attention(a),
         BenchTarget::Train(a) => train(a),
+        BenchTarget::Stream(a) => crate::bench_stream::run(a),
     }
 }
 

@@ -21,6 +21,7 @@ macro_rules! progress {
 }
 
 mod bench;
+mod bench_stream;
 mod data;
 mod data_args;
 mod demo;

@@ -157,3 +157,18 @@ fn a_replayed_file_streams_the_predictions_of_predict() {
     assert!(compared >= 4, "{compared} agents compared");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_stream_benchmark_runs_and_refuses_an_empty_scene() {
+    let out = ok(bin().args(["bench", "stream", "--agents", "3", "--frames", "20"]));
+    assert!(
+        out.contains("stream: 3 agents, K = 6, 13 timed frames"),
+        "{out}"
+    );
+    let status = bin()
+        .args(["bench", "stream", "--agents", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(status.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&status.stderr).contains("--agents must be positive"));
+}
