@@ -5,9 +5,9 @@
 
 mod common;
 
-use common::{bin, scratch};
+use common::{bin, scratch, trained_on_hand};
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 fn run(cmd: &mut Command) -> (i32, String) {
@@ -25,56 +25,6 @@ fn ok(cmd: &mut Command) {
 
 /// ETH/UCY-format scene, 25 frames (ids 0, 10, ..., 240): agents 1 and 2 walk towards each
 /// other throughout; agent 3 is there only in frames 0..=40 (the first five).
-fn hand_scene(root: &Path) {
-    let mut text = String::new();
-    for f in 0..25 {
-        let t = f as f64;
-        text.push_str(&format!("{}\t1\t{}\t0.0\n", f * 10, 0.5 * t));
-        text.push_str(&format!("{}\t2\t{}\t1.0\n", f * 10, 12.0 - 0.45 * t));
-        if f < 5 {
-            text.push_str(&format!("{}\t3\t3.0\t{}\n", f * 10, -2.0 + 0.3 * t));
-        }
-    }
-    for part in ["train", "val", "test"] {
-        let dir = root.join("hand").join(part);
-        std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(dir.join("hand.txt"), &text).unwrap();
-    }
-}
-
-const TINY: &str = r#"
-[model]
-d_model = 16
-heads = 2
-ffn = 32
-enc_layers = 1
-dec_layers = 1
-k = 2
-bias_hidden = 8
-
-[train]
-epochs = 1
-batch_scenes = 2
-warmup_steps = 1
-"#;
-
-/// Trains the tiny model on the hand scene; returns the run directory.
-fn trained(dir: &Path, extra: &[&str]) -> PathBuf {
-    hand_scene(&dir.join("data"));
-    let config = dir.join("tiny.toml");
-    std::fs::write(&config, TINY).unwrap();
-    let out = dir.join("run");
-    ok(bin()
-        .args(["train", "--quiet", "--split", "hand", "--data"])
-        .arg(dir.join("data"))
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .args(extra));
-    out
-}
-
 /// Arrow heads in an explain SVG (the only polygons in the arrow colour), after checking
 /// that the file parses as SVG.
 fn arrows(svg: &Path) -> usize {
@@ -100,7 +50,7 @@ fn explain(run: &Path, out: &Path, extra: &[&str]) -> (i32, String) {
 #[test]
 fn arrows_on_a_hand_built_scene_are_the_known_number() {
     let dir = scratch("arrows");
-    let run = trained(&dir, &[]);
+    let run = trained_on_hand(&dir, &[]);
     let svg = dir.join("scene.svg");
     let csv = dir.join("impacts.csv");
 
@@ -194,7 +144,7 @@ fn run_window(run: &Path, out: &Path, spec: &str) -> (i32, String) {
 #[test]
 fn a_model_without_spatial_attention_has_nothing_to_explain() {
     let dir = scratch("nospatial");
-    let run = trained(&dir, &["--no-spatial"]);
+    let run = trained_on_hand(&dir, &["--no-spatial"]);
     let (code, err) = explain(&run, &dir.join("x.svg"), &[]);
     assert_eq!(code, 2);
     assert!(err.contains("no spatial attention"), "{err}");
@@ -205,7 +155,7 @@ fn a_model_without_spatial_attention_has_nothing_to_explain() {
 #[test]
 fn a_prediction_grid_draws_one_scene_per_window() {
     let dir = scratch("grid");
-    let run = trained(&dir, &[]);
+    let run = trained_on_hand(&dir, &[]);
     let preds = dir.join("p.csv");
     ok(bin()
         .arg("predict")

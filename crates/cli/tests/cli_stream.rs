@@ -4,46 +4,11 @@
 
 mod common;
 
-use common::{bin, ok, scratch};
+use common::{bin, ok, scratch, trained_on_hand};
 
 use std::io::Write;
 use std::path::Path;
 use std::process::Stdio;
-
-/// Two walkers for 25 frames (10 apart) and a third for the first 5, as `hand.txt` of the
-/// train, val and test parts.
-fn hand_scene(root: &Path) -> String {
-    let mut text = String::new();
-    for f in 0..25 {
-        let t = f as f64;
-        text.push_str(&format!("{}\t1\t{}\t{}\n", f * 10, 0.5 * t, 0.01 * t * t));
-        text.push_str(&format!("{}\t2\t{}\t1.0\n", f * 10, 12.0 - 0.45 * t));
-        if f < 5 {
-            text.push_str(&format!("{}\t3\t3.0\t{}\n", f * 10, -2.0 + 0.3 * t));
-        }
-    }
-    for part in ["train", "val", "test"] {
-        let dir = root.join("hand").join(part);
-        std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(dir.join("hand.txt"), &text).unwrap();
-    }
-    text
-}
-
-const TINY: &str = r#"
-[model]
-d_model = 16
-heads = 2
-ffn = 32
-enc_layers = 1
-dec_layers = 1
-k = 2
-bias_hidden = 8
-[train]
-seed = 1
-epochs = 1
-batch_scenes = 2
-"#;
 
 fn stream(run: &Path, input: &str) -> (i32, String, String) {
     let mut child = bin()
@@ -71,17 +36,8 @@ fn stream(run: &Path, input: &str) -> (i32, String, String) {
 #[test]
 fn a_replayed_file_streams_the_predictions_of_predict() {
     let dir = scratch("stream");
-    let text = hand_scene(&dir.join("data"));
-    let config = dir.join("tiny.toml");
-    std::fs::write(&config, TINY).unwrap();
-    let run = dir.join("run");
-    ok(bin()
-        .args(["train", "--quiet", "--split", "hand", "--data"])
-        .arg(dir.join("data"))
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&run));
+    let run = trained_on_hand(&dir, &[]);
+    let text = std::fs::read_to_string(dir.join("data/hand/test/hand.txt")).unwrap();
     let preds = dir.join("p.json");
     ok(bin()
         .args(["predict", "--run"])

@@ -82,3 +82,58 @@ pub fn train_tiny(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
         .arg(&run));
     run
 }
+
+/// Two walkers for 25 frames (10 apart) and a third for the first 5, as
+/// `<root>/hand/{train,val,test}/hand.txt`; returns the file's text.
+pub fn hand_scene(root: &Path) -> String {
+    let mut text = String::new();
+    for f in 0..25 {
+        let t = f as f64;
+        text.push_str(&format!("{}\t1\t{}\t0.0\n", f * 10, 0.5 * t));
+        text.push_str(&format!("{}\t2\t{}\t1.0\n", f * 10, 12.0 - 0.45 * t));
+        if f < 5 {
+            text.push_str(&format!("{}\t3\t3.0\t{}\n", f * 10, -2.0 + 0.3 * t));
+        }
+    }
+    for part in ["train", "val", "test"] {
+        let dir = root.join("hand").join(part);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("hand.txt"), &text).unwrap();
+    }
+    text
+}
+
+/// The config of [`trained_on_hand`]: a model small enough for one epoch in a second.
+pub const TINY_HAND: &str = r#"
+[model]
+d_model = 16
+heads = 2
+ffn = 32
+enc_layers = 1
+dec_layers = 1
+k = 2
+bias_hidden = 8
+
+[train]
+epochs = 1
+batch_scenes = 2
+warmup_steps = 1
+"#;
+
+/// Writes [`hand_scene`] under `<dir>/data` and trains [`TINY_HAND`] on it (plus `extra`
+/// flags) into `<dir>/run`; returns the run directory.
+pub fn trained_on_hand(dir: &Path, extra: &[&str]) -> PathBuf {
+    hand_scene(&dir.join("data"));
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, TINY_HAND).unwrap();
+    let out = dir.join("run");
+    ok(bin()
+        .args(["train", "--quiet", "--split", "hand", "--data"])
+        .arg(dir.join("data"))
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .args(extra));
+    out
+}
