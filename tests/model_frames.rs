@@ -109,6 +109,43 @@ fn build(
     (store, model)
 }
 
+/// A small model with 4 decoder neighbour tokens in `frame`, weights from `seed`.
+fn small(frame: AgentFrame, seed: u64) -> (nn::ParamStore<f64>, rankformer::RankFormer) {
+    build(
+        &rankformer::ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ffn: 24,
+            bias_hidden: 8,
+            k: 3,
+            decoder: rankformer::DecoderKind::Modes,
+            neighbours: 4,
+            agent_frame: frame,
+            ..Default::default()
+        },
+        seed,
+    )
+}
+
+/// The model's paths and log-probabilities for every agent of `w` turned by `rotation`.
+fn outputs(
+    (store, model): &(nn::ParamStore<f64>, rankformer::RankFormer),
+    w: &Window,
+    rotation: f64,
+) -> (
+    ModelInput<f64>,
+    autograd::Tensor<f64>,
+    autograd::Tensor<f64>,
+) {
+    let frame = model.config().agent_frame;
+    let s = scene(w, &SceneConfig::default(), rotation);
+    let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame);
+    let tape = autograd::Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, nn::Mode::Eval), &x);
+    let (traj, probs) = (out.traj.value().clone(), out.log_probs.value().clone());
+    (x, traj, probs)
+}
+
 /// A crowd of `n` walkers (more slots than `window`'s three).
 fn crowd(n: usize) -> Window {
     let mut w = window([1.0, 1.2, 0.8], 0.02);
@@ -176,30 +213,14 @@ fn predictions_do_not_depend_on_the_other_scenes_of_a_batch() {
 /// `Δs_ij` (translated frames) do change them: the check can fail.
 #[test]
 fn heading_frame_models_do_not_see_the_scene_rotation() {
-    use autograd::Tape;
-    use nn::Mode;
     for (frame, invariant) in [
         (AgentFrame::Heading, true),
         (AgentFrame::Translation, false),
     ] {
-        let config = rankformer::ModelConfig {
-            d_model: 16,
-            heads: 2,
-            ffn: 24,
-            bias_hidden: 8,
-            k: 3,
-            decoder: rankformer::DecoderKind::Modes,
-            neighbours: 4,
-            agent_frame: frame,
-            ..Default::default()
-        };
-        let (store, model) = build(&config, 5);
+        let net = small(frame, 5);
         let run = |rotation: f64| {
-            let s = scene(&crowd(7), &SceneConfig::default(), rotation);
-            let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame);
-            let tape = Tape::no_grad();
-            let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
-            (out.traj.value().clone(), out.log_probs.value().clone())
+            let (_, traj, probs) = outputs(&net, &crowd(7), rotation);
+            (traj, probs)
         };
         let (t0, p0) = run(0.0);
         for rotation in [0.7, 2.9, 5.1] {
@@ -282,8 +303,6 @@ fn neighbour_tokens_do_not_depend_on_the_order_of_agents() {
 /// probabilities unchanged. Plain heading frames do not: the check can fail.
 #[test]
 fn speed_scaled_frames_scale_predictions_with_the_scene() {
-    use autograd::Tape;
-    use nn::Mode;
     let scaled = |w: &Window, c: f64| {
         let mut w = w.clone();
         for a in &mut w.agents {
@@ -297,27 +316,14 @@ fn speed_scaled_frames_scale_predictions_with_the_scene() {
         (AgentFrame::HeadingSpeed, true),
         (AgentFrame::Heading, false),
     ] {
-        let config = rankformer::ModelConfig {
-            d_model: 16,
-            heads: 2,
-            ffn: 24,
-            bias_hidden: 8,
-            k: 3,
-            neighbours: 4,
-            agent_frame: frame,
-            ..Default::default()
-        };
-        let (store, model) = build(&config, 11);
+        let net = small(frame, 11);
         let run = |c: f64| {
-            let s = scene(&scaled(&crowd(7), c), &SceneConfig::default(), 0.0);
-            let x = ModelInput::<f64>::from_batch_decoding(&batch(&[&s], None), Decode::All, frame);
+            let (x, traj, probs) = outputs(&net, &scaled(&crowd(7), c), 0.0);
             // Every agent of the crowd walks faster than the floor at both scales.
             for &slot in &x.real {
                 assert!(frame != AgentFrame::HeadingSpeed || x.frame_scale[slot] > 0.6);
             }
-            let tape = Tape::no_grad();
-            let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
-            (out.traj.value().clone(), out.log_probs.value().clone())
+            (traj, probs)
         };
         let (t1, p1) = run(1.0);
         for c in [1.7, 2.5] {
