@@ -179,7 +179,10 @@ fn check_predictions(path: &Path, out: &Predictions) -> Result<(), String> {
                 if !(0.0..=1.0).contains(prob) {
                     return Err(format!("{}: probability {prob} is not in [0, 1]", at()));
                 }
-                if let Some(p) = points.iter().find(|p| !p.iter().all(|v| v.abs() <= limit)) {
+                if let Some(p) = points
+                    .iter()
+                    .find(|p| !p.iter().all(|&v| trajdata::eth_ucy::coordinate_in_range(v)))
+                {
                     return Err(format!(
                         "{}: point ({}, {}) is not a finite coordinate within ±{limit:e}",
                         at(),

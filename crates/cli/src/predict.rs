@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
 use rankformer::Decode;
-use rankformer::predict::{WindowPrediction, predict_windows};
+use rankformer::predict::{WindowPrediction, most_probable, predict_windows};
 use serde::Serialize;
 use trajdata::window::Window;
 
@@ -105,25 +105,12 @@ struct WorldAgent {
 fn world_targets(p: &WindowPrediction) -> Vec<WorldAgent> {
     (0..p.agents.len())
         .filter(|&a| p.target[a])
-        .map(|a| {
-            let o = p.origins[a];
-            WorldAgent {
-                id: p.ids[a],
-                probs: p.agents[a].probs.clone(),
-                modes: p.agents[a]
-                    .modes
-                    .iter()
-                    .map(|m| m.iter().map(|q| [q[0] + o[0], q[1] + o[1]]).collect())
-                    .collect(),
-            }
+        .map(|a| WorldAgent {
+            id: p.ids[a],
+            probs: p.agents[a].probs.clone(),
+            modes: p.world_modes(a),
         })
         .collect()
-}
-
-fn top1(probs: &[f64]) -> usize {
-    (0..probs.len())
-        .max_by(|&i, &j| probs[i].total_cmp(&probs[j]).then(j.cmp(&i)))
-        .unwrap_or(0)
 }
 
 fn csv_bytes(windows: &[Window], preds: &[WindowPrediction]) -> Result<Vec<u8>, String> {
@@ -197,7 +184,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
                             .into_iter()
                             .map(|a| AgentJson {
                                 agent_id: a.id,
-                                top1: top1(&a.probs),
+                                top1: most_probable(&a.probs),
                                 modes: a
                                     .modes
                                     .into_iter()

@@ -10,9 +10,6 @@ use std::path::Path;
 use rankformer::predictor::{Forecasts, Observation, PredictError, Predictor};
 use serde::Serialize;
 
-/// The largest frame number magnitude a row may carry (exact in the f64 it is parsed as).
-const MAX_FRAME: f64 = 9_007_199_254_740_992.0;
-
 /// One output line.
 #[derive(Serialize)]
 struct FrameJson {
@@ -48,20 +45,10 @@ fn parse_row(line: &str) -> Result<Option<Observation>, String> {
             fields.len()
         ));
     };
-    let integer = |f: &str, what: &str| -> Result<i64, String> {
-        let v: f64 = f
-            .parse()
-            .map_err(|_| format!("{what} `{f}` is not a number"))?;
-        if v.fract() != 0.0 || v.abs() > MAX_FRAME {
-            return Err(format!("{what} `{f}` is not an integer within ±2^53"));
-        }
-        Ok(v as i64)
-    };
+    use trajdata::eth_ucy::{coordinate_in_range, parse_coord, parse_id};
     let coord = |f: &str, what: &str| -> Result<f64, String> {
-        let v: f64 = f
-            .parse()
-            .map_err(|_| format!("{what} `{f}` is not a number"))?;
-        if !(v.is_finite() && v.abs() <= trajdata::eth_ucy::MAX_COORDINATE) {
+        let v = parse_coord(f, what)?;
+        if !coordinate_in_range(v) {
             return Err(format!(
                 "{what} `{f}` is not a finite coordinate within ±1e9"
             ));
@@ -69,8 +56,8 @@ fn parse_row(line: &str) -> Result<Option<Observation>, String> {
         Ok(v)
     };
     Ok(Some(Observation {
-        frame: integer(frame, "frame")?,
-        agent: integer(agent, "agent_id")?,
+        frame: parse_id(frame, "frame")?,
+        agent: parse_id(agent, "agent_id")?,
         x: coord(x, "x")?,
         y: coord(y, "y")?,
     }))
@@ -221,7 +208,11 @@ mod tests {
         assert_eq!(parse_row("10.0\t3.0\t1.5\t-2").unwrap(), Some(o));
         assert_eq!(parse_row("  ").unwrap(), None);
         assert!(parse_row("10,3,1.5").unwrap_err().contains("3 fields"));
-        assert!(parse_row("10,3,nan,1").unwrap_err().contains("x `nan`"));
+        assert!(
+            parse_row("10,3,nan,1")
+                .unwrap_err()
+                .contains("x `nan` is NaN")
+        );
         assert!(
             parse_row("10.5,3,1,1")
                 .unwrap_err()
@@ -230,7 +221,12 @@ mod tests {
         assert!(
             parse_row("1e300,3,1,1")
                 .unwrap_err()
-                .contains("within ±2^53")
+                .contains("frame `1e300` is beyond ±2^53")
+        );
+        assert!(
+            parse_row("1,3,1e10,1")
+                .unwrap_err()
+                .contains("x `1e10` is not a finite coordinate within ±1e9")
         );
     }
 }

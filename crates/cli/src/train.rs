@@ -79,11 +79,18 @@ fn default_out(label: &str) -> PathBuf {
 
 /// The config: the run's own when resuming, else the file or the defaults; then the flags.
 fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String> {
+    // A new run's `--config` file, read once.
+    let file = match &args.config {
+        Some(path) if !args.resume => Some((
+            path,
+            std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?,
+        )),
+        _ => None,
+    };
     let config = if args.resume {
         checkpoint::read_config(&RunDir::new(out).last()).map_err(|e| e.to_string())?
-    } else if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        RunConfig::from_toml(&text).map_err(|e| format!("{}: {e}", path.display()))?
+    } else if let Some((path, text)) = &file {
+        RunConfig::from_toml(text).map_err(|e| format!("{}: {e}", path.display()))?
     } else {
         RunConfig {
             model: Default::default(),
@@ -142,8 +149,8 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
     flagged.model.obs = cut.obs;
     flagged.model.pred = cut.pred;
     flagged.model.dt = data.scene_config()?.dt;
-    if let Some(path) = args.config.as_ref().filter(|_| !args.resume) {
-        check_data_decided(path, &config.model, &flagged.model)?;
+    if let Some((path, text)) = &file {
+        check_data_decided(path, text, &config.model, &flagged.model)?;
     }
     flagged.data = toml::Table::try_from(&data).map_err(|e| e.to_string())?;
     if args.resume {
@@ -165,10 +172,10 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
 /// rate): a `--config` file that sets one of them to another value is refused, not ignored.
 fn check_data_decided(
     path: &Path,
+    text: &str,
     file: &rankformer::ModelConfig,
     data: &rankformer::ModelConfig,
 ) -> Result<(), String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let given: toml::Table = text
         .parse()
         .map_err(|e| format!("{}: {e}", path.display()))?;

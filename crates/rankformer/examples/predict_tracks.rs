@@ -14,6 +14,7 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use rankformer::predictor::{Observation, Predictor};
+use trajdata::eth_ucy::{parse_coord, parse_id};
 
 fn parse(path: &Path) -> Result<Vec<Observation>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -26,22 +27,15 @@ fn parse(path: &Path) -> Result<Vec<Observation>, String> {
         if fields.is_empty() {
             continue;
         }
-        let bad = || {
-            format!(
-                "{}:{}: expected `frame agent_id x y`",
-                path.display(),
-                i + 1
-            )
-        };
+        let at = |m: String| format!("{}:{}: {m}", path.display(), i + 1);
         let [frame, agent, x, y] = fields[..] else {
-            return Err(bad());
+            return Err(at("expected `frame agent_id x y`".into()));
         };
-        let num = |f: &str| f.parse::<f64>().map_err(|_| bad());
         rows.push(Observation {
-            frame: num(frame)? as i64,
-            agent: num(agent)? as i64,
-            x: num(x)?,
-            y: num(y)?,
+            frame: parse_id(frame, "frame").map_err(at)?,
+            agent: parse_id(agent, "agent_id").map_err(at)?,
+            x: parse_coord(x, "x").map_err(at)?,
+            y: parse_coord(y, "y").map_err(at)?,
         });
     }
     Ok(rows)

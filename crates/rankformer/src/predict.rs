@@ -25,6 +25,26 @@ pub struct WindowPrediction {
     pub origins: Vec<[f64; 2]>,
 }
 
+/// The index of the most probable mode (the first of equals): what top-1 metrics score.
+pub fn most_probable(probs: &[f64]) -> usize {
+    (0..probs.len())
+        .max_by(|&i, &j| probs[i].total_cmp(&probs[j]).then(j.cmp(&i)))
+        .unwrap_or(0)
+}
+
+impl WindowPrediction {
+    /// Decoded agent `a`'s `K` trajectories in world coordinates (its local paths moved to
+    /// the origin of its frame).
+    pub fn world_modes(&self, a: usize) -> Vec<Vec<[f64; 2]>> {
+        let o = self.origins[a];
+        self.agents[a]
+            .modes
+            .iter()
+            .map(|m| m.iter().map(|q| [q[0] + o[0], q[1] + o[1]]).collect())
+            .collect()
+    }
+}
+
 /// Splits a batch's outputs (`traj` `[M, K, T_pred, 2]`, `log_probs` `[M, K]`) into one
 /// [`WindowPrediction`] per scene, trajectories turned back from each agent's frame to the
 /// translated local frame.

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use nn::ParamStore;
-use trajdata::eth_ucy::MAX_COORDINATE;
+use trajdata::eth_ucy::{MAX_COORDINATE, MAX_EXACT_INTEGER, coordinate_in_range};
 use trajdata::scene::SceneConfig;
 use trajdata::window::{Window, WindowAgent};
 
@@ -45,13 +45,7 @@ pub struct Forecast {
 impl Forecast {
     /// The index of the most probable mode (the top-1 prediction).
     pub fn top(&self) -> usize {
-        (0..self.probs.len()).fold(0, |best, k| {
-            if self.probs[k] > self.probs[best] {
-                k
-            } else {
-                best
-            }
-        })
+        crate::predict::most_probable(&self.probs)
     }
 }
 
@@ -64,9 +58,6 @@ pub struct Forecasts {
     /// in the window (no velocity yet): context for the others, not predicted.
     pub too_short: Vec<i64>,
 }
-
-/// The largest frame number magnitude accepted (what the data readers keep exactly).
-const MAX_FRAME: u64 = 1 << 53;
 
 /// The fewest observed frames (within the model's observation window) an agent needs to be
 /// predicted: two give a velocity.
@@ -217,14 +208,14 @@ impl Predictor {
         }
         let invalid = |index: usize, message: String| PredictError::Invalid { index, message };
         for (i, o) in observations.iter().enumerate() {
-            if o.frame.unsigned_abs() > MAX_FRAME {
+            if o.frame.unsigned_abs() as f64 > MAX_EXACT_INTEGER {
                 return Err(invalid(
                     i,
                     format!("agent {}: frame {} is beyond ±2^53", o.agent, o.frame),
                 ));
             }
             for (axis, v) in [("x", o.x), ("y", o.y)] {
-                if !(v.is_finite() && v.abs() <= MAX_COORDINATE) {
+                if !coordinate_in_range(v) {
                     return Err(invalid(
                         i,
                         format!(
@@ -329,17 +320,11 @@ impl Predictor {
             if predicted.binary_search(&id).is_err() {
                 continue;
             }
-            let o = w.origins[a];
-            let p = &w.agents[a];
             out.agents.push(Forecast {
                 agent: id,
                 after_frame: last,
-                modes: p
-                    .modes
-                    .iter()
-                    .map(|m| m.iter().map(|q| [q[0] + o[0], q[1] + o[1]]).collect())
-                    .collect(),
-                probs: p.probs.clone(),
+                modes: w.world_modes(a),
+                probs: w.agents[a].probs.clone(),
             });
         }
         out.agents.sort_by_key(|f| f.agent);

@@ -185,7 +185,7 @@ pub fn read_csv(path: &Path, config: &CsvConfig) -> Result<Recording, DataError>
             Some(step) => {
                 let t = parse_coord(&record[cols[0]], "time").map_err(err)?;
                 let frame = (t / step).round();
-                if frame.abs() > 9_007_199_254_740_992.0 {
+                if frame.abs() > crate::eth_ucy::MAX_EXACT_INTEGER {
                     return Err(err(format!(
                         "time `{}` is {frame:e} steps of {step}, beyond the 2^53 frames \
                          the reader counts exactly",

@@ -40,10 +40,19 @@ pub const MAX_COORDINATE: f64 = 1e9;
 
 /// The largest id or frame magnitude a reader accepts: up to 2^53 every integer is exactly
 /// representable in the f64 it is parsed through.
-const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
+pub const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
 
-/// Parses an id written as a float (`"12.0"`); it must be integral.
-pub(crate) fn parse_id(field: &str, what: &str) -> Result<i64, String> {
+/// Whether `v` is a coordinate the project accepts: finite and within ±[`MAX_COORDINATE`].
+pub fn coordinate_in_range(v: f64) -> bool {
+    v.is_finite() && v.abs() <= MAX_COORDINATE
+}
+
+/// Parses an id or frame written as a float (`"12.0"`); it must be integral and within
+/// ±[`MAX_EXACT_INTEGER`]. `what` names the field in the message.
+///
+/// # Errors
+/// A message naming `what` and the field's text.
+pub fn parse_id(field: &str, what: &str) -> Result<i64, String> {
     let v: f64 = field
         .parse()
         .map_err(|_| format!("{what} `{field}` is not a number"))?;
@@ -62,8 +71,11 @@ pub(crate) fn parse_id(field: &str, what: &str) -> Result<i64, String> {
     Ok(v as i64)
 }
 
-/// Parses a coordinate.
-pub(crate) fn parse_coord(field: &str, what: &str) -> Result<f64, String> {
+/// Parses a coordinate (any finite number; the range is checked where rows are collected).
+///
+/// # Errors
+/// A message naming `what` and the field's text.
+pub fn parse_coord(field: &str, what: &str) -> Result<f64, String> {
     let v: f64 = field
         .parse()
         .map_err(|_| format!("{what} `{field}` is not a number"))?;
@@ -141,7 +153,7 @@ impl RowCollector {
             message,
         };
         for (axis, v) in [("x", row.x), ("y", row.y)] {
-            if !(v.is_finite() && v.abs() <= MAX_COORDINATE) {
+            if !coordinate_in_range(v) {
                 return Err(err(format!(
                     "{axis} = {v:e} lies beyond ±{MAX_COORDINATE:e}, the largest coordinate \
                      the reader accepts (positions are kept as f32 and squared by the metrics)"
