@@ -412,6 +412,22 @@ mod gradcheck {
         (9, 20, 8),
     ];
 
+    /// CI runs this file a second time with `RANKFORMER_KERNELS=generic` (`.ci/run`), so on an
+    /// AVX-512 machine the checks below cover the generic f32 paths as well; this test makes
+    /// sure that the switch took effect.
+    #[test]
+    fn the_kernel_switch_selects_the_generic_path() {
+        let described = nn::attention::kernel_description();
+        eprintln!("attention kernels: {described}");
+        match std::env::var(nn::attention::KERNELS_ENV).as_deref() {
+            Ok("generic") => assert!(described.starts_with("generic"), "{described}"),
+            _ => assert!(
+                described.starts_with("avx512") || described.contains("no AVX-512F"),
+                "{described}"
+            ),
+        }
+    }
+
     #[test]
     fn fused_attention_on_every_kernel_path() {
         for (lq, lk, dh) in PATHS {

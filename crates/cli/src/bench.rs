@@ -111,10 +111,11 @@ fn attention(args: &AttentionArgs) -> Result<(), String> {
         }
         Format::Table => {
             say!(
-                "threads {}, measured bandwidth {:.1} GB/s, GEMM {:.1} GFLOP/s",
+                "threads {}, measured bandwidth {:.1} GB/s, GEMM {:.1} GFLOP/s, kernels {}",
                 rayon_threads(),
                 floors.bandwidth_gbs,
-                floors.gemm_gflops
+                floors.gemm_gflops,
+                nn::attention::kernel_description()
             );
             say!(
                 "{:<9} {:<17} {:>11} {:>8} {:>12} {:>13} {:>9}",
@@ -171,14 +172,15 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
         Format::Table => {
             say!(
                 "bench batch: {} scenes, N_max={}, agents={}, targets={}, padded slots={}, \
-                 {} threads, median of {}",
+                 {} threads, median of {}, kernels {}",
                 r.scenes,
                 r.padded_slots / r.scenes.max(1),
                 r.agents,
                 r.targets,
                 r.padded_slots,
                 r.threads,
-                r.reps
+                r.reps,
+                r.kernels
             );
             say!(
                 "  train step  {:>8.2} ms (decoding targets)   {:>8.2} ms (decoding all agents)",

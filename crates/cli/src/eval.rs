@@ -6,10 +6,9 @@ use std::path::{Path, PathBuf};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 use trajdata::baseline::{Baseline, evaluate};
-use trajdata::eth_ucy::Part;
 use trajdata::window::{Window, WindowConfig};
 
-use crate::data_args::DataArgs;
+use crate::data_args::{DataArgs, PartArg};
 
 /// Options of `rankformer eval`.
 #[derive(Args)]
@@ -37,6 +36,14 @@ pub struct EvalArgs {
     /// never use them). Joint metrics then equal per-agent ones.
     #[arg(long)]
     isolate: bool,
+    /// Which part of the split to evaluate: `test` (the default, what results report) or
+    /// `val` (the training scenes' held-out frames, where choices are made).
+    #[arg(long, value_enum, default_value_t = PartArg::Test)]
+    part: PartArg,
+    /// Predict each window also reflected and average the two (`model.mirror_average`),
+    /// whatever the checkpoint's config says.
+    #[arg(long)]
+    mirror_average: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = EvalFormat::Table)]
     format: EvalFormat,
@@ -88,21 +95,24 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
         for split in trajdata::eth_ucy::SPLITS {
             let dir = root.join(split);
             let ckpt = rankformer::train::RunDir::new(&dir).best();
-            reports.push(model_report(&ckpt, &args.data, true, args.isolate)?);
+            reports.push(model_report(&ckpt, &args.data, true, args)?);
         }
         return print_all(&reports, args.format);
     }
     let report = match (&args.checkpoint, &args.run, args.baseline) {
-        (Some(ckpt), _, _) => model_report(ckpt, &args.data, false, args.isolate)?,
+        (Some(ckpt), _, _) => model_report(ckpt, &args.data, false, args)?,
         (None, Some(run), _) => model_report(
             &rankformer::train::RunDir::new(run).best(),
             &args.data,
             true,
-            args.isolate,
+            args,
         )?,
         (None, None, Some(b)) => {
             let config = args.data.config()?;
-            let windows = maybe_isolated(args.data.windows(Part::Test)?, args.isolate);
+            let windows = maybe_isolated(
+                args.data.windows(crate::data_args::part(args.part))?,
+                args.isolate,
+            );
             let baseline = match b {
                 BaselineArg::Cv => Baseline::Cv,
                 BaselineArg::Linear => Baseline::Linear,
@@ -144,19 +154,30 @@ fn maybe_isolated(windows: Vec<Window>, isolate: bool) -> Vec<Window> {
     windows.iter().flat_map(Window::isolated_targets).collect()
 }
 
-/// Evaluates a checkpoint on the test part, with CV and linear beside it. With
-/// `data_from_run`, the data flags default to the run's own; with `isolate`, every target
-/// is evaluated alone.
+/// Evaluates a checkpoint on the part `args.part` (the test part unless told), with CV and
+/// linear beside it. With `data_from_run`, the data flags default to the run's own; with
+/// `args.isolate`, every target is evaluated alone; with `args.mirror_average`, the model
+/// averages each window with its reflection.
 fn model_report(
     ckpt: &Path,
     flags: &DataArgs,
     data_from_run: bool,
-    isolate: bool,
+    args: &EvalArgs,
 ) -> Result<SplitReport, String> {
-    let m = crate::model_data::load(ckpt, flags, data_from_run)?;
-    let windows = maybe_isolated(m.data.windows(Part::Test)?, isolate);
+    let mut m = crate::model_data::load(ckpt, flags, data_from_run)?;
+    if args.mirror_average {
+        m.set_mirror_average(true);
+    }
+    let windows = maybe_isolated(
+        m.data.windows(crate::data_args::part(args.part))?,
+        args.isolate,
+    );
     if windows.is_empty() {
-        return Err(format!("{}: the test part has no window", m.data.label()));
+        return Err(format!(
+            "{}: the {} part has no window",
+            m.data.label(),
+            crate::data_args::part(args.part).dir()
+        ));
     }
     let metrics = m.evaluate(&windows);
     Ok(SplitReport {
@@ -170,7 +191,7 @@ fn model_report(
             .into_iter()
             .map(|b| baseline_record(&m.data, &m.windows, b, &windows))
             .collect(),
-        isolated: isolate,
+        isolated: args.isolate,
     })
 }
 

@@ -98,6 +98,11 @@ fn main() {
     // SAFETY: sets a plain integer option; called before any other thread exists.
     unsafe { mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     let cli = Cli::parse();
+    // A misspelt kernel choice is an error before any work, not a panic inside a kernel.
+    if let Err(message) = nn::attention::kernel_setting() {
+        eprintln!("error: {message}");
+        std::process::exit(2);
+    }
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Train(args) => train::run(&args),

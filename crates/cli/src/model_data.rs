@@ -23,6 +23,13 @@ pub struct ModelOnData {
 }
 
 impl ModelOnData {
+    /// Switches mirror averaging on or off for this model's predictions (the `--mirror-average`
+    /// flag of `eval`), whatever its checkpoint's config says.
+    pub fn set_mirror_average(&mut self, on: bool) {
+        self.loaded.model.set_mirror_average(on);
+        self.loaded.config.model.mirror_average = on;
+    }
+
     /// The model's metrics on `windows`, in batches of the run's `eval_batch_scenes`.
     pub fn evaluate(&self, windows: &[trajdata::window::Window]) -> trajdata::metrics::Metrics {
         rankformer::predict::evaluate(

@@ -68,8 +68,20 @@ fn state(path: &Path) -> Option<serde_json::Value> {
 
 #[test]
 fn a_run_killed_mid_epoch_resumes_to_the_same_numbers() {
-    let dir = scratch("resume");
-    let config = config_file(&dir, "");
+    killed_run_resumes_exactly("resume", "");
+}
+
+/// The averaged weights (`train.ema_decay`) are part of what a kill must not lose.
+#[test]
+fn a_run_with_averaged_weights_resumes_to_the_same_numbers() {
+    killed_run_resumes_exactly("resume-ema", "ema_decay = 0.9\n");
+}
+
+/// Trains one run whole and one killed mid-epoch and resumed, `train_extra` added to the
+/// `[train]` table, and compares their metrics and checkpoints bit for bit.
+fn killed_run_resumes_exactly(name: &str, train_extra: &str) {
+    let dir = scratch(name);
+    let config = config_file(&dir, train_extra);
     let (whole, broken) = (dir.join("whole"), dir.join("broken"));
     let (code, out, err) = run(&mut train_cmd(&config, &whole));
     assert_eq!(code, 0, "uninterrupted run failed: {out}{err}");
@@ -147,6 +159,23 @@ fn a_run_killed_mid_epoch_resumes_to_the_same_numbers() {
         .collect();
     assert_eq!(names, ["cv", "linear"]);
     assert_eq!(v["baselines"][0]["targets"], v["targets"]);
+
+    // best.safetensors holds the weights that validation scored (with `ema_decay`, the
+    // averaged ones): evaluated on the validation part, it gives the best epoch's figure.
+    let (code, out, err) = run(bin()
+        .args(["eval", "--format", "json", "--part", "val", "--run"])
+        .arg(&whole));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let best_val = metrics_without_time(&whole)[1..]
+        .iter()
+        .map(|l| l.split(',').nth(7).unwrap().parse::<f64>().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    let evaluated = v["top1_ade"].as_f64().unwrap();
+    assert!(
+        (evaluated - best_val).abs() < 6e-5,
+        "best.safetensors validates at {evaluated}, metrics.csv's best epoch at {best_val}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -128,6 +128,8 @@ pub struct AttentionRecord {
     pub memory_floor_us: f64,
     /// Time to do the FLOPs at the measured GEMM peak.
     pub compute_floor_us: f64,
+    /// The kernel path this machine ran ([`crate::attention::kernel_description`]).
+    pub kernels: String,
 }
 
 /// Median of `reps` timed calls after `warm` untimed ones, in microseconds.
@@ -203,6 +205,7 @@ pub fn bench_attention(
         gflops: shape.flops(pass) / median / 1e3,
         memory_floor_us: shape.bytes(pass) / floors.bandwidth_gbs / 1e3,
         compute_floor_us: shape.flops(pass) / floors.gemm_gflops / 1e3,
+        kernels: crate::attention::kernel_description(),
     }
 }
 

@@ -40,6 +40,8 @@ pub struct TrainBench {
     pub r#impl: String,
     /// rayon threads.
     pub threads: usize,
+    /// The attention kernel path this machine ran (`nn::attention::kernel_description`).
+    pub kernels: String,
     /// Windows in the batch.
     pub scenes: usize,
     /// Real agents in the batch.
@@ -177,6 +179,7 @@ pub fn bench_train(config: &ModelConfig, b: &Batch, reps: usize) -> TrainBench {
     TrainBench {
         r#impl: "rankformer-rs".into(),
         threads: rayon::current_num_threads(),
+        kernels: nn::attention::kernel_description(),
         scenes: b.scenes,
         agents: b.agent_mask.iter().filter(|&&m| m).count(),
         targets: b.target.iter().filter(|&&t| t).count(),

@@ -73,6 +73,11 @@ pub struct ModelConfig {
     /// Not in the paper: whether each mode is a residual to a k-means prototype of the
     /// training futures (`decoder.anchors`), and which mode a target trains.
     pub anchors: Anchors,
+    /// Not in the paper: predict every window also reflected (`y → −y`) and average the two
+    /// predictions, modes paired by distance (`crate::mirror_average`). Inference only:
+    /// predictions become exactly equivariant to a reflection of the scene, at twice the
+    /// cost of a forward pass; training is unchanged (its validation uses it).
+    pub mirror_average: bool,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -255,6 +260,7 @@ impl Default for ModelConfig {
             neighbours: 0,
             decoder_query: DecoderQuery::LastState,
             anchors: Anchors::None,
+            mirror_average: false,
         }
     }
 }

@@ -220,6 +220,12 @@ impl RankFormer {
         &self.config
     }
 
+    /// Switches mirror averaging at inference (`model.mirror_average`) on or off; the weights
+    /// do not depend on it.
+    pub fn set_mirror_average(&mut self, on: bool) {
+        self.config.mirror_average = on;
+    }
+
     /// Runs the network on a batch.
     ///
     /// The encoder and the ranker's context run on the `R` real agents only (packed rows

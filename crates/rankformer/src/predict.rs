@@ -2,12 +2,14 @@
 
 use autograd::{Tape, Tensor};
 use nn::{Mode, ParamStore};
+use rayon::prelude::*;
 use trajdata::batch::{Batch, batch};
 use trajdata::metrics::{AgentPrediction, Metrics, MetricsAccumulator};
-use trajdata::scene::{SceneConfig, scene};
+use trajdata::scene::{SceneConfig, scene_transformed};
 use trajdata::window::Window;
 
 use crate::input::{Decode, ModelInput};
+use crate::mirror_average;
 use crate::model::RankFormer;
 
 /// The predictions for one window's decoded agents, in the agents' local frames.
@@ -87,7 +89,9 @@ pub fn unpack(
 }
 
 /// Predicts every window, `batch_scenes` windows per forward pass, without rotation and
-/// without an agent cap (so every agent the window has is context).
+/// without an agent cap (so every agent the window has is context). With
+/// `model.mirror_average`, each window is also predicted reflected and the two are averaged
+/// ([`crate::mirror_average`]).
 pub fn predict_windows(
     model: &RankFormer,
     store: &ParamStore<f32>,
@@ -96,23 +100,68 @@ pub fn predict_windows(
     batch_scenes: usize,
     decode: Decode,
 ) -> Vec<WindowPrediction> {
-    let mut out = Vec::with_capacity(windows.len());
-    for chunk in windows.chunks(batch_scenes.max(1)) {
-        let scenes: Vec<_> = chunk.iter().map(|w| scene(w, scene_config, 0.0)).collect();
-        let refs: Vec<_> = scenes.iter().collect();
-        let b = batch(&refs, None);
-        let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
-        let per_scene = if x.real_agents() > 0 {
-            let tape = Tape::no_grad();
-            let p = store.bind(&tape, Mode::Eval);
-            let y = model.forward(&p, &x);
-            unpack(&b, &x, y.traj.value(), y.log_probs.value())
-        } else {
-            vec![WindowPrediction::default(); chunk.len()]
-        };
-        out.extend(per_scene);
+    let direct = forward_windows(
+        model,
+        store,
+        windows,
+        scene_config,
+        batch_scenes,
+        decode,
+        false,
+    );
+    if !model.config().mirror_average {
+        return direct;
     }
-    out
+    let reflected = forward_windows(
+        model,
+        store,
+        windows,
+        scene_config,
+        batch_scenes,
+        decode,
+        true,
+    );
+    direct
+        .into_iter()
+        .zip(reflected)
+        .map(|(d, r)| mirror_average::average_window(d, &mirror_average::reflect_back(r)))
+        .collect()
+}
+
+/// One forward pass over every window, each reflected (`y → −y` about its reference) first
+/// when `mirror`. The batches of `batch_scenes` windows run in parallel on the rayon workers
+/// (each on its own tape; a batch's numbers do not depend on what runs beside it) and come
+/// back in window order, so the result is the same on any number of threads.
+fn forward_windows(
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    windows: &[Window],
+    scene_config: &SceneConfig,
+    batch_scenes: usize,
+    decode: Decode,
+    mirror: bool,
+) -> Vec<WindowPrediction> {
+    let per_batch: Vec<Vec<WindowPrediction>> = windows
+        .par_chunks(batch_scenes.max(1))
+        .map(|chunk| {
+            let scenes: Vec<_> = chunk
+                .iter()
+                .map(|w| scene_transformed(w, scene_config, 0.0, mirror))
+                .collect();
+            let refs: Vec<_> = scenes.iter().collect();
+            let b = batch(&refs, None);
+            let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
+            if x.real_agents() > 0 {
+                let tape = Tape::no_grad();
+                let p = store.bind(&tape, Mode::Eval);
+                let y = model.forward(&p, &x);
+                unpack(&b, &x, y.traj.value(), y.log_probs.value())
+            } else {
+                vec![WindowPrediction::default(); chunk.len()]
+            }
+        })
+        .collect();
+    per_batch.into_iter().flatten().collect()
 }
 
 /// Top-1 and min-over-K ADE/FDE (per agent and joint) over the windows' target agents.

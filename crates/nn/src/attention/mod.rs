@@ -16,6 +16,8 @@ mod path;
 mod rows;
 mod small;
 
+pub use path::{KERNELS_ENV, kernel_description, kernel_setting};
+
 use autograd::{Float, Tensor, Var};
 use serde::{Deserialize, Serialize};
 

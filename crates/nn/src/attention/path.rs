@@ -17,16 +17,75 @@ use super::small;
 pub struct Avx512Cpu(());
 
 impl Avx512Cpu {
-    /// The token, if this CPU has AVX-512F (an atomic load after the first call).
+    /// The token, if this CPU has AVX-512F and [`KERNELS_ENV`] does not turn the AVX-512
+    /// kernels off (two atomic loads after the first call).
     #[inline]
     pub fn detect() -> Option<Self> {
         #[cfg(target_arch = "x86_64")]
-        if super::avx512::available() {
+        if super::avx512::available() && !generic_forced() {
             return Some(Self(()));
         }
         None
     }
 }
+
+/// The environment variable that chooses the attention kernels: `generic` runs the portable
+/// paths (register-blocked loops and faer, what an AVX2-only CPU runs) even where the CPU has
+/// AVX-512, so that both can be measured and tested on one machine; unset or `auto`, the
+/// fastest path the CPU has. Read once per process.
+pub const KERNELS_ENV: &str = "RANKFORMER_KERNELS";
+
+/// What [`KERNELS_ENV`] asks for: `Ok(true)` for the generic kernels, `Ok(false)` for the
+/// fastest path (unset, empty or `auto`).
+///
+/// # Errors
+/// A message naming the variable when it holds anything else (a misspelt setting would
+/// otherwise measure the wrong kernels without a word). Programs check it at start.
+pub fn kernel_setting() -> Result<bool, String> {
+    match std::env::var(KERNELS_ENV) {
+        Err(std::env::VarError::NotPresent) => Ok(false),
+        Ok(v) if v.is_empty() || v == "auto" => Ok(false),
+        Ok(v) if v == "generic" => Ok(true),
+        Ok(v) => Err(format!("{KERNELS_ENV}={v:?}: expected `auto` or `generic`")),
+        Err(e) => Err(format!("{KERNELS_ENV}: {e}")),
+    }
+}
+
+/// Whether [`KERNELS_ENV`] asks for the generic kernels (read once per process).
+///
+/// # Panics
+/// If the setting is invalid ([`kernel_setting`]'s error): the `rankformer` binary checks it
+/// before any kernel runs.
+fn generic_forced() -> bool {
+    static FORCED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *FORCED.get_or_init(|| kernel_setting().unwrap_or_else(|e| panic!("{e}")))
+}
+
+/// What the attention kernels run on this machine, in words (`bench attention` and
+/// `bench train` print it): the AVX-512 path, or the generic one and why.
+pub fn kernel_description() -> String {
+    #[cfg(target_arch = "x86_64")]
+    let has = super::avx512::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    let has = false;
+    match (has, generic_forced()) {
+        (true, false) => format!(
+            "avx512 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
+            AVX512_WIDTH, AVX512_MAX_KEYS
+        ),
+        (true, true) => format!("generic ({KERNELS_ENV}=generic; this CPU has AVX-512F)"),
+        (false, _) => "generic (this CPU has no AVX-512F)".to_string(),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+const AVX512_WIDTH: usize = super::avx512::WIDTH;
+#[cfg(target_arch = "x86_64")]
+const AVX512_MAX_KEYS: usize = super::avx512::MAX_KEYS;
+#[cfg(not(target_arch = "x86_64"))]
+const AVX512_WIDTH: usize = 16;
+#[cfg(not(target_arch = "x86_64"))]
+const AVX512_MAX_KEYS: usize = 64;
 
 /// Which code computes a pair's products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -22,6 +22,9 @@ pub const OPTIMIZER_KEY: &str = "rankformer.optimizer";
 const M_PREFIX: &str = "optimizer.m.";
 /// Name prefix of the optimiser's second moments.
 const V_PREFIX: &str = "optimizer.v.";
+/// Prefix of the averaged weights (`train.ema_decay`) in a resumable checkpoint (under
+/// `optimizer.`, so that loading a checkpoint's weights never reads them).
+const AVERAGE_PREFIX: &str = "optimizer.average.";
 
 /// Why a checkpoint cannot be used.
 #[derive(Debug)]
@@ -75,7 +78,8 @@ pub fn save_weights(
     Ok(save_tensors(&named, path, &meta)?)
 }
 
-/// Saves everything needed to resume: weights, optimiser moments, config and state.
+/// Saves everything needed to resume: weights, optimiser moments, the averaged weights
+/// when there are any, config and state.
 ///
 /// # Errors
 /// If the file cannot be written.
@@ -83,6 +87,7 @@ pub fn save_resumable(
     path: &Path,
     store: &ParamStore<f32>,
     optimizer: &AdamW,
+    average: Option<&ParamStore<f32>>,
     config: &RunConfig,
     state: &TrainState,
 ) -> Result<(), CheckpointError> {
@@ -112,9 +117,15 @@ pub fn save_resumable(
             ]
         })
         .collect();
+    let averaged: Vec<(String, &Tensor<f32>)> = average
+        .into_iter()
+        .flat_map(|a| a.iter())
+        .map(|p| (format!("{AVERAGE_PREFIX}{}", p.name), &p.value))
+        .collect();
     let mut named: Vec<(&str, &Tensor<f32>)> =
         store.iter().map(|p| (p.name.as_str(), &p.value)).collect();
     named.extend(moments.iter().map(|(n, t)| (n.as_str(), t)));
+    named.extend(averaged.iter().map(|(n, t)| (n.as_str(), *t)));
     Ok(save_tensors(&named, path, &meta)?)
 }
 
@@ -176,13 +187,16 @@ pub struct Resumed {
     pub optimizer: AdamW,
 }
 
-/// Loads a resumable checkpoint into `store` (which must be built from the same config).
+/// Loads a resumable checkpoint into `store` (which must be built from the same config),
+/// and its averaged weights into `average` when one is given.
 ///
 /// # Errors
-/// If the file is unreadable, lacks state or optimiser moments, or does not fit `store`.
+/// If the file is unreadable, lacks state, optimiser moments or (when `average` is given)
+/// averaged weights, or does not fit `store`.
 pub fn load_resumable(
     path: &Path,
     store: &mut ParamStore<f32>,
+    average: Option<&mut ParamStore<f32>>,
 ) -> Result<Resumed, CheckpointError> {
     let TensorFile {
         mut tensors,
@@ -206,8 +220,12 @@ pub fn load_resumable(
     )
     .map_err(|e| invalid(format!("metadata `{OPTIMIZER_KEY}`: {e}")))?;
     let mut moments = BTreeMap::new();
+    let mut averaged = BTreeMap::new();
     tensors.retain(|name, t| {
-        if let Some(rest) = name.strip_prefix(M_PREFIX) {
+        if let Some(rest) = name.strip_prefix(AVERAGE_PREFIX) {
+            averaged.insert(rest.to_string(), t.clone());
+            false
+        } else if let Some(rest) = name.strip_prefix(M_PREFIX) {
             moments.entry(rest.to_string()).or_insert((None, None)).0 = Some(t.data().to_vec());
             false
         } else if let Some(rest) = name.strip_prefix(V_PREFIX) {
@@ -218,6 +236,14 @@ pub fn load_resumable(
         }
     });
     load_params(store, &tensors, path)?;
+    if let Some(average) = average {
+        if averaged.is_empty() {
+            return Err(invalid(format!(
+                "no averaged weights (`{AVERAGE_PREFIX}*`) although train.ema_decay is set"
+            )));
+        }
+        load_params(average, &averaged, path)?;
+    }
     let optimizer = AdamW::from_moments(opt_config, opt_step, store, |name| {
         match moments.remove(name) {
             Some((Some(m), Some(v))) => Some((m, v)),

@@ -63,6 +63,10 @@ pub struct TrainConfig {
     /// Seconds between mid-epoch checkpoints of the resumable state (0: after every step);
     /// a checkpoint is also written at the end of every epoch.
     pub checkpoint_seconds: f64,
+    /// Not in the paper: the decay `β` of an exponential moving average of the weights
+    /// (`nn::optim::WeightAverage`), updated after every step; validation, `best` and the
+    /// run's predictions use the averaged weights. 0 (the default): no averaging.
+    pub ema_decay: f64,
 }
 
 impl Default for TrainConfig {
@@ -90,6 +94,7 @@ impl Default for TrainConfig {
             shards: 2,
             eval_batch_scenes: 32,
             checkpoint_seconds: 60.0,
+            ema_decay: 0.0,
         }
     }
 }
@@ -166,6 +171,12 @@ impl TrainConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(field, "must be a non-negative number");
             }
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            return bad(
+                "ema_decay",
+                "must lie in [0, 1) (0: no averaging; 0.999 averages about the last 1000 steps)",
+            );
         }
         if self.clip_norm == 0.0 {
             return bad(

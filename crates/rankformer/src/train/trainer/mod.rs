@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use nn::ParamStore;
-use nn::optim::{AdamW, AdamWConfig, LrSchedule};
+use nn::optim::{AdamW, AdamWConfig, LrSchedule, WeightAverage};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use trajdata::metrics::Metrics;
@@ -60,6 +60,9 @@ struct Trainer<'a> {
     /// Per parameter of `store`: whether the optimiser steps it (the anchors are frozen).
     trainable: Vec<bool>,
     optimizer: AdamW,
+    /// The moving average of the weights (`train.ema_decay > 0`): what validation scores
+    /// and `best` holds.
+    average: Option<WeightAverage>,
     state: TrainState,
     steps_per_epoch: u64,
     session_start: Instant,
@@ -229,7 +232,8 @@ impl<'a> Trainer<'a> {
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.train.seed);
         let model = RankFormer::new(&mut store, &config.model, &mut init_rng);
         let steps_per_epoch = data.train.len().div_ceil(config.train.batch_scenes) as u64;
-        let (optimizer, state) = if resume {
+        let decay = config.train.ema_decay;
+        let (optimizer, state, average) = if resume {
             let last = dir.last();
             if !last.exists() {
                 return Err(TrainError::Config(format!(
@@ -247,8 +251,13 @@ impl<'a> Trainer<'a> {
                 )));
             }
             check_run_files_agree(dir, &saved)?;
-            let resumed = load_resumable(&last, &mut store)?;
-            (resumed.optimizer, resumed.state)
+            let mut average = (decay > 0.0).then(|| WeightAverage::new(decay, &store, 0));
+            let resumed =
+                load_resumable(&last, &mut store, average.as_mut().map(|a| &mut a.store))?;
+            if let Some(a) = &mut average {
+                a.updates = resumed.state.step;
+            }
+            (resumed.optimizer, resumed.state, average)
         } else {
             if dir.last().exists() {
                 return Err(TrainError::Config(format!(
@@ -275,7 +284,8 @@ impl<'a> Trainer<'a> {
             if let Some(id) = model.anchors() {
                 *store.get_mut(id) = kmeans_anchors(config, data)?;
             }
-            (optimizer, state)
+            let average = (decay > 0.0).then(|| WeightAverage::new(decay, &store, 0));
+            (optimizer, state, average)
         };
         if group.is_root() {
             nn::fs::atomic_write(&dir.config(), config.to_toml().as_bytes())
@@ -309,6 +319,7 @@ impl<'a> Trainer<'a> {
             model,
             store,
             optimizer,
+            average,
             seconds_at_start: state.seconds,
             state,
             steps_per_epoch,
@@ -490,7 +501,7 @@ impl<'a> Trainer<'a> {
             let val = serde_json::to_string(&m).expect("metrics serialise");
             save_weights(
                 &self.dir.best(),
-                &self.store,
+                self.scored_weights(),
                 &self.config,
                 &[
                     ("rankformer.epoch", self.state.epoch.to_string()),
@@ -521,7 +532,7 @@ impl<'a> Trainer<'a> {
         let mine = contiguous_share(&self.val_costs, self.group.rank(), self.group.size());
         let acc = accumulate(
             &self.model,
-            &self.store,
+            self.scored_weights(),
             &val[mine],
             &self.data.scene,
             self.config.train.eval_batch_scenes,
@@ -535,6 +546,11 @@ impl<'a> Trainer<'a> {
         trajdata::metrics::MetricsAccumulator::from_sums(&sums, k).finish()
     }
 
+    /// The weights that validation scores and `best` keeps: the average when there is one.
+    fn scored_weights(&self) -> &ParamStore<f32> {
+        self.average.as_ref().map_or(&self.store, |a| &a.store)
+    }
+
     fn save_last(&mut self) -> Result<(), TrainError> {
         self.state.seconds = self.seconds();
         if !self.group.is_root() {
@@ -544,6 +560,7 @@ impl<'a> Trainer<'a> {
             &self.dir.last(),
             &self.store,
             &self.optimizer,
+            self.average.as_ref().map(|a| &a.store),
             &self.config,
             &self.state,
         )?;

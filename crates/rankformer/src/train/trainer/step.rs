@@ -248,6 +248,9 @@ impl Trainer<'_> {
         )?;
         self.optimizer
             .update_masked(&mut self.store, &grads, lr, &self.trainable);
+        if let Some(average) = &mut self.average {
+            average.update(&self.store);
+        }
         self.state.step += 1;
         self.state.batch_in_epoch += 1;
         let sums = &mut self.state.epoch_sums;
