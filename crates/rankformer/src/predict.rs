@@ -100,27 +100,22 @@ pub fn predict_windows(
     batch_scenes: usize,
     decode: Decode,
 ) -> Vec<WindowPrediction> {
-    let direct = forward_windows(
-        model,
-        store,
-        windows,
-        scene_config,
-        batch_scenes,
-        decode,
-        false,
-    );
+    let pass = |mirror| {
+        forward_windows(
+            model,
+            store,
+            windows,
+            scene_config,
+            batch_scenes,
+            decode,
+            mirror,
+        )
+    };
+    let direct = pass(false);
     if !model.config().mirror_average {
         return direct;
     }
-    let reflected = forward_windows(
-        model,
-        store,
-        windows,
-        scene_config,
-        batch_scenes,
-        decode,
-        true,
-    );
+    let reflected = pass(true);
     direct
         .into_iter()
         .zip(reflected)
