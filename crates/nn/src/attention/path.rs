@@ -51,14 +51,13 @@ pub fn kernel_setting() -> Result<bool, String> {
     }
 }
 
-/// Whether [`KERNELS_ENV`] asks for the generic kernels (read once per process).
-///
-/// # Panics
-/// If the setting is invalid ([`kernel_setting`]'s error): the `rankformer` binary checks it
-/// before any kernel runs.
+/// Whether [`KERNELS_ENV`] asks for the generic kernels (read once per process). An invalid
+/// setting counts as `auto` here, so that no kernel call can fail on it; the `rankformer`
+/// binary refuses it with [`kernel_setting`]'s error before any work, and a program that
+/// embeds the library can do the same.
 fn generic_forced() -> bool {
     static FORCED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *FORCED.get_or_init(|| kernel_setting().unwrap_or_else(|e| panic!("{e}")))
+    *FORCED.get_or_init(|| kernel_setting().unwrap_or(false))
 }
 
 /// What the attention kernels run on this machine, in words (`bench attention` and
