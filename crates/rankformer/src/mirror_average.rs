@@ -85,17 +85,13 @@ pub fn average_agent(
     AgentPrediction { modes, probs }
 }
 
-/// Turns the reflected pass's window prediction back into the direct pass's frame: every
-/// mode and truth reflected (the origins, ids and flags are the direct pass's, which
-/// [`average_window`] keeps).
+/// Turns the reflected pass's modes back into the direct pass's frame (only the modes:
+/// [`average_window`] keeps the direct pass's truths, origins, ids and flags).
 pub fn reflect_back(mut reflected: WindowPrediction) -> WindowPrediction {
     for agent in &mut reflected.agents {
         for mode in &mut agent.modes {
             *mode = reflect(mode);
         }
-    }
-    for truth in &mut reflected.truths {
-        *truth = reflect(truth);
     }
     reflected
 }

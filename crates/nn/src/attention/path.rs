@@ -55,6 +55,7 @@ pub fn kernel_setting() -> Result<bool, String> {
 /// setting counts as `auto` here, so that no kernel call can fail on it; the `rankformer`
 /// binary refuses it with [`kernel_setting`]'s error before any work, and a program that
 /// embeds the library can do the same.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn generic_forced() -> bool {
     static FORCED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *FORCED.get_or_init(|| kernel_setting().unwrap_or(false))
@@ -64,27 +65,19 @@ fn generic_forced() -> bool {
 /// `bench train` print it): the AVX-512 path, or the generic one and why.
 pub fn kernel_description() -> String {
     #[cfg(target_arch = "x86_64")]
-    let has = super::avx512::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    let has = false;
-    match (has, generic_forced()) {
-        (true, false) => format!(
-            "avx512 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
-            AVX512_WIDTH, AVX512_MAX_KEYS
-        ),
-        (true, true) => format!("generic ({KERNELS_ENV}=generic; this CPU has AVX-512F)"),
-        (false, _) => "generic (this CPU has no AVX-512F)".to_string(),
+    if super::avx512::available() {
+        return if generic_forced() {
+            format!("generic ({KERNELS_ENV}=generic; this CPU has AVX-512F)")
+        } else {
+            format!(
+                "avx512 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
+                super::avx512::WIDTH,
+                super::avx512::MAX_KEYS
+            )
+        };
     }
+    "generic (this CPU has no AVX-512F)".to_string()
 }
-
-#[cfg(target_arch = "x86_64")]
-const AVX512_WIDTH: usize = super::avx512::WIDTH;
-#[cfg(target_arch = "x86_64")]
-const AVX512_MAX_KEYS: usize = super::avx512::MAX_KEYS;
-#[cfg(not(target_arch = "x86_64"))]
-const AVX512_WIDTH: usize = 16;
-#[cfg(not(target_arch = "x86_64"))]
-const AVX512_MAX_KEYS: usize = 64;
 
 /// Which code computes a pair's products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,7 +1,5 @@
 //! An exponential moving average of the weights (Polyak averaging, "EMA").
 
-use autograd::Tensor;
-
 use crate::ParamStore;
 
 /// The running average `θ̄ ← β_n·θ̄ + (1 − β_n)·θ` of a store's parameters, updated after
@@ -19,13 +17,13 @@ pub struct WeightAverage {
 }
 
 impl WeightAverage {
-    /// An average that starts at the live weights, after `updates` earlier updates (0 for a
-    /// new run).
+    /// An average that starts at the live weights, with no update yet (a resumed run loads
+    /// its values into `store` and sets `updates`).
     ///
     /// # Panics
     /// If `decay` is not in `[0, 1)`.
     #[track_caller]
-    pub fn new(decay: f64, live: &ParamStore<f32>, updates: u64) -> Self {
+    pub fn new(decay: f64, live: &ParamStore<f32>) -> Self {
         assert!(
             (0.0..1.0).contains(&decay),
             "WeightAverage::new: decay {decay} is not in [0, 1)"
@@ -33,7 +31,7 @@ impl WeightAverage {
         Self {
             decay,
             store: live.clone(),
-            updates,
+            updates: 0,
         }
     }
 
@@ -74,37 +72,12 @@ impl WeightAverage {
         }
         self.updates += 1;
     }
-
-    /// Replaces the averaged values (a resumed run), in the order of the store.
-    ///
-    /// # Panics
-    /// If the count or a shape differs from the store's.
-    #[track_caller]
-    pub fn set_values(&mut self, values: Vec<Tensor<f32>>) {
-        assert_eq!(
-            values.len(),
-            self.store.len(),
-            "WeightAverage::set_values: {} tensors for {} parameters",
-            values.len(),
-            self.store.len()
-        );
-        for (avg, v) in self.store.iter_mut().zip(values) {
-            assert_eq!(
-                avg.value.shape(),
-                v.shape(),
-                "WeightAverage::set_values: `{}` has shape {:?}, given {:?}",
-                avg.name,
-                avg.value.shape(),
-                v.shape()
-            );
-            avg.value = v;
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use autograd::Tensor;
 
     fn store(v: f32) -> ParamStore<f32> {
         let mut s = ParamStore::new();
@@ -114,7 +87,7 @@ mod tests {
 
     #[test]
     fn the_average_follows_the_warmed_up_decay() {
-        let mut avg = WeightAverage::new(0.5, &store(0.0), 0);
+        let mut avg = WeightAverage::new(0.5, &store(0.0));
         // n = 0: β = min(0.5, 1/10) = 0.1.
         avg.update(&store(1.0));
         assert!((avg.store.iter().next().unwrap().value.data()[0] - 0.9).abs() < 1e-6);
@@ -132,7 +105,7 @@ mod tests {
 
     #[test]
     fn a_constant_weight_stays_put() {
-        let mut avg = WeightAverage::new(0.999, &store(3.0), 0);
+        let mut avg = WeightAverage::new(0.999, &store(3.0));
         for _ in 0..50 {
             avg.update(&store(3.0));
         }
@@ -142,6 +115,6 @@ mod tests {
     #[test]
     #[should_panic(expected = "not in [0, 1)")]
     fn a_decay_of_one_is_refused() {
-        WeightAverage::new(1.0, &store(0.0), 0);
+        WeightAverage::new(1.0, &store(0.0));
     }
 }

@@ -251,7 +251,7 @@ impl<'a> Trainer<'a> {
                 )));
             }
             check_run_files_agree(dir, &saved)?;
-            let mut average = (decay > 0.0).then(|| WeightAverage::new(decay, &store, 0));
+            let mut average = (decay > 0.0).then(|| WeightAverage::new(decay, &store));
             let resumed =
                 load_resumable(&last, &mut store, average.as_mut().map(|a| &mut a.store))?;
             if let Some(a) = &mut average {
@@ -284,7 +284,7 @@ impl<'a> Trainer<'a> {
             if let Some(id) = model.anchors() {
                 *store.get_mut(id) = kmeans_anchors(config, data)?;
             }
-            let average = (decay > 0.0).then(|| WeightAverage::new(decay, &store, 0));
+            let average = (decay > 0.0).then(|| WeightAverage::new(decay, &store));
             (optimizer, state, average)
         };
         if group.is_root() {
