@@ -259,11 +259,19 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         Ok(()) => Ok(()),
         Err(message) => {
             // One rank failing stops the job: the others would wait in the next all-reduce.
-            eprintln!(
-                "error: rank {} of {}: {message}",
+            // The line goes out in one write: `eprintln!` writes its pieces one by one, and
+            // mpirun's own abort notice landed between them (CI, session 11).
+            let line = format!(
+                "error: rank {} of {}: {message}\n",
                 group.rank(),
                 group.size()
             );
+            {
+                use std::io::Write;
+                let mut stderr = std::io::stderr().lock();
+                let _ = stderr.write_all(line.as_bytes());
+                let _ = stderr.flush();
+            }
             group.abort(2)
         }
     }
