@@ -179,6 +179,7 @@ fn model_report(
             crate::data_args::part(args.part).dir()
         ));
     }
+    m.check_memory(&windows)?;
     let metrics = m.evaluate(&windows);
     Ok(SplitReport {
         main: EvalRecord {

@@ -30,6 +30,20 @@ impl ModelOnData {
         self.loaded.config.model.mirror_average = on;
     }
 
+    /// Refuses `windows` when one batch of the run's `eval_batch_scenes` would not fit in
+    /// memory ([`rankformer::memory`]).
+    ///
+    /// # Errors
+    /// The message naming the fields and the memory.
+    pub fn check_memory(&self, windows: &[trajdata::window::Window]) -> Result<(), String> {
+        rankformer::memory::check_prediction(
+            &self.loaded.config.model,
+            windows,
+            self.loaded.config.train.eval_batch_scenes,
+        )
+        .map_err(|e| format!("{}: {e}", self.checkpoint.display()))
+    }
+
     /// The model's metrics on `windows`, in batches of the run's `eval_batch_scenes`.
     pub fn evaluate(&self, windows: &[trajdata::window::Window]) -> trajdata::metrics::Metrics {
         rankformer::predict::evaluate(

@@ -153,6 +153,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
             which.dir()
         ));
     }
+    m.check_memory(&windows)?;
     let preds = predict_windows(
         &m.loaded.model,
         &m.loaded.store,

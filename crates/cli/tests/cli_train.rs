@@ -222,6 +222,51 @@ fn bad_configs_are_refused_with_the_field_named() {
 }
 
 #[test]
+fn a_step_too_big_for_the_memory_is_refused_before_anything_runs() {
+    // About 800 GiB by the estimate (`rankformer::memory`): within the parameter cap, but a
+    // batch of every window with no agent cap, 256 modes and 1024 neighbour tokens. It used
+    // to end in the kernel's OOM killer.
+    const NEED: f64 = 800.0 * (1u64 << 30) as f64;
+    if rankformer::memory::available_bytes().is_none_or(|b| b > NEED) {
+        eprintln!("skipped: this machine's available memory is unknown or above 800 GiB");
+        return;
+    }
+    let dir = scratch("memory");
+    let path = dir.join("huge.toml");
+    std::fs::write(
+        &path,
+        "[model]\nk = 256\nneighbours = 1024\nffn = 20000\n\
+         [train]\nbatch_scenes = 1000000\nmax_agents = 1000000\n",
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let mut cmd = bin();
+    cmd.args([
+        "train",
+        "--dataset",
+        "synthetic",
+        "--sim-minutes",
+        "60",
+        "--quiet",
+    ])
+    .arg("--config")
+    .arg(&path)
+    .arg("--out")
+    .arg(&out);
+    let (code, _, err) = run(&mut cmd);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("a training step of 360 windows")
+            && err.contains("model.ffn = 20000")
+            && err.contains("train.batch_scenes")
+            && err.contains("GiB of memory is available"),
+        "{err}"
+    );
+    assert!(!out.join("config.toml").exists(), "nothing is written");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn model_sizes_the_data_decides_are_refused_when_they_disagree() {
     let dir = scratch("datadecided");
     let path = dir.join("frames.toml");

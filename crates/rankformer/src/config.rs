@@ -168,7 +168,7 @@ impl ModelConfig {
     }
 
     /// An upper estimate of the parameter count (in `f64`, so no size can overflow it).
-    fn parameter_estimate(&self) -> f64 {
+    pub(crate) fn parameter_estimate(&self) -> f64 {
         let (d, f) = (self.d_model as f64, self.ffn as f64);
         let block = 8.0 * d * d + 2.0 * d * f + 8.0 * d + f;
         let blocks = 2.0 * self.enc_layers as f64 + self.dec_layers as f64 + 3.0;

@@ -18,6 +18,7 @@ pub mod explain;
 mod input;
 mod loss;
 pub mod manoeuvre;
+pub mod memory;
 pub mod mirror_average;
 mod model;
 mod neighbours;

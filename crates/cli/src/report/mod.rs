@@ -87,6 +87,7 @@ fn evaluate_run(
         Ok(w) => (w, "test"),
         Err(_) => (m.data.windows(Part::Val)?, "val"),
     };
+    m.check_memory(&windows)?;
     let metrics = m.evaluate(&windows);
     let lateral = lane_change.map(|threshold| {
         let predictions = rankformer::predict::predict_windows(

@@ -193,6 +193,7 @@ pub fn train_on(
             w.frames.len()
         )));
     }
+    check_memory(config, data)?;
     let mut trainer = Trainer::start(config, data, dir, resume, group)?;
     trainer.run(on_event)?;
     Ok(TrainSummary {
@@ -204,6 +205,34 @@ pub fn train_on(
         reduce_seconds: trainer.reduce_seconds,
         session_steps: trainer.session_steps,
     })
+}
+
+/// Refuses a run whose largest training step or validation batch would not fit in the
+/// memory available ([`crate::memory`]), before anything is written.
+fn check_memory(config: &RunConfig, data: &TrainData) -> Result<(), TrainError> {
+    use crate::memory::{BatchShape, Pass, available_bytes, check};
+    let (t, available) = (&config.train, available_bytes());
+    let parameters = config.model.parameter_estimate() as usize;
+    let step = BatchShape::of(&data.train, t.batch_scenes, t.max_agents);
+    check(
+        "a training step",
+        &config.model,
+        step,
+        parameters,
+        Pass::Train,
+        available,
+    )
+    .map_err(TrainError::Config)?;
+    let val = BatchShape::of(&data.val, t.eval_batch_scenes, None);
+    check(
+        "a validation batch",
+        &config.model,
+        val,
+        parameters,
+        Pass::Predict,
+        available,
+    )
+    .map_err(TrainError::Config)
 }
 
 impl<'a> Trainer<'a> {
