@@ -55,8 +55,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train a small MLP trajectory extrapolator with the autograd engine on seeded synthetic
-    /// curved tracks and compare it with constant velocity (the main job until the RankFormer
-    /// model lands).
+    /// curved tracks and compare it with constant velocity (a minute's check of the engine).
     Demo(demo::DemoArgs),
     /// Train RankFormer (with no data flags: on the built-in merge-zone simulator, a few
     /// minutes). Writes config.toml, metrics.csv, best.safetensors and last.safetensors.
@@ -65,7 +64,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Inspect datasets (`rankformer data stats`).
     Data(data::DataCommand),
-    /// Evaluate on a split's test part (`--baseline cv|linear` until the model lands).
+    /// Evaluate a trained run or checkpoint (`--run`, `--checkpoint`) or a physics baseline
+    /// (`--baseline cv|linear`) on a split's test part, or `--part val|train`.
     Eval(eval::EvalArgs),
     /// Write every target agent's K predicted modes with their probabilities (world
     /// coordinates) to CSV or JSON.

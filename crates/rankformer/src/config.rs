@@ -51,9 +51,8 @@ pub struct ModelConfig {
     /// decoder and intentions.
     pub separate_ranker: bool,
     /// Not in the paper: the ranker also reads each mode's proposed path `Ŷ_k` (detached)
-    /// through an MLP (`ranker.path`, 2·T_pred → d → d) added to `Z`. Off by default: on zara1
-    /// it helped a 5-minute run (ranker hit rate 38% → 52%) but not a 20-minute one
-    /// (`docs/training.md`).
+    /// through an MLP (`ranker.path`, 2·T_pred → d → d) added to `Z`. Off by default (what was
+    /// measured: `docs/training.md`).
     pub ranker_sees_paths: bool,
     /// How the trajectory decoder lays out its queries (the paper's per-step tokens, or one
     /// token per mode).
@@ -89,7 +88,7 @@ pub const MAX_MODES: usize = 256;
 pub const MAX_PARAMETERS: usize = 1 << 28;
 
 impl ModelConfig {
-    /// The paper's model as sessions 1–7 built it and PyTorch's `model.py` anchor does
+    /// The paper's model as the first reproduction built it and PyTorch's `model.py` anchor does
     /// (`scripts/paper.toml`): `K·T_pred` decoder query tokens with a displacement per step,
     /// world axes (translated agent frames, world-frame `Δs_ij`), no decoder neighbour
     /// tokens. What the benchmarks time, for equal work beside PyTorch.

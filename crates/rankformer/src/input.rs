@@ -20,14 +20,13 @@ pub enum Decode {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AgentFrame {
-    /// Translated to the agent's last observed position (axes of the world). The default: on
-    /// ETH/UCY the world axes carry each camera's walking directions (5-minute zara1 runs:
-    /// test top-1/min ADE 0.482/0.294 translated, 0.533/0.316 heading-aligned).
-    #[default]
+    /// Translated to the agent's last observed position (axes of the world): the paper's
+    /// model ([`crate::ModelConfig::paper`]).
     Translation,
-    /// Translated, then rotated so the agent's last observed velocity points along +x
+    /// The default of [`crate::ModelConfig`]. Translated, then rotated so the agent's last observed velocity points along +x
     /// (agents slower than [`MIN_ALIGN_SPEED`] keep the world axes). Modes then mean the same
     /// manoeuvre for every agent ("straight", "veer left").
+    #[default]
     Heading,
     /// [`Heading`](Self::Heading), and every length the model reads for the agent (its own
     /// states, `Δs_ij` with it as the query, its neighbours' offsets and motion) divided by
