@@ -14,8 +14,9 @@ use trajdata::window::Window;
 
 use crate::config::ModelConfig;
 use crate::input::{Decode, ModelInput};
-use crate::loss::rankformer_loss;
 use crate::model::RankFormer;
+use crate::train::TrainConfig;
+use crate::train::pass::{Descend, LossSpec, forward_backward};
 
 /// The benchmark batch: `n` windows evenly spaced (indices `j·⌊len/n⌋`) in the file-sorted
 /// list of windows with at least one fully observed agent, unrotated, uncapped — the batch
@@ -100,7 +101,7 @@ impl TrainBencher {
         let model = RankFormer::new(&mut store, config, &mut ChaCha8Rng::seed_from_u64(0));
         let optimizer = AdamW::new(
             AdamWConfig {
-                weight_decay: 1e-4,
+                weight_decay: TrainConfig::default().weight_decay,
                 ..AdamWConfig::default()
             },
             &store,
@@ -114,24 +115,17 @@ impl TrainBencher {
         }
     }
 
-    /// One training step: forward, loss, backward, clipping, AdamW. Returns the loss.
+    /// One training step as training takes it with the default `[train]` settings (ε at
+    /// its start, `α`, the distance, clipping, the peak learning rate): forward, loss,
+    /// backward ([`crate::train::pass`]), clipping, AdamW. Returns the loss.
     pub fn train_step(&mut self, decode: Decode) -> f32 {
+        let t = TrainConfig::default();
         let x = input_for(&self.targets_only, &self.all, decode);
-        let tape = Tape::new();
-        let p = self.store.bind(&tape, Mode::Train { seed: 0 });
-        let loss = rankformer_loss(
-            &self.model.forward(&p, x),
-            x,
-            0.5,
-            1.0,
-            crate::TrajDistance::Mse,
-            None,
-        );
-        let mut g = p.gradients(&tape.backward(&loss.total));
-        drop(p);
-        clip_grad_norm(&mut g, 1.0);
-        self.optimizer.update(&mut self.store, &g, 1e-4);
-        loss.total.value().item()
+        let spec = LossSpec::of(&t, t.eps_start, Descend::Total);
+        let mut pass = forward_backward(&self.model, &self.store, x, 0, spec);
+        clip_grad_norm(&mut pass.grads, t.clip_norm);
+        self.optimizer.update(&mut self.store, &pass.grads, t.lr);
+        pass.total
     }
 
     /// One inference forward without a tape. Returns the first log-probability.

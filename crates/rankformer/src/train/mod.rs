@@ -5,6 +5,7 @@ pub mod checkpoint;
 pub mod collective;
 mod config;
 mod error;
+pub(crate) mod pass;
 mod ranker_tune;
 mod run_dir;
 mod state;

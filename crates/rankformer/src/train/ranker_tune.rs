@@ -12,20 +12,17 @@
 
 use std::time::Instant;
 
-use autograd::Tape;
+use nn::ParamStore;
 use nn::optim::{AdamW, AdamWConfig, LrSchedule};
-use nn::{Mode, ParamStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trajdata::batch::{augmentation, batch, shuffled};
+use trajdata::batch::{augmentation, shuffled};
 use trajdata::metrics::Metrics;
-use trajdata::scene::scene_transformed;
 
 use super::config::RunConfig;
 use super::error::{TrainError, clip_checked};
+use super::pass::{Descend, LossSpec, forward_backward, training_input};
 use super::trainer::TrainData;
-use crate::input::{Decode, ModelInput};
-use crate::loss::rankformer_loss;
 use crate::model::RankFormer;
 use crate::predict::evaluate;
 
@@ -187,36 +184,24 @@ pub fn tune_ranker(
     for epoch in 1..=tune.epochs {
         let (mut sum, mut n) = (0.0f64, 0u64);
         for indices in shuffled(data.train.len(), tune.seed, epoch).chunks(t.batch_scenes) {
-            let scenes: Vec<_> = indices
-                .iter()
-                .map(|&i| {
-                    let (angle, mirror) = augmentation(&mut angles, t.rotate, t.mirror);
-                    scene_transformed(&data.train[i], &data.scene, angle, mirror)
-                })
-                .collect();
-            let refs: Vec<_> = scenes.iter().collect();
-            let x = ModelInput::<f32>::from_batch_decoding(
-                &batch(&refs, t.max_agents),
-                Decode::Targets,
-                model_config.agent_frame,
+            let x = training_input(
+                indices.iter().map(|&i| {
+                    (
+                        &data.train[i],
+                        augmentation(&mut angles, t.rotate, t.mirror),
+                    )
+                }),
+                &data.scene,
+                t,
+                &model_config,
             );
             step += 1;
             if !x.target.iter().any(|&is| is) {
                 continue;
             }
-            let tape = Tape::new();
-            let p = work.bind(&tape, Mode::Train { seed: step });
-            let loss = rankformer_loss(
-                &model.forward(&p, &x),
-                &x,
-                0.0,
-                1.0,
-                t.distance(),
-                t.ranker_temperature,
-            );
-            let prob = loss.prob as f64;
-            let mut grads = p.gradients(&tape.backward(&loss.prob_term));
-            drop(p);
+            let pass =
+                forward_backward(&model, &work, &x, step, LossSpec::of(t, 0.0, Descend::Prob));
+            let (prob, mut grads) = (pass.prob as f64, pass.grads);
             clip_checked(&mut grads, t.clip_norm, ("L_prob", prob), step, epoch - 1)?;
             optimizer.update_masked(&mut work, &grads, schedule.at(step), &trainable);
             sum += prob;

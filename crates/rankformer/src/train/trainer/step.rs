@@ -3,19 +3,15 @@
 
 use std::time::Instant;
 
-use autograd::Tape;
-use nn::Mode;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use trajdata::batch::{augmentation, batch, shuffled};
-use trajdata::scene::scene_transformed;
+use trajdata::batch::{augmentation, shuffled};
 
 use super::Trainer;
-use crate::input::{Decode, ModelInput};
-use crate::loss::rankformer_loss;
 use crate::train::balance::balance;
 use crate::train::error::{TrainError, check_blow_up, clip_checked};
+use crate::train::pass::{Descend, LossSpec, forward_backward, training_input};
 
 /// A per-step seed from the run seed (SplitMix64 finaliser).
 fn mix(seed: u64, step: u64) -> u64 {
@@ -65,39 +61,23 @@ impl ShardContext<'_> {
         seed: u64,
     ) -> ShardResult {
         let t = &self.config.train;
-        let scenes: Vec<_> = at
-            .iter()
-            .map(|&i| {
-                let (angle, mirror) = augment[i];
-                scene_transformed(
-                    &self.data.train[indices[i]],
-                    &self.data.scene,
-                    angle,
-                    mirror,
-                )
-            })
-            .collect();
-        let refs: Vec<_> = scenes.iter().collect();
-        let x = ModelInput::<f32>::from_batch_decoding(
-            &batch(&refs, t.max_agents),
-            Decode::Targets,
-            self.config.model.agent_frame,
+        let x = training_input(
+            at.iter()
+                .map(|&i| (&self.data.train[indices[i]], augment[i])),
+            &self.data.scene,
+            t,
+            &self.config.model,
         );
-        let tape = Tape::new();
-        let p = self.store.bind(&tape, Mode::Train { seed });
-        let loss = rankformer_loss(
-            &self.model.forward(&p, &x),
+        let pass = forward_backward(
+            self.model,
+            self.store,
             &x,
-            eps,
-            t.alpha,
-            t.distance(),
-            t.ranker_temperature,
+            seed,
+            LossSpec::of(t, eps, Descend::Total),
         );
-        let total = loss.total.value().item() as f64;
-        let grads = p.gradients(&tape.backward(&loss.total));
         ShardResult {
-            grads,
-            parts: [total, loss.traj as f64, loss.prob as f64],
+            grads: pass.grads,
+            parts: [pass.total as f64, pass.traj as f64, pass.prob as f64],
         }
     }
 }

@@ -1,0 +1,117 @@
+//! The parts of a training step every trainer shares: a batch of augmented windows as the
+//! model's input, and one forward, loss and backward pass on a tape of its own. The
+//! resumable trainer (`trainer/step.rs`), the ranker's tuning (`ranker_tune.rs`) and
+//! `bench train` (`crate::bench`) run these, so what they time and train is one code path.
+
+use autograd::{Tape, Tensor};
+use nn::{Mode, ParamStore};
+use trajdata::batch::batch;
+use trajdata::scene::{SceneConfig, scene_transformed};
+use trajdata::window::Window;
+
+use super::config::TrainConfig;
+use crate::config::ModelConfig;
+use crate::input::{Decode, ModelInput};
+use crate::loss::{DistanceSpec, rankformer_loss};
+use crate::model::RankFormer;
+
+/// The training input of `windows`, each reflected and turned as its `(angle, mirror)`
+/// says, batched with the training cap on context agents and decoding the targets only.
+pub(crate) fn training_input<'w>(
+    windows: impl IntoIterator<Item = (&'w Window, (f64, bool))>,
+    scene: &SceneConfig,
+    train: &TrainConfig,
+    model: &ModelConfig,
+) -> ModelInput<f32> {
+    let scenes: Vec<_> = windows
+        .into_iter()
+        .map(|(w, (angle, mirror))| scene_transformed(w, scene, angle, mirror))
+        .collect();
+    let refs: Vec<_> = scenes.iter().collect();
+    ModelInput::from_batch_decoding(
+        &batch(&refs, train.max_agents),
+        Decode::Targets,
+        model.agent_frame,
+    )
+}
+
+/// Which part of the loss a pass descends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Descend {
+    /// `L = L_traj + α·L_prob`: the whole model.
+    Total,
+    /// `L_prob` alone (the ranker's tuning, which updates the ranker only).
+    Prob,
+}
+
+/// The loss a pass computes: the run's `α`, distance and ranking temperature, at ε.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LossSpec {
+    /// ε of the ε-greedy winner mixing.
+    pub eps: f64,
+    /// `α`, the weight of `L_prob`.
+    pub alpha: f64,
+    /// How `d_ik` is measured.
+    pub distance: DistanceSpec,
+    /// The soft ranking target's temperature, if any.
+    pub ranker_temperature: Option<f64>,
+    /// What is descended.
+    pub descend: Descend,
+}
+
+impl LossSpec {
+    /// The loss of `train` at `eps`, descending `descend`.
+    pub(crate) fn of(train: &TrainConfig, eps: f64, descend: Descend) -> Self {
+        Self {
+            eps,
+            alpha: train.alpha,
+            distance: train.distance(),
+            ranker_temperature: train.ranker_temperature,
+            descend,
+        }
+    }
+}
+
+/// What one pass gives: the gradient of the descended loss for every parameter of the store
+/// (in store order), and the loss values.
+pub(crate) struct PassResult {
+    /// One gradient per parameter.
+    pub grads: Vec<Tensor<f32>>,
+    /// `L` (the whole loss, whatever is descended).
+    pub total: f32,
+    /// `L_traj`.
+    pub traj: f32,
+    /// `L_prob`.
+    pub prob: f32,
+}
+
+/// Forward, loss and backward of `x` on a fresh tape, dropout (if any) seeded by `seed`.
+pub(crate) fn forward_backward(
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    x: &ModelInput<f32>,
+    seed: u64,
+    spec: LossSpec,
+) -> PassResult {
+    let tape = Tape::new();
+    let p = store.bind(&tape, Mode::Train { seed });
+    let loss = rankformer_loss(
+        &model.forward(&p, x),
+        x,
+        spec.eps,
+        spec.alpha,
+        spec.distance,
+        spec.ranker_temperature,
+    );
+    let descended = match spec.descend {
+        Descend::Total => &loss.total,
+        Descend::Prob => &loss.prob_term,
+    };
+    let grads = p.gradients(&tape.backward(descended));
+    PassResult {
+        grads,
+        total: loss.total.value().item(),
+        traj: loss.traj,
+        prob: loss.prob,
+    }
+}
