@@ -178,3 +178,15 @@ fn argmax_and_argmin_have_no_gradient_and_pick_the_first_extremum() {
     assert_eq!(x.argmin(1).data(), &[0, 0]);
     assert_eq!(x.argmax(0).data(), &[0, 0, 0]);
 }
+
+#[test]
+#[should_panic(expected = "belongs to another tape")]
+fn reading_the_gradient_of_another_tapes_variable_panics() {
+    let (a, b) = (Tape::<f64>::new(), Tape::<f64>::new());
+    let x = a.leaf(Tensor::from_vec(vec![1.0, 2.0], &[2]));
+    let y = b.leaf(Tensor::from_vec(vec![3.0, 4.0], &[2]));
+    let g = a.backward(&x.sum_all());
+    assert_eq!(g.get(&x).unwrap().data(), &[1.0, 1.0]);
+    // Node 0 on tape b is y; without the check it would read x's gradient.
+    let _ = g.get(&y);
+}

@@ -168,8 +168,9 @@ impl<T: Float> Tape<T> {
         );
         let inner = self.0.borrow();
         let mut grads: Vec<Option<Tensor<T>>> = vec![None; inner.nodes.len()];
+        let tape = Rc::downgrade(&self.0);
         let Some(root) = output.node() else {
-            return Gradients { grads };
+            return Gradients { grads, tape };
         };
         grads[root] = Some(grad);
         for id in (0..=root).rev() {
@@ -186,7 +187,7 @@ impl<T: Float> Tape<T> {
                 }
             }
         }
-        Gradients { grads }
+        Gradients { grads, tape }
     }
 }
 
@@ -208,18 +209,41 @@ fn accumulate<T: Float>(slot: &mut Option<Tensor<T>>, grad: Tensor<T>) {
     }
 }
 
-/// The gradients of the leaves one `backward` call reached.
+/// The gradients of the leaves one `backward` call reached, on one tape: node ids mean
+/// nothing on another, so reading the gradient of another tape's variable panics.
 pub struct Gradients<T: Float> {
     grads: Vec<Option<Tensor<T>>>,
+    /// The tape `backward` walked. A weak link keeps its allocation (so its address is not
+    /// reused while these gradients live) without keeping the recorded ops alive.
+    tape: std::rc::Weak<RefCell<TapeInner<T>>>,
 }
 
 impl<T: Float> Gradients<T> {
+    /// Panics unless `var` was recorded on the tape these gradients come from.
+    #[track_caller]
+    fn check_tape(&self, var: &Var<T>) {
+        assert!(
+            std::ptr::eq(self.tape.as_ptr(), Rc::as_ptr(&var.tape().0)),
+            "Gradients: the variable {:?} belongs to another tape than the one `backward` walked",
+            var.shape()
+        );
+    }
+
     /// The gradient of a leaf, or `None` if the loss does not depend on it.
+    ///
+    /// # Panics
+    /// If `var` belongs to another tape.
+    #[track_caller]
     pub fn get(&self, var: &Var<T>) -> Option<&Tensor<T>> {
+        self.check_tape(var);
         var.node().and_then(|n| self.grads.get(n)?.as_ref())
     }
 
     /// The gradient of a leaf, zeros if the loss does not depend on it.
+    ///
+    /// # Panics
+    /// If `var` belongs to another tape.
+    #[track_caller]
     pub fn get_or_zeros(&self, var: &Var<T>) -> Tensor<T> {
         self.get(var)
             .cloned()
@@ -227,7 +251,12 @@ impl<T: Float> Gradients<T> {
     }
 
     /// Moves a leaf's gradient out.
+    ///
+    /// # Panics
+    /// If `var` belongs to another tape.
+    #[track_caller]
     pub fn take(&mut self, var: &Var<T>) -> Option<Tensor<T>> {
+        self.check_tape(var);
         var.node().and_then(|n| self.grads.get_mut(n)?.take())
     }
 }
