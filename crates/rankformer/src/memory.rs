@@ -3,8 +3,9 @@
 //! batch of every window of a split with no agent cap): without this check the first step
 //! ends in the allocator's abort or the kernel's OOM killer, with no word of which field is
 //! to blame. The estimate is an upper one (it counts every activation of the forward pass as
-//! kept, and as many gradients again when training); a batch is refused only when that
-//! estimate exceeds the memory the machine says is available.
+//! kept, a quarter again for the gradients alive at once when training, half when only
+//! predicting; measured against peak RSS in `docs/training.md`); a batch is refused only
+//! when that estimate exceeds the memory the machine says is available.
 
 use crate::config::{Architecture, DecoderKind, ModelConfig};
 use trajdata::window::Window;
