@@ -135,7 +135,8 @@ pub fn batch_bytes(cfg: &ModelConfig, shape: BatchShape, parameters: usize, pass
     match pass {
         Pass::Train => f32_bytes * (1.25 * values + 6.0 * parameters as f64),
         // Without a tape a layer's inputs are freed once it has run: half the values is
-        // still an upper estimate (measured: a 530-window validation batch peaked at a quarter).
+        // still an upper estimate (a 530-window validation batch: 0.9 GiB estimated, the whole
+        // process peaked at 0.6 GiB; docs/training.md).
         Pass::Predict => f32_bytes * (0.5 * values + parameters as f64),
     }
 }
