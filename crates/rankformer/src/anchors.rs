@@ -9,7 +9,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use trajdata::batch::batch;
-use trajdata::scene::{SceneConfig, scene_transformed};
+use trajdata::scene::{SceneConfig, Transform, scene_transformed};
 use trajdata::window::Window;
 
 use crate::config::{ModelConfig, TrajectoryBase};
@@ -61,7 +61,7 @@ pub fn base_residuals(
     let pred = model.pred;
     let mut rows = Vec::new();
     for w in windows {
-        let s = scene_transformed(w, scene, 0.0, false);
+        let s = scene_transformed(w, scene, &Transform::IDENTITY);
         let x = ModelInput::<f64>::from_batch_decoding(
             &batch(&[&s], None),
             Decode::Targets,

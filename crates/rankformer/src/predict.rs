@@ -5,7 +5,7 @@ use nn::{Mode, ParamStore};
 use rayon::prelude::*;
 use trajdata::batch::{Batch, batch};
 use trajdata::metrics::{AgentPrediction, Metrics, MetricsAccumulator};
-use trajdata::scene::{SceneConfig, scene_transformed};
+use trajdata::scene::{SceneConfig, Transform, scene_transformed};
 use trajdata::window::Window;
 
 use crate::input::{Decode, ModelInput};
@@ -141,7 +141,7 @@ fn forward_windows(
         .map(|chunk| {
             let scenes: Vec<_> = chunk
                 .iter()
-                .map(|w| scene_transformed(w, scene_config, 0.0, mirror))
+                .map(|w| scene_transformed(w, scene_config, &Transform::mirror(mirror)))
                 .collect();
             let refs: Vec<_> = scenes.iter().collect();
             let b = batch(&refs, None);

@@ -3,7 +3,7 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::scene::{STATE_DIM, Scene};
+use crate::scene::{STATE_DIM, Scene, Transform};
 
 /// Padded arrays of several scenes. Agent slot `a` of scene `s` is real where
 /// `agent_mask[s·N + a]`; targets come first in every scene.
@@ -111,13 +111,24 @@ pub fn rotation_angle(rng: &mut ChaCha8Rng) -> f64 {
     rng.random_range(0.0..std::f64::consts::TAU)
 }
 
-/// One training window's augmentation `(rotation, mirror)` from a seeded stream: an angle
-/// when `rotate` (else 0), then a fair coin for the reflection when `mirror` (else no
-/// reflection). Nothing is drawn for what is off, so a run without augmentation draws
-/// nothing.
-pub fn augmentation(rng: &mut ChaCha8Rng, rotate: bool, mirror: bool) -> (f64, bool) {
-    let angle = if rotate { rotation_angle(rng) } else { 0.0 };
-    (angle, mirror && rng.random_bool(0.5))
+/// One training window's augmentation from a seeded stream: an angle when `rotate` (else
+/// 0), then a fair coin for the reflection when `mirror` (else no reflection), then, when
+/// `max_scale > 1`, a scale factor log-uniform in `[1/max_scale, max_scale]` (else 1).
+/// Nothing is drawn for what is off, so a run without augmentation draws nothing.
+pub fn augmentation(rng: &mut ChaCha8Rng, rotate: bool, mirror: bool, max_scale: f64) -> Transform {
+    let rotation = if rotate { rotation_angle(rng) } else { 0.0 };
+    let mirror = mirror && rng.random_bool(0.5);
+    let scale = if max_scale > 1.0 {
+        let reach = max_scale.ln();
+        rng.random_range(-reach..reach).exp()
+    } else {
+        1.0
+    };
+    Transform {
+        rotation,
+        mirror,
+        scale,
+    }
 }
 
 #[cfg(test)]

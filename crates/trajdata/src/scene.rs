@@ -98,21 +98,61 @@ fn differences(values: &[Option<[f64; 2]>], dt: f64) -> Vec<Option<[f64; 2]>> {
         .collect()
 }
 
+/// How a window is moved before its arrays are built (training augmentation; the identity for
+/// validation, test and prediction). Applied about the scene's reference point in this order:
+/// the reflection, the scaling, the turn.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transform {
+    /// Radians the whole scene is turned by.
+    pub rotation: f64,
+    /// Whether the scene is reflected across the horizontal line through its reference
+    /// point (`y → −y`: a walker's world has no handedness).
+    pub mirror: bool,
+    /// Factor every length is multiplied by (so every speed and acceleration too, the frame
+    /// interval being fixed): the same scene walked faster or slower. 1 leaves it as it is.
+    pub scale: f64,
+}
+
+impl Transform {
+    /// No change.
+    pub const IDENTITY: Self = Self {
+        rotation: 0.0,
+        mirror: false,
+        scale: 1.0,
+    };
+
+    /// A turn by `rotation` radians and nothing else.
+    pub fn rotation(rotation: f64) -> Self {
+        Self {
+            rotation,
+            ..Self::IDENTITY
+        }
+    }
+
+    /// A reflection when `mirror` and nothing else.
+    pub fn mirror(mirror: bool) -> Self {
+        Self {
+            mirror,
+            ..Self::IDENTITY
+        }
+    }
+}
+
+impl Default for Transform {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
 /// Builds the arrays of a window. `rotation` (radians) turns the whole scene about its
 /// reference first (training augmentation; pass 0 for validation and test).
 pub fn scene(window: &Window, config: &SceneConfig, rotation: f64) -> Scene {
-    scene_transformed(window, config, rotation, false)
+    scene_transformed(window, config, &Transform::rotation(rotation))
 }
 
-/// [`scene`] with the whole scene first reflected across the horizontal line through its
-/// reference point when `mirror` (`y → −y`; training augmentation: a walker's world has no
-/// handedness), then turned by `rotation`.
-pub fn scene_transformed(
-    window: &Window,
-    config: &SceneConfig,
-    rotation: f64,
-    mirror: bool,
-) -> Scene {
+/// [`scene`] with the whole scene first moved as `transform` says, about the mean of the last
+/// observed positions of the agents present at the last observed frame.
+pub fn scene_transformed(window: &Window, config: &SceneConfig, transform: &Transform) -> Scene {
     let obs = config.obs;
     let len = window.frames.len();
     let pred = len - obs;
@@ -145,10 +185,11 @@ pub fn scene_transformed(
             present_last.iter().map(|p| p[1]).sum::<f64>() / n,
         ]
     };
-    let (sin, cos) = rotation.sin_cos();
+    let (sin, cos) = transform.rotation.sin_cos();
     let turn = |p: [f64; 2]| {
-        let (dx, dy) = (p[0] - scene_origin[0], p[1] - scene_origin[1]);
-        let dy = if mirror { -dy } else { dy };
+        let c = transform.scale;
+        let (dx, dy) = (c * (p[0] - scene_origin[0]), c * (p[1] - scene_origin[1]));
+        let dy = if transform.mirror { -dy } else { dy };
         [
             scene_origin[0] + cos * dx - sin * dy,
             scene_origin[1] + sin * dx + cos * dy,
@@ -308,7 +349,10 @@ mod tests {
             reference: Reference::Scene,
         };
         let w = window(|t| Some([t as f64, 1.0 + 0.5 * t as f64]));
-        let (a, b) = (scene(&w, &cfg, 0.0), scene_transformed(&w, &cfg, 0.0, true));
+        let (a, b) = (
+            scene(&w, &cfg, 0.0),
+            scene_transformed(&w, &cfg, &Transform::mirror(true)),
+        );
         for (sa, sb) in a.local.chunks(STATE_DIM).zip(b.local.chunks(STATE_DIM)) {
             // x, vx, ax unchanged; y, vy, ay negated; heading negated.
             for c in [0, 2, 4] {
@@ -341,5 +385,33 @@ mod tests {
         let v = &s.local[2 * STATE_DIM + 2..2 * STATE_DIM + 4];
         assert!((v[0]).abs() < 1e-6 && (v[1] - 1.0).abs() < 1e-6, "{v:?}");
         assert!((s.future[1] - 1.0).abs() < 1e-6 && s.future[0].abs() < 1e-6);
+    }
+
+    #[test]
+    fn scaling_multiplies_lengths_speeds_and_futures_about_the_reference() {
+        let cfg = SceneConfig {
+            obs: 3,
+            dt: 0.5,
+            reference: Reference::Scene,
+        };
+        let w = window(|t| Some([0.3 * t as f64, 1.0 + 0.5 * (t * t) as f64]));
+        let scaled = Transform {
+            scale: 1.75,
+            ..Transform::IDENTITY
+        };
+        let (a, b) = (scene(&w, &cfg, 0.0), scene_transformed(&w, &cfg, &scaled));
+        for (sa, sb) in a.local.chunks(STATE_DIM).zip(b.local.chunks(STATE_DIM)) {
+            // Positions, velocities and accelerations ×1.75; the heading unchanged.
+            for c in 0..6 {
+                assert!((sb[c] - 1.75 * sa[c]).abs() < 1e-5, "{c}: {sa:?} {sb:?}");
+            }
+            assert!((sb[6] - sa[6]).abs() < 1e-6);
+        }
+        for (fa, fb) in a.future.iter().zip(&b.future) {
+            assert!((fb - 1.75 * fa).abs() < 1e-5);
+        }
+        // The scene's reference point is the fixed point of the scaling.
+        assert_eq!(a.origin, b.origin);
+        assert_ne!(a.future, b.future);
     }
 }

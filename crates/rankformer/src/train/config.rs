@@ -52,6 +52,11 @@ pub struct TrainConfig {
     /// Reflect each training scene across a line through its reference point with
     /// probability ½ (`y → −y`, before any rotation).
     pub mirror: bool,
+    /// Not in the paper: the largest factor of a random scaling of each training scene about
+    /// its reference point, log-uniform in `[1/scale_augment, scale_augment]` (every length,
+    /// speed and acceleration times the factor: the same scene walked faster or slower).
+    /// 1 (the default): no scaling.
+    pub scale_augment: f64,
     /// The validation figure that picks `best.safetensors`.
     pub select: Selection,
     /// Shards of each training batch, each with its own forward and backward on its own
@@ -90,6 +95,7 @@ impl Default for TrainConfig {
             ranker_temperature: None,
             rotate: false,
             mirror: false,
+            scale_augment: 1.0,
             select: Selection::Top1Ade,
             shards: 2,
             eval_batch_scenes: 32,
@@ -176,6 +182,12 @@ impl TrainConfig {
             return bad(
                 "ema_decay",
                 "must lie in [0, 1) (0: no averaging; 0.999 averages about the last 1000 steps)",
+            );
+        }
+        if !(self.scale_augment.is_finite() && (1.0..=10.0).contains(&self.scale_augment)) {
+            return bad(
+                "scale_augment",
+                "must lie in [1, 10] (1: no scaling; 1.5 draws factors between 1/1.5 and 1.5)",
             );
         }
         if self.clip_norm == 0.0 {

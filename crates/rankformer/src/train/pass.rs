@@ -6,7 +6,7 @@
 use autograd::{Tape, Tensor};
 use nn::{Mode, ParamStore};
 use trajdata::batch::batch;
-use trajdata::scene::{SceneConfig, scene_transformed};
+use trajdata::scene::{SceneConfig, Transform, scene_transformed};
 use trajdata::window::Window;
 
 use super::config::TrainConfig;
@@ -15,17 +15,16 @@ use crate::input::{Decode, ModelInput};
 use crate::loss::{DistanceSpec, rankformer_loss};
 use crate::model::RankFormer;
 
-/// The training input of `windows`, each reflected and turned as its `(angle, mirror)`
-/// says, batched with the training cap on context agents and decoding the targets only.
+/// The training input of `windows`, each moved as its [`Transform`] says, batched with the training cap on context agents and decoding the targets only.
 pub(crate) fn training_input<'w>(
-    windows: impl IntoIterator<Item = (&'w Window, (f64, bool))>,
+    windows: impl IntoIterator<Item = (&'w Window, Transform)>,
     scene: &SceneConfig,
     train: &TrainConfig,
     model: &ModelConfig,
 ) -> ModelInput<f32> {
     let scenes: Vec<_> = windows
         .into_iter()
-        .map(|(w, (angle, mirror))| scene_transformed(w, scene, angle, mirror))
+        .map(|(w, transform)| scene_transformed(w, scene, &transform))
         .collect();
     let refs: Vec<_> = scenes.iter().collect();
     ModelInput::from_batch_decoding(

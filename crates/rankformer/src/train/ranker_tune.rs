@@ -188,7 +188,7 @@ pub fn tune_ranker(
                 indices.iter().map(|&i| {
                     (
                         &data.train[i],
-                        augmentation(&mut angles, t.rotate, t.mirror),
+                        augmentation(&mut angles, t.rotate, t.mirror, t.scale_augment),
                     )
                 }),
                 &data.scene,

@@ -7,6 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use trajdata::batch::{augmentation, shuffled};
+use trajdata::scene::Transform;
 
 use super::Trainer;
 use crate::train::balance::balance;
@@ -56,7 +57,7 @@ impl ShardContext<'_> {
         &self,
         at: &[usize],
         indices: &[usize],
-        augment: &[(f64, bool)],
+        augment: &[Transform],
         eps: f64,
         seed: u64,
     ) -> ShardResult {
@@ -95,9 +96,9 @@ impl Trainer<'_> {
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
         // Angles are drawn for the whole batch, in order, so a rank's share sees the angles
         // one process would give it.
-        let augment: Vec<(f64, bool)> = indices
+        let augment: Vec<Transform> = indices
             .iter()
-            .map(|_| augmentation(&mut rng, t.rotate, t.mirror))
+            .map(|_| augmentation(&mut rng, t.rotate, t.mirror, t.scale_augment))
             .collect();
         // This rank's windows of the batch (in batch order), balanced by estimated cost.
         let costs: Vec<u64> = indices.iter().map(|&i| self.train_costs[i]).collect();

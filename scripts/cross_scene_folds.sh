@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Leave-one-scene-out folds inside each ETH/UCY split's training scenes: a validation of
+# generalisation to an unseen scene made from training data only.
+#
+#   scripts/cross_scene_folds.sh <data-root> <out-root>
+#
+# The Social-GAN split's validation part holds later frames of the training scenes, so it
+# rewards what a model learns about those scenes; the test part is a scene never seen. A fold
+# `<split>.<group>` trains on the split's training files of every scene group but <group>
+# and validates on <group>'s validation files (its `test/` repeats them, since `train` reports
+# a test part; never read it as a test figure). Groups are recording sites: eth (biwi_eth),
+# hotel (biwi_hotel), zara (crowds_zara*), univ (students*, uni_examples). No file of a
+# split's test part is read: every fold of split <s> is made from <s>'s train/ and val/ only.
+# The folds are symbolic links to the original files (nothing is copied).
+set -euo pipefail
+[ $# -eq 2 ] || { echo "usage: $0 <data-root> <out-root>" >&2; exit 2; }
+root=$(cd "$1" && pwd)/eth_ucy
+out=$2
+[ -d "$root" ] || { echo "error: no $root (README says where to get ETH/UCY)" >&2; exit 2; }
+group_of() {
+    case "$1" in
+        biwi_eth*) echo eth ;;
+        biwi_hotel*) echo hotel ;;
+        crowds_zara*) echo zara ;;
+        students* | uni_examples*) echo univ ;;
+        *) echo "error: no scene group for $1" >&2; exit 2 ;;
+    esac
+}
+for split in eth hotel univ zara1 zara2; do
+    [ -d "$root/$split/train" ] || { echo "error: no $root/$split/train" >&2; exit 2; }
+    groups=$(for f in "$root/$split/train"/*.txt; do group_of "$(basename "$f")"; done | sort -u)
+    for held in $groups; do
+        fold="$out/eth_ucy/$split.$held"
+        rm -rf "$fold"
+        mkdir -p "$fold/train" "$fold/val" "$fold/test"
+        for f in "$root/$split/train"/*.txt; do
+            [ "$(group_of "$(basename "$f")")" = "$held" ] || ln -s "$f" "$fold/train/"
+        done
+        for f in "$root/$split/val"/*.txt; do
+            if [ "$(group_of "$(basename "$f")")" = "$held" ]; then
+                ln -s "$f" "$fold/val/"
+                ln -s "$f" "$fold/test/"
+            fi
+        done
+        echo "$split.$held: $(ls "$fold/train" | wc -l) training files, $(ls "$fold/val" | wc -l) held-out"
+    done
+done
