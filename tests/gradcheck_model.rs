@@ -272,6 +272,16 @@ mod gradcheck {
         });
     }
 
+    /// Residuals in units of each agent's observed speed (`model.speed_residuals`).
+    #[test]
+    fn whole_loss_with_speed_residuals() {
+        check_config(&ModelConfig {
+            speed_residuals: true,
+            neighbours: 2,
+            ..tiny(true)
+        });
+    }
+
     /// The learned baseline over the agent's own states.
     #[test]
     fn whole_loss_of_the_own_states_mlp() {

@@ -353,3 +353,54 @@ fn observed_speed_is_the_mean_speed_of_present_frames() {
     let st = &x.local.data()[6 * 7..7 * 7];
     assert!((st[0] + 0.4).abs() < 1e-4, "{st:?}");
 }
+
+/// With `speed_residuals` the same weights give each agent's residual to the
+/// constant-velocity base times its observed speed `σ_i` (at least 0.5): the prediction is
+/// `base + σ_i·r_i` where `r_i + base` is the prediction without it. Both networks.
+#[test]
+fn speed_residuals_scale_each_residual_by_the_agents_observed_speed() {
+    use rankformer::{Architecture, ModelConfig, observed_speed};
+    for architecture in [Architecture::Rankformer, Architecture::OwnMlp] {
+        let config = |on: bool| ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ffn: 24,
+            bias_hidden: 8,
+            k: 3,
+            neighbours: 2,
+            architecture,
+            speed_residuals: on,
+            ..Default::default()
+        };
+        let (plain, scaled) = (build(&config(false), 5), build(&config(true), 5));
+        // The flag adds no parameter: both stores hold the same weights.
+        assert_eq!(plain.0.len(), scaled.0.len());
+        let w = crowd(6);
+        let (x, t_plain, _) = outputs(&plain, &w, 0.0);
+        let (_, t_scaled, _) = outputs(&scaled, &w, 0.0);
+        let (k, pred, obs) = (3, 12, x.obs);
+        let ld = x.local.data();
+        let mut checked_fast = false;
+        for (mi, &slot) in x.real.iter().enumerate() {
+            let states: Vec<f32> = ld[slot * obs * 7..(slot + 1) * obs * 7]
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
+            let sigma = observed_speed(&states, &x.obs_mask[slot * obs..(slot + 1) * obs]).max(0.5);
+            checked_fast |= sigma > 0.6;
+            let last = &ld[(slot * obs + x.last_obs[mi]) * 7..][..7];
+            for f in 0..k * pred * 2 {
+                let (step, c) = (f / 2 % pred, f % 2);
+                let base = last[2 + c] * 0.4 * (step + 1) as f64;
+                let at = mi * k * pred * 2 + f;
+                let want = base + sigma * (t_plain.data()[at] - base);
+                let got = t_scaled.data()[at];
+                assert!(
+                    (got - want).abs() < 1e-9 * (1.0 + want.abs()),
+                    "{architecture:?} agent {mi} value {f}: {got} against {want} (σ {sigma})"
+                );
+            }
+        }
+        assert!(checked_fast, "the crowd has an agent faster than the floor");
+    }
+}

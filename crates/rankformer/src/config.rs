@@ -77,6 +77,12 @@ pub struct ModelConfig {
     /// predictions become exactly equivariant to a reflection of the scene, at twice the
     /// cost of a forward pass; training is unchanged (its validation uses it).
     pub mirror_average: bool,
+    /// Not in the paper: the decoder's residuals to the trajectory base come out in units of
+    /// each agent's mean observed speed `σ_i = max(mean |v_t|, 0.5)` (times seconds), so they
+    /// grow with the agent's speed, as a constant-velocity extrapolation does, instead of
+    /// being bounded by what the normalised decoder features reach; the inputs stay in the
+    /// data's units. Off: residuals in the data's units.
+    pub speed_residuals: bool,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -129,6 +135,14 @@ impl ModelConfig {
                     "{} heads do not divide d_model = {}",
                     self.heads, self.d_model
                 ),
+            );
+        }
+        if self.speed_residuals && self.agent_frame == AgentFrame::HeadingSpeed {
+            return bad(
+                "speed_residuals",
+                "agent_frame = \"heading_speed\" already measures every length in units of the \
+                 agent's speed; use one or the other"
+                    .into(),
             );
         }
         if self.k > MAX_MODES {
@@ -260,6 +274,7 @@ impl Default for ModelConfig {
             decoder_query: DecoderQuery::LastState,
             anchors: Anchors::None,
             mirror_average: false,
+            speed_residuals: false,
         }
     }
 }

@@ -8,7 +8,7 @@ use trajdata::scene::STATE_DIM;
 
 use crate::config::{ModelConfig, TrajectoryBase};
 use crate::input::ModelInput;
-use crate::model::{ModelOutput, constant_velocity_base};
+use crate::model::{ModelOutput, constant_velocity_base, residual_units};
 
 /// Per observed frame: the 7 state values and a presence bit.
 pub(crate) const FRAME_WIDTH: usize = STATE_DIM + 1;
@@ -80,6 +80,9 @@ impl OwnMlp {
         let (flat, last) = own_histories(input);
         let x = p.constant(flat);
         let mut traj = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
+        if cfg.speed_residuals {
+            traj = traj.mul(&p.constant(residual_units(input)));
+        }
         if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
             traj = traj.add(&p.constant(constant_velocity_base(&last, pred, cfg.dt)));
         }

@@ -14,7 +14,7 @@ use trajdata::scene::STATE_DIM;
 
 use crate::anchors::{ANCHORS_PARAM, Anchors};
 use crate::config::{Architecture, ModelConfig, TrajectoryBase};
-use crate::input::{AgentFrame, ModelInput};
+use crate::input::{AgentFrame, MIN_SCALE_SPEED, ModelInput, observed_speed};
 use crate::own_mlp::{OwnMlp, own_histories};
 
 mod layout;
@@ -61,6 +61,21 @@ pub(crate) fn constant_velocity_base<T: Float>(
     Tensor::from_fn(&[m, 1, pred, 2], |f| {
         let (mi, ti, c) = (f / (pred * 2), f / 2 % pred, f % 2);
         ld[mi * STATE_DIM + 2 + c] * T::from_f64(dt * (ti + 1) as f64)
+    })
+}
+
+/// `[M, 1, 1, 1]`: each decoded agent's mean observed speed `σ_i` (at least
+/// [`MIN_SCALE_SPEED`]), the unit of its residuals under `model.speed_residuals`.
+pub(crate) fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
+    let (t, ld) = (input.obs, input.local.data());
+    Tensor::from_fn(&[input.real.len(), 1, 1, 1], |mi| {
+        let slot = input.real[mi];
+        let states: Vec<f32> = ld[slot * t * STATE_DIM..(slot + 1) * t * STATE_DIM]
+            .iter()
+            .map(|v| v.to_f64() as f32)
+            .collect();
+        let speed = observed_speed(&states, &input.obs_mask[slot * t..(slot + 1) * t]);
+        T::from_f64(speed.max(MIN_SCALE_SPEED))
     })
 }
 

@@ -9,8 +9,8 @@ use trajdata::scene::STATE_DIM;
 use super::Transformer;
 use crate::config::{DecoderKind, DecoderQuery, ModelConfig, TrajectoryBase};
 use crate::input::ModelInput;
-use crate::model::constant_velocity_base;
 use crate::model::layout::BatchLayout;
+use crate::model::{constant_velocity_base, residual_units};
 use crate::neighbours::nearest_neighbours;
 use crate::own_mlp::own_histories;
 
@@ -145,6 +145,9 @@ impl Transformer {
         };
         if cfg.ordered_modes {
             traj = traj.cumsum(1);
+        }
+        if cfg.speed_residuals {
+            traj = traj.mul(&p.constant(residual_units(input)));
         }
         if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
             traj = traj.add(&p.constant(constant_velocity_base(last_state.value(), pred, cfg.dt)));
