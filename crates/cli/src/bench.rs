@@ -27,7 +27,7 @@ enum BenchTarget {
 #[derive(Args)]
 struct TrainBenchArgs {
     #[command(flatten)]
-    data: crate::data_args::DataArgs,
+    data: trajdata::spec::DataSpec,
     /// Output format (JSON: `train_step_ms`, `inference_ms`, `scenes`, `agents`, `targets`, …).
     #[arg(long, value_enum, default_value_t = Format::Table)]
     format: Format,
@@ -153,19 +153,25 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
     data.default_split("zara1");
     // The reference batch is drawn from windows with at least one target (train.py's default).
     data.default_min_targets(1);
-    let windows = data.windows(trajdata::eth_ucy::Part::Train)?;
+    let windows = data
+        .windows(trajdata::eth_ucy::Part::Train)
+        .map_err(|e| e.to_string())?;
     if windows.is_empty() {
         return Err("the training part has no window".into());
     }
-    let cut = data.config()?;
+    let cut = data.config().map_err(|e| e.to_string())?;
     let config = rankformer::ModelConfig {
         obs: cut.obs,
         pred: cut.pred,
-        dt: data.scene_config()?.dt,
+        dt: data.scene_config().map_err(|e| e.to_string())?.dt,
         // The paper's model: the work PyTorch's model.py does.
         ..rankformer::ModelConfig::paper()
     };
-    let b = rankformer::bench::bench_batch(&windows, args.scenes, &data.scene_config()?);
+    let b = rankformer::bench::bench_batch(
+        &windows,
+        args.scenes,
+        &data.scene_config().map_err(|e| e.to_string())?,
+    );
     let r = rankformer::bench::bench_train(&config, &b, args.reps);
     match args.format {
         Format::Json => say!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?),

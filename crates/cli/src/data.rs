@@ -6,7 +6,8 @@ use serde::Serialize;
 use trajdata::eth_ucy::Part;
 use trajdata::stats::part_stats;
 
-use crate::data_args::{DataArgs, PartArg, part};
+use crate::data_args::{PartArg, part};
+use trajdata::spec::DataSpec;
 
 /// Output format.
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -37,7 +38,7 @@ enum DataSub {
 #[derive(Args)]
 struct ExportArgs {
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     /// One part only (default: every part the dataset has).
     #[arg(long, value_enum)]
     part: Option<PartArg>,
@@ -49,7 +50,7 @@ struct ExportArgs {
 #[derive(Args)]
 struct StatsArgs {
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     /// One part only (default: train, val and test).
     #[arg(long, value_enum)]
     part: Option<PartArg>,
@@ -74,7 +75,7 @@ fn export(args: &ExportArgs) -> Result<(), String> {
     for p in parts {
         let dir = args.out.join(p.dir());
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        for recording in args.data.load(p)? {
+        for recording in args.data.load(p).map_err(|e| e.to_string())? {
             let mut text = String::with_capacity(recording.rows.len() * 32);
             for r in &recording.rows {
                 text.push_str(&format!("{}\t{}\t{}\t{}\n", r.frame, r.agent, r.x, r.y));
@@ -97,14 +98,14 @@ struct PartRecord {
 }
 
 fn stats(args: &StatsArgs) -> Result<(), String> {
-    let config = args.data.config()?;
+    let config = args.data.config().map_err(|e| e.to_string())?;
     let parts: Vec<Part> = match args.part {
         Some(p) => vec![part(p)],
         None => args.data.parts(),
     };
     let mut records = Vec::new();
     for p in parts {
-        let recordings = args.data.load(p)?;
+        let recordings = args.data.load(p).map_err(|e| e.to_string())?;
         records.push(PartRecord {
             split: args.data.label(),
             part: p,

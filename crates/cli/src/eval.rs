@@ -8,13 +8,14 @@ use serde::Serialize;
 use trajdata::baseline::{Baseline, evaluate};
 use trajdata::window::{Window, WindowConfig};
 
-use crate::data_args::{DataArgs, PartArg};
+use crate::data_args::PartArg;
+use trajdata::spec::DataSpec;
 
 /// Options of `rankformer eval`.
 #[derive(Args)]
 pub struct EvalArgs {
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     /// A checkpoint (`best.safetensors` or `last.safetensors`) to evaluate; its config comes
     /// from the file's metadata.
     #[arg(long, conflicts_with_all = ["run", "baseline"])]
@@ -108,9 +109,11 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
             args,
         )?,
         (None, None, Some(b)) => {
-            let config = args.data.config()?;
+            let config = args.data.config().map_err(|e| e.to_string())?;
             let windows = maybe_isolated(
-                args.data.windows(crate::data_args::part(args.part))?,
+                args.data
+                    .windows(crate::data_args::part(args.part))
+                    .map_err(|e| e.to_string())?,
                 args.isolate,
             );
             let baseline = match b {
@@ -133,7 +136,7 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
 }
 
 fn baseline_record(
-    data: &DataArgs,
+    data: &DataSpec,
     config: &WindowConfig,
     baseline: Baseline,
     windows: &[Window],
@@ -160,7 +163,7 @@ fn maybe_isolated(windows: Vec<Window>, isolate: bool) -> Vec<Window> {
 /// averages each window with its reflection.
 fn model_report(
     ckpt: &Path,
-    flags: &DataArgs,
+    flags: &DataSpec,
     data_from_run: bool,
     args: &EvalArgs,
 ) -> Result<SplitReport, String> {
@@ -169,7 +172,9 @@ fn model_report(
         m.set_mirror_average(true);
     }
     let windows = maybe_isolated(
-        m.data.windows(crate::data_args::part(args.part))?,
+        m.data
+            .windows(crate::data_args::part(args.part))
+            .map_err(|e| e.to_string())?,
         args.isolate,
     );
     if windows.is_empty() {

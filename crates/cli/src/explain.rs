@@ -9,14 +9,15 @@ use rankformer::SpatialLayer;
 use rankformer::explain::{Explanation, explain_window};
 use trajdata::window::Window;
 
-use crate::data_args::{DataArgs, part};
+use crate::data_args::part;
 use crate::figures::scene::{AgentDrawing, Arrow, SceneDrawing, scenes_svg};
+use trajdata::spec::DataSpec;
 
 /// Options of `rankformer explain`.
 #[derive(Args)]
 pub struct ExplainArgs {
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     #[command(flatten)]
     source: crate::model_data::ModelSource,
     /// The window: its index in the part (as `predict` orders them) or `file:start_frame`.
@@ -154,7 +155,7 @@ pub fn run(args: &ExplainArgs) -> Result<(), String> {
         ));
     }
     let which = part(args.source.part);
-    let windows = m.data.windows(which)?;
+    let windows = m.data.windows(which).map_err(|e| e.to_string())?;
     let w = &windows[find_window(&windows, &args.window)?];
     let ex = explain_window(
         &m.loaded.model,

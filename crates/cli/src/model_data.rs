@@ -6,7 +6,8 @@ use rankformer::train::checkpoint::{LoadedModel, load_model};
 use trajdata::scene::SceneConfig;
 use trajdata::window::WindowConfig;
 
-use crate::data_args::{DataArgs, PartArg};
+use crate::data_args::PartArg;
+use trajdata::spec::DataSpec;
 
 /// A loaded model with the data settings that fit it.
 pub struct ModelOnData {
@@ -15,7 +16,7 @@ pub struct ModelOnData {
     /// Model, weights and the run's resolved config.
     pub loaded: LoadedModel,
     /// The data flags in force: the command line's, or the run's own when none were given.
-    pub data: DataArgs,
+    pub data: DataSpec,
     /// How windows are cut.
     pub windows: WindowConfig,
     /// How states are computed.
@@ -73,7 +74,7 @@ pub struct ModelSource {
 
 impl ModelSource {
     /// Loads the named checkpoint with the data that fits it (see [`load`]).
-    pub fn load(&self, flags: &DataArgs) -> Result<ModelOnData, String> {
+    pub fn load(&self, flags: &DataSpec) -> Result<ModelOnData, String> {
         load(&self.checkpoint_path()?, flags, self.run.is_some())
     }
 
@@ -90,9 +91,9 @@ impl ModelSource {
 /// Loads `ckpt` and resolves the data: the flags when any are given, else the `[data]`
 /// table the run trained on (required unless `data_from_run`, which allows none: the
 /// flags' defaults then apply). Checks that the model's frame counts fit the data's.
-pub fn load(ckpt: &Path, flags: &DataArgs, data_from_run: bool) -> Result<ModelOnData, String> {
+pub fn load(ckpt: &Path, flags: &DataSpec, data_from_run: bool) -> Result<ModelOnData, String> {
     let loaded = load_model(ckpt).map_err(|e| e.to_string())?;
-    let data: DataArgs = if flags.is_unset() {
+    let data: DataSpec = if flags.is_unset() {
         if !data_from_run && loaded.config.data.is_empty() {
             return Err(format!(
                 "{}: no [data] in its config; pass --data and --split",
@@ -108,8 +109,8 @@ pub fn load(ckpt: &Path, flags: &DataArgs, data_from_run: bool) -> Result<ModelO
     } else {
         flags.clone()
     };
-    let windows = data.config()?;
-    let scene = data.scene_config()?;
+    let windows = data.config().map_err(|e| e.to_string())?;
+    let scene = data.scene_config().map_err(|e| e.to_string())?;
     let m = &loaded.config.model;
     if (m.obs, m.pred) != (windows.obs, windows.pred) {
         return Err(format!(

@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use crate::data_args::{DataArgs, PartArg, part};
+use crate::data_args::{PartArg, part};
 use crate::figures::curves::{curves_svg, read_metrics};
 use crate::figures::scene::{AgentDrawing, SceneDrawing, scenes_svg};
+use trajdata::spec::DataSpec;
 
 /// Options of `rankformer plot`.
 #[derive(Args)]
@@ -26,7 +27,7 @@ pub struct PlotArgs {
     /// With --predictions: the data the predictions were made on, to draw history and truth
     /// too (the same flags `predict` took).
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     /// With --predictions and data flags: the part predicted.
     #[arg(long, value_enum, default_value_t = PartArg::Test)]
     part: PartArg,
@@ -213,7 +214,12 @@ pub fn run(args: &PlotArgs) -> Result<(), String> {
         let (windows, obs) = if args.data.is_unset() {
             (Vec::new(), 0)
         } else {
-            (args.data.windows(part(args.part))?, args.data.config()?.obs)
+            (
+                args.data
+                    .windows(part(args.part))
+                    .map_err(|e| e.to_string())?,
+                args.data.config().map_err(|e| e.to_string())?.obs,
+            )
         };
         let n = args.windows.clamp(1, preds.len());
         let keys: Vec<&(String, i64)> = preds.keys().collect();

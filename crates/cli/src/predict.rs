@@ -9,13 +9,14 @@ use rankformer::predict::{WindowPrediction, most_probable, predict_windows};
 use serde::Serialize;
 use trajdata::window::Window;
 
-use crate::data_args::{DataArgs, part};
+use crate::data_args::part;
+use trajdata::spec::DataSpec;
 
 /// Options of `rankformer predict`.
 #[derive(Args)]
 pub struct PredictArgs {
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     #[command(flatten)]
     source: crate::model_data::ModelSource,
     /// Output file (written atomically).
@@ -145,7 +146,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
         .expect("clap requires --out without --stream");
     let m = args.source.load(&args.data)?;
     let which = part(args.source.part);
-    let windows = m.data.windows(which)?;
+    let windows = m.data.windows(which).map_err(|e| e.to_string())?;
     if windows.is_empty() {
         return Err(format!(
             "{} / {}: no window to predict",

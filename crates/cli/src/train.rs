@@ -8,13 +8,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rankformer::train::{Collective, Event, RunConfig, RunDir, TrainData, checkpoint, train_on};
 use trajdata::eth_ucy::Part;
 
-use crate::data_args::DataArgs;
+use trajdata::spec::DataSpec;
 
 /// Options of `rankformer train`.
 #[derive(Args)]
 pub struct TrainArgs {
     #[command(flatten)]
-    data: DataArgs,
+    data: DataSpec,
     /// TOML file with `[model]`, `[train]` (and `[data]`) tables; flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -78,7 +78,7 @@ fn default_out(label: &str) -> PathBuf {
 }
 
 /// The config: the run's own when resuming, else the file or the defaults; then the flags.
-fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String> {
+fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataSpec), String> {
     // A new run's `--config` file, read once.
     let file = match &args.config {
         Some(path) if !args.resume => Some((
@@ -145,10 +145,10 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataArgs), String
         }
         data
     };
-    let cut = data.config()?;
+    let cut = data.config().map_err(|e| e.to_string())?;
     flagged.model.obs = cut.obs;
     flagged.model.pred = cut.pred;
-    flagged.model.dt = data.scene_config()?.dt;
+    flagged.model.dt = data.scene_config().map_err(|e| e.to_string())?.dt;
     if let Some((path, text)) = &file {
         check_data_decided(path, text, &config.model, &flagged.model)?;
     }
@@ -293,9 +293,9 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let (config, data_args) = resolve(args, &out)?;
     let load = Instant::now();
     let data = TrainData {
-        train: data_args.windows(Part::Train)?,
-        val: data_args.windows(Part::Val)?,
-        scene: data_args.scene_config()?,
+        train: data_args.windows(Part::Train).map_err(|e| e.to_string())?,
+        val: data_args.windows(Part::Val).map_err(|e| e.to_string())?,
+        scene: data_args.scene_config().map_err(|e| e.to_string())?,
     };
     let name = data_args.label();
     let root = group.is_root();

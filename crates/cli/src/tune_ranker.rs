@@ -11,8 +11,8 @@ use rankformer::train::{
 };
 use trajdata::eth_ucy::Part;
 
-use crate::data_args::DataArgs;
 use crate::model_data::load;
+use trajdata::spec::DataSpec;
 
 /// Options of `rankformer tune-ranker`.
 #[derive(Args)]
@@ -60,14 +60,17 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
     };
     tune.validate()?;
     let dir = RunDir::new(&args.run);
-    let source = load(&dir.best(), &DataArgs::unset(), true)?;
+    let source = load(&dir.best(), &DataSpec::default(), true)?;
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| dir.root().join("ranker_tuned.safetensors"));
     let data = TrainData {
-        train: source.data.windows(Part::Train)?,
-        val: source.data.windows(Part::Val)?,
+        train: source
+            .data
+            .windows(Part::Train)
+            .map_err(|e| e.to_string())?,
+        val: source.data.windows(Part::Val).map_err(|e| e.to_string())?,
         scene: source.scene,
     };
     say!(

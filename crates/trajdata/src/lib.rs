@@ -18,6 +18,8 @@
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
 //! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
+//! - [`spec`]: a dataset and its cut as one value ([`spec::DataSpec`], the binary's data
+//!   flags), from which each part's windows follow.
 
 pub mod baseline;
 pub mod batch;
@@ -28,6 +30,7 @@ pub mod eth_ucy;
 pub mod metrics;
 pub mod scene;
 pub mod simulator;
+pub mod spec;
 pub mod stats;
 mod track;
 pub mod ute;

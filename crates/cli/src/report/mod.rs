@@ -11,8 +11,8 @@ use trajdata::baseline::{Baseline, evaluate as baseline_eval};
 use trajdata::eth_ucy::{Part, SPLITS};
 use trajdata::metrics::Metrics;
 
-use crate::data_args::DataArgs;
 use crate::figures::curves::read_metrics;
+use trajdata::spec::DataSpec;
 
 mod pedestrian;
 mod published;
@@ -79,13 +79,13 @@ const SEEDS: [&str; 3] = ["k6-seed0", "k6-seed1", "k6-seed2"];
 fn evaluate_run(
     dir: &Path,
     lane_change: Option<f64>,
-) -> Result<(RunResult, DataArgs, Vec<trajdata::window::Window>), String> {
+) -> Result<(RunResult, DataSpec, Vec<trajdata::window::Window>), String> {
     let best = rankformer::train::RunDir::new(dir).best();
-    let m = crate::model_data::load(&best, &DataArgs::unset(), true)?;
+    let m = crate::model_data::load(&best, &DataSpec::default(), true)?;
     // The vtp_tl sample has no test part: its validation part is reported, labelled.
     let (windows, part) = match m.data.windows(Part::Test) {
         Ok(w) => (w, "test"),
-        Err(_) => (m.data.windows(Part::Val)?, "val"),
+        Err(_) => (m.data.windows(Part::Val).map_err(|e| e.to_string())?, "val"),
     };
     m.check_memory(&windows)?;
     let metrics = m.evaluate(&windows);
@@ -160,7 +160,7 @@ fn read_group(dir: &Path, lane_change: Option<f64>) -> Result<Option<Group>, Str
     for name in names {
         let (run, data, windows) = evaluate_run(&dir.join(&name), lane_change)?;
         if baselines.is_none() {
-            let config = data.config()?;
+            let config = data.config().map_err(|e| e.to_string())?;
             let val_baselines = match (run.part, data.windows(Part::Val)) {
                 ("test", Ok(val)) => Some((
                     baseline_eval(Baseline::Cv, &val, config.obs),
