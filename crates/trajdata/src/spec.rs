@@ -19,6 +19,19 @@ use crate::{DATA_ENV, DataError, Recording};
 
 /// A dataset and its cut. [`Default`] is what the command line gives when no data flag
 /// is passed.
+///
+/// ```
+/// use trajdata::eth_ucy::Part;
+/// use trajdata::spec::DataSpec;
+///
+/// let mut spec = DataSpec::default();
+/// spec.use_simulator(1.0); // one simulated minute of merge-zone traffic per part
+/// let train = spec.windows(Part::Train)?;
+/// assert!(!train.is_empty());
+/// assert_eq!(spec.scene_config()?.dt, 0.5);
+/// assert_eq!(spec.parts(), [Part::Train, Part::Val, Part::Test]);
+/// # Ok::<(), trajdata::DataError>(())
+/// ```
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DataSpec {
