@@ -6,7 +6,7 @@ use autograd::{Float, Tensor, Var};
 use nn::{Binding, BlockArgs};
 use trajdata::scene::STATE_DIM;
 
-use super::Transformer;
+use super::{Pass, Transformer};
 use crate::config::{DecoderKind, DecoderQuery, ModelConfig, TrajectoryBase};
 use crate::input::ModelInput;
 use crate::model::layout::BatchLayout;
@@ -91,19 +91,16 @@ impl Transformer {
         self.dec_ln.forward(p, &y)
     }
 
-    /// The `K` proposals of every decoded agent from `H_enc`, the local states `local`
-    /// `[R, T, 7]` and the predicted frames' positional encoding `pe_pred` `[T_pred, d]`.
-    #[allow(clippy::too_many_arguments)]
+    /// The `K` proposals of every decoded agent from `H_enc`, the local states and the
+    /// predicted frames' positional encoding `pe_pred` `[T_pred, d]`.
     pub(super) fn propose<T: Float>(
         &self,
-        cfg: &ModelConfig,
-        p: &Binding<T>,
-        input: &ModelInput<T>,
-        layout: &BatchLayout,
-        local: &Var<T>,
+        pass: &Pass<'_, T>,
         h_enc: &Var<T>,
         pe_pred: &Var<T>,
     ) -> Proposals<T> {
+        let (cfg, p, input, layout) = (pass.cfg, pass.p, pass.input, pass.layout);
+        let local = pass.local;
         let (t, d, k, pred) = (input.obs, cfg.d_model, cfg.k, cfg.pred);
         let (m, r) = (input.real_agents(), input.encoded.len());
         let last_state = local

@@ -5,9 +5,7 @@
 use autograd::{Float, Var};
 use nn::{AttentionBlock, Binding, BlockArgs, Mlp};
 
-use super::Transformer;
-use crate::config::ModelConfig;
-use crate::input::ModelInput;
+use super::{Pass, Transformer};
 use crate::model::layout::BatchLayout;
 use crate::model::relative::{RelativeStates, relative_states};
 use crate::model::{SpatialLayer, SpatialTrace};
@@ -58,19 +56,16 @@ impl Transformer {
         (out.out.reshape(&[r, t, d]), out.trace)
     }
 
-    /// `H_enc` from the agents' local states `local` `[R, T, 7]` plus the observed frames'
+    /// `H_enc` from the agents' local states plus the observed frames'
     /// positional encoding `pe_obs` `[T, d]`.
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn encode<T: Float>(
         &self,
-        cfg: &ModelConfig,
-        p: &Binding<T>,
-        input: &ModelInput<T>,
-        layout: &BatchLayout,
-        local: &Var<T>,
+        pass: &Pass<'_, T>,
         pe_obs: &Var<T>,
         layer: Option<SpatialLayer>,
     ) -> Encoded<T> {
+        let (cfg, p, input, layout) = (pass.cfg, pass.p, pass.input, pass.layout);
+        let local = pass.local;
         let mut trace = None;
         let mut h = self.spatial_encoding.forward(p, local).add(pe_obs);
         let ds = cfg

@@ -1,7 +1,7 @@
 //! The RankFormer's layers and its forward pass: the encoder (`encoder`), the trajectory
 //! decoder (`decoder`) and the path ranker (`ranker`), run in that order on one tape.
 
-use autograd::Float;
+use autograd::{Float, Var};
 use nn::{
     AttentionBlock, Binding, BlockConfig, Embedding, LayerNorm, Mlp, ParamStore,
     sinusoidal_encoding,
@@ -19,6 +19,16 @@ use crate::own_mlp::FRAME_WIDTH;
 mod decoder;
 mod encoder;
 mod ranker;
+
+/// What every part of one forward pass reads: the configuration, the bound parameters, the
+/// batch and its layout, and the real agents' local states `[R, T, 7]`.
+pub(super) struct Pass<'a, T: Float> {
+    pub cfg: &'a ModelConfig,
+    pub p: &'a Binding<T>,
+    pub input: &'a ModelInput<T>,
+    pub layout: &'a BatchLayout,
+    pub local: &'a Var<T>,
+}
 
 /// The RankFormer's layers.
 #[derive(Clone, Debug)]
@@ -172,9 +182,16 @@ impl Transformer {
         let local = p
             .constant(input.local.reshape(&[s * n, t, STATE_DIM]))
             .index_select(0, &input.encoded);
-        let encoded = self.encode(cfg, p, input, &layout, &local, &pe_obs, layer);
-        let proposals = self.propose(cfg, p, input, &layout, &local, &encoded.h_enc, &pe_pred);
-        let (log_probs, ranker_trace) = self.rank(cfg, p, &layout, &encoded, &proposals, layer);
+        let pass = Pass {
+            cfg,
+            p,
+            input,
+            layout: &layout,
+            local: &local,
+        };
+        let encoded = self.encode(&pass, &pe_obs, layer);
+        let proposals = self.propose(&pass, &encoded.h_enc, &pe_pred);
+        let (log_probs, ranker_trace) = self.rank(&pass, &encoded, &proposals, layer);
         let out = ModelOutput {
             traj: proposals.traj,
             log_probs,

@@ -3,13 +3,11 @@
 //! inter-modal attention with the bias `c_kl = MLP(e_k − e_l)` and a score per mode.
 
 use autograd::{Float, Var};
-use nn::{Binding, BlockArgs};
+use nn::BlockArgs;
 
-use super::Transformer;
 use super::decoder::Proposals;
 use super::encoder::Encoded;
-use crate::config::ModelConfig;
-use crate::model::layout::BatchLayout;
+use super::{Pass, Transformer};
 use crate::model::{SpatialLayer, SpatialTrace};
 
 impl Transformer {
@@ -20,13 +18,12 @@ impl Transformer {
     /// trajectory branch (`H_enc`, `X̄`, `E`) carries no gradient back.
     pub(super) fn rank<T: Float>(
         &self,
-        cfg: &ModelConfig,
-        p: &Binding<T>,
-        layout: &BatchLayout,
+        pass: &Pass<'_, T>,
         encoded: &Encoded<T>,
         proposals: &Proposals<T>,
         layer: Option<SpatialLayer>,
     ) -> (Var<T>, Option<SpatialTrace<T>>) {
+        let Pass { cfg, p, layout, .. } = *pass;
         let [m, k, d] = [proposals.pooled.shape()[0], cfg.k, cfg.d_model];
         let (r, t, pred) = (encoded.h_enc.shape()[0], encoded.h_enc.shape()[1], cfg.pred);
         let cut = |v: &Var<T>| {
