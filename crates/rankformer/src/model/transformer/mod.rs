@@ -23,10 +23,15 @@ mod ranker;
 /// What every part of one forward pass reads: the configuration, the bound parameters, the
 /// batch and its layout, and the real agents' local states `[R, T, 7]`.
 pub(super) struct Pass<'a, T: Float> {
+    /// The model's configuration.
     pub cfg: &'a ModelConfig,
+    /// The parameters, bound to the pass's tape.
     pub p: &'a Binding<T>,
+    /// The batch.
     pub input: &'a ModelInput<T>,
+    /// Where each of its tokens sits.
     pub layout: &'a BatchLayout,
+    /// `[R, T, 7]` the real agents' local states (a constant of the tape).
     pub local: &'a Var<T>,
 }
 
