@@ -382,11 +382,8 @@ fn speed_residuals_scale_each_residual_by_the_agents_observed_speed() {
         let ld = x.local.data();
         let mut checked_fast = false;
         for (mi, &slot) in x.real.iter().enumerate() {
-            let states: Vec<f32> = ld[slot * obs * 7..(slot + 1) * obs * 7]
-                .iter()
-                .map(|&v| v as f32)
-                .collect();
-            let sigma = observed_speed(&states, &x.obs_mask[slot * obs..(slot + 1) * obs]).max(0.5);
+            let states = &ld[slot * obs * 7..(slot + 1) * obs * 7];
+            let sigma = observed_speed(states, &x.obs_mask[slot * obs..(slot + 1) * obs]).max(0.5);
             checked_fast |= sigma > 0.6;
             let last = &ld[(slot * obs + x.last_obs[mi]) * 7..][..7];
             for f in 0..k * pred * 2 {

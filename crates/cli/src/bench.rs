@@ -153,25 +153,19 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
     data.default_split("zara1");
     // The reference batch is drawn from windows with at least one target (train.py's default).
     data.default_min_targets(1);
-    let windows = data
-        .windows(trajdata::eth_ucy::Part::Train)
-        .map_err(|e| e.to_string())?;
+    let windows = data.windows(trajdata::eth_ucy::Part::Train)?;
     if windows.is_empty() {
         return Err("the training part has no window".into());
     }
-    let cut = data.config().map_err(|e| e.to_string())?;
+    let cut = data.config()?;
     let config = rankformer::ModelConfig {
         obs: cut.obs,
         pred: cut.pred,
-        dt: data.scene_config().map_err(|e| e.to_string())?.dt,
+        dt: data.scene_config()?.dt,
         // The paper's model: the work PyTorch's model.py does.
         ..rankformer::ModelConfig::paper()
     };
-    let b = rankformer::bench::bench_batch(
-        &windows,
-        args.scenes,
-        &data.scene_config().map_err(|e| e.to_string())?,
-    );
+    let b = rankformer::bench::bench_batch(&windows, args.scenes, &data.scene_config()?);
     let r = rankformer::bench::bench_train(&config, &b, args.reps);
     match args.format {
         Format::Json => say!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?),

@@ -75,7 +75,7 @@ fn export(args: &ExportArgs) -> Result<(), String> {
     for p in parts {
         let dir = args.out.join(p.dir());
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        for recording in args.data.load(p).map_err(|e| e.to_string())? {
+        for recording in args.data.load(p)? {
             let mut text = String::with_capacity(recording.rows.len() * 32);
             for r in &recording.rows {
                 text.push_str(&format!("{}\t{}\t{}\t{}\n", r.frame, r.agent, r.x, r.y));
@@ -98,14 +98,14 @@ struct PartRecord {
 }
 
 fn stats(args: &StatsArgs) -> Result<(), String> {
-    let config = args.data.config().map_err(|e| e.to_string())?;
+    let config = args.data.config()?;
     let parts: Vec<Part> = match args.part {
         Some(p) => vec![part(p)],
         None => args.data.parts(),
     };
     let mut records = Vec::new();
     for p in parts {
-        let recordings = args.data.load(p).map_err(|e| e.to_string())?;
+        let recordings = args.data.load(p)?;
         records.push(PartRecord {
             split: args.data.label(),
             part: p,

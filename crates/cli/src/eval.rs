@@ -109,11 +109,9 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
             args,
         )?,
         (None, None, Some(b)) => {
-            let config = args.data.config().map_err(|e| e.to_string())?;
+            let config = args.data.config()?;
             let windows = maybe_isolated(
-                args.data
-                    .windows(crate::data_args::part(args.part))
-                    .map_err(|e| e.to_string())?,
+                args.data.windows(crate::data_args::part(args.part))?,
                 args.isolate,
             );
             let baseline = match b {
@@ -172,9 +170,7 @@ fn model_report(
         m.set_mirror_average(true);
     }
     let windows = maybe_isolated(
-        m.data
-            .windows(crate::data_args::part(args.part))
-            .map_err(|e| e.to_string())?,
+        m.data.windows(crate::data_args::part(args.part))?,
         args.isolate,
     );
     if windows.is_empty() {

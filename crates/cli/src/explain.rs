@@ -155,7 +155,7 @@ pub fn run(args: &ExplainArgs) -> Result<(), String> {
         ));
     }
     let which = part(args.source.part);
-    let windows = m.data.windows(which).map_err(|e| e.to_string())?;
+    let windows = m.data.windows(which)?;
     let w = &windows[find_window(&windows, &args.window)?];
     let ex = explain_window(
         &m.loaded.model,

@@ -109,8 +109,8 @@ pub fn load(ckpt: &Path, flags: &DataSpec, data_from_run: bool) -> Result<ModelO
     } else {
         flags.clone()
     };
-    let windows = data.config().map_err(|e| e.to_string())?;
-    let scene = data.scene_config().map_err(|e| e.to_string())?;
+    let windows = data.config()?;
+    let scene = data.scene_config()?;
     let m = &loaded.config.model;
     if (m.obs, m.pred) != (windows.obs, windows.pred) {
         return Err(format!(

@@ -214,12 +214,7 @@ pub fn run(args: &PlotArgs) -> Result<(), String> {
         let (windows, obs) = if args.data.is_unset() {
             (Vec::new(), 0)
         } else {
-            (
-                args.data
-                    .windows(part(args.part))
-                    .map_err(|e| e.to_string())?,
-                args.data.config().map_err(|e| e.to_string())?.obs,
-            )
+            (args.data.windows(part(args.part))?, args.data.config()?.obs)
         };
         let n = args.windows.clamp(1, preds.len());
         let keys: Vec<&(String, i64)> = preds.keys().collect();

@@ -146,7 +146,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
         .expect("clap requires --out without --stream");
     let m = args.source.load(&args.data)?;
     let which = part(args.source.part);
-    let windows = m.data.windows(which).map_err(|e| e.to_string())?;
+    let windows = m.data.windows(which)?;
     if windows.is_empty() {
         return Err(format!(
             "{} / {}: no window to predict",

@@ -145,10 +145,10 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataSpec), String
         }
         data
     };
-    let cut = data.config().map_err(|e| e.to_string())?;
+    let cut = data.config()?;
     flagged.model.obs = cut.obs;
     flagged.model.pred = cut.pred;
-    flagged.model.dt = data.scene_config().map_err(|e| e.to_string())?.dt;
+    flagged.model.dt = data.scene_config()?.dt;
     if let Some((path, text)) = &file {
         check_data_decided(path, text, &config.model, &flagged.model)?;
     }
@@ -293,9 +293,9 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let (config, data_args) = resolve(args, &out)?;
     let load = Instant::now();
     let data = TrainData {
-        train: data_args.windows(Part::Train).map_err(|e| e.to_string())?,
-        val: data_args.windows(Part::Val).map_err(|e| e.to_string())?,
-        scene: data_args.scene_config().map_err(|e| e.to_string())?,
+        train: data_args.windows(Part::Train)?,
+        val: data_args.windows(Part::Val)?,
+        scene: data_args.scene_config()?,
     };
     let name = data_args.label();
     let root = group.is_root();

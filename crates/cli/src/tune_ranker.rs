@@ -66,11 +66,8 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
         .clone()
         .unwrap_or_else(|| dir.root().join("ranker_tuned.safetensors"));
     let data = TrainData {
-        train: source
-            .data
-            .windows(Part::Train)
-            .map_err(|e| e.to_string())?,
-        val: source.data.windows(Part::Val).map_err(|e| e.to_string())?,
+        train: source.data.windows(Part::Train)?,
+        val: source.data.windows(Part::Val)?,
         scene: source.scene,
     };
     say!(

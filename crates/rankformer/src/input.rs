@@ -56,11 +56,11 @@ pub const MIN_SCALE_SPEED: f64 = 0.5;
 /// The mean observed speed of one agent: the mean of `|v_t|` over its present observed
 /// frames (`local` `[T, 7]` states, velocities by backward differences, the first seen
 /// frame repeating the first step). 0 when it is never present.
-pub fn observed_speed(local: &[f32], present: &[bool]) -> f64 {
+pub fn observed_speed<T: Float>(local: &[T], present: &[bool]) -> f64 {
     let (mut sum, mut frames) = (0.0, 0usize);
     for (t, _) in present.iter().enumerate().filter(|(_, p)| **p) {
         let st = &local[t * STATE_DIM..][..STATE_DIM];
-        sum += (st[2] as f64).hypot(st[3] as f64);
+        sum += st[2].to_f64().hypot(st[3].to_f64());
         frames += 1;
     }
     if frames == 0 {

@@ -6,9 +6,9 @@ use nn::{Activation, Binding, Mlp, ParamStore};
 use rand::Rng;
 use trajdata::scene::STATE_DIM;
 
-use crate::config::{ModelConfig, TrajectoryBase};
+use crate::config::ModelConfig;
 use crate::input::ModelInput;
-use crate::model::{ModelOutput, constant_velocity_base, residual_units};
+use crate::model::{ModelOutput, on_trajectory_base};
 
 /// Per observed frame: the 7 state values and a presence bit.
 pub(crate) const FRAME_WIDTH: usize = STATE_DIM + 1;
@@ -79,13 +79,8 @@ impl OwnMlp {
         let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
         let (flat, last) = own_histories(input);
         let x = p.constant(flat);
-        let mut traj = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
-        if cfg.speed_residuals {
-            traj = traj.mul(&p.constant(residual_units(input)));
-        }
-        if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
-            traj = traj.add(&p.constant(constant_velocity_base(&last, pred, cfg.dt)));
-        }
+        let residuals = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
+        let traj = on_trajectory_base(cfg, p, input, residuals, &last);
         let log_probs = self.scores.forward(p, &x).log_softmax(-1);
         ModelOutput {
             traj,

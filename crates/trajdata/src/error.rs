@@ -49,3 +49,11 @@ impl fmt::Display for DataError {
 }
 
 impl std::error::Error for DataError {}
+
+/// The error's message, for callers that report errors as text (the `rankformer` binary's
+/// commands return `Result<_, String>`), so that `?` carries a `DataError` there.
+impl From<DataError> for String {
+    fn from(e: DataError) -> Self {
+        e.to_string()
+    }
+}

@@ -85,7 +85,7 @@ fn evaluate_run(
     // The vtp_tl sample has no test part: its validation part is reported, labelled.
     let (windows, part) = match m.data.windows(Part::Test) {
         Ok(w) => (w, "test"),
-        Err(_) => (m.data.windows(Part::Val).map_err(|e| e.to_string())?, "val"),
+        Err(_) => (m.data.windows(Part::Val)?, "val"),
     };
     m.check_memory(&windows)?;
     let metrics = m.evaluate(&windows);
@@ -160,7 +160,7 @@ fn read_group(dir: &Path, lane_change: Option<f64>) -> Result<Option<Group>, Str
     for name in names {
         let (run, data, windows) = evaluate_run(&dir.join(&name), lane_change)?;
         if baselines.is_none() {
-            let config = data.config().map_err(|e| e.to_string())?;
+            let config = data.config()?;
             let val_baselines = match (run.part, data.windows(Part::Val)) {
                 ("test", Ok(val)) => Some((
                     baseline_eval(Baseline::Cv, &val, config.obs),

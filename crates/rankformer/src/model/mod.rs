@@ -66,17 +66,35 @@ pub(crate) fn constant_velocity_base<T: Float>(
 
 /// `[M, 1, 1, 1]`: each decoded agent's mean observed speed `σ_i` (at least
 /// [`MIN_SCALE_SPEED`]), the unit of its residuals under `model.speed_residuals`.
-pub(crate) fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
+fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
     let (t, ld) = (input.obs, input.local.data());
     Tensor::from_fn(&[input.real.len(), 1, 1, 1], |mi| {
         let slot = input.real[mi];
-        let states: Vec<f32> = ld[slot * t * STATE_DIM..(slot + 1) * t * STATE_DIM]
-            .iter()
-            .map(|v| v.to_f64() as f32)
-            .collect();
-        let speed = observed_speed(&states, &input.obs_mask[slot * t..(slot + 1) * t]);
+        let states = &ld[slot * t * STATE_DIM..(slot + 1) * t * STATE_DIM];
+        let speed = observed_speed(states, &input.obs_mask[slot * t..(slot + 1) * t]);
         T::from_f64(speed.max(MIN_SCALE_SPEED))
     })
+}
+
+/// The decoded paths `[M, K, T_pred, 2]` from a network's residuals: in units of each
+/// agent's speed under `model.speed_residuals`, then added to the configured base (the
+/// constant-velocity extrapolation from each agent's last observed state, `last_state`
+/// `[M, 7]`). Both networks end this way.
+pub(crate) fn on_trajectory_base<T: Float>(
+    cfg: &ModelConfig,
+    p: &Binding<T>,
+    input: &ModelInput<T>,
+    residuals: Var<T>,
+    last_state: &Tensor<T>,
+) -> Var<T> {
+    let mut traj = residuals;
+    if cfg.speed_residuals {
+        traj = traj.mul(&p.constant(residual_units(input)));
+    }
+    if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
+        traj = traj.add(&p.constant(constant_velocity_base(last_state, cfg.pred, cfg.dt)));
+    }
+    traj
 }
 
 /// `[M, K, T_pred, 2]`: each decoded agent's trajectory base plus every anchor (`a`,

@@ -15,7 +15,8 @@ use crate::input::{Decode, ModelInput};
 use crate::loss::{DistanceSpec, rankformer_loss};
 use crate::model::RankFormer;
 
-/// The training input of `windows`, each moved as its [`Transform`] says, batched with the training cap on context agents and decoding the targets only.
+/// The training input of `windows`, each moved as its [`Transform`] says, batched with the
+/// training cap on context agents and decoding the targets only.
 pub(crate) fn training_input<'w>(
     windows: impl IntoIterator<Item = (&'w Window, Transform)>,
     scene: &SceneConfig,

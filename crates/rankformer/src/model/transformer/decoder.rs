@@ -7,10 +7,10 @@ use nn::{Binding, BlockArgs};
 use trajdata::scene::STATE_DIM;
 
 use super::{Pass, Transformer};
-use crate::config::{DecoderKind, DecoderQuery, ModelConfig, TrajectoryBase};
+use crate::config::{DecoderKind, DecoderQuery, ModelConfig};
 use crate::input::ModelInput;
 use crate::model::layout::BatchLayout;
-use crate::model::{constant_velocity_base, residual_units};
+use crate::model::on_trajectory_base;
 use crate::neighbours::nearest_neighbours;
 use crate::own_mlp::own_histories;
 
@@ -143,14 +143,8 @@ impl Transformer {
         if cfg.ordered_modes {
             traj = traj.cumsum(1);
         }
-        if cfg.speed_residuals {
-            traj = traj.mul(&p.constant(residual_units(input)));
-        }
-        if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
-            traj = traj.add(&p.constant(constant_velocity_base(last_state.value(), pred, cfg.dt)));
-        }
         Proposals {
-            traj,
+            traj: on_trajectory_base(cfg, p, input, traj, last_state.value()),
             pooled,
             intentions: e,
         }

@@ -94,8 +94,8 @@ impl Trainer<'_> {
         let indices = &order[start..(start + t.batch_scenes).min(order.len())];
         let step_seed = mix(t.seed, self.state.step);
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
-        // Angles are drawn for the whole batch, in order, so a rank's share sees the angles
-        // one process would give it.
+        // Transforms are drawn for the whole batch, in order, so a rank's share sees the
+        // transforms one process would give it.
         let augment: Vec<Transform> = indices
             .iter()
             .map(|_| augmentation(&mut rng, t.rotate, t.mirror, t.scale_augment))
