@@ -20,9 +20,12 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn attention_shapes(c: &mut Criterion) {
     for shape in &ATTENTION_SHAPES {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let dims = [shape.batch, shape.heads, shape.len, shape.head_dim];
-        let qkv: Vec<Tensor<f32>> = (0..3)
-            .map(|_| Tensor::randn(&dims, 1.0, &mut rng))
+        // The layout the model runs: `q` `[batch, L, heads · d_head]`, `kv` `[batch, L,
+        // 2 · heads · d_head]`.
+        let width = shape.heads * shape.head_dim;
+        let qkv: Vec<Tensor<f32>> = [width, 2 * width]
+            .into_iter()
+            .map(|w| Tensor::randn(&[shape.batch, shape.len, w], 1.0, &mut rng))
             .collect();
         let bias = shape.bias.then(|| {
             Tensor::<f32>::randn(
@@ -31,7 +34,7 @@ fn attention_shapes(c: &mut Criterion) {
                 &mut rng,
             )
         });
-        let grad = Tensor::<f32>::randn(&dims, 1.0, &mut rng);
+        let grad = Tensor::<f32>::randn(&[shape.batch, shape.len, width], 1.0, &mut rng);
         let mut group = c.benchmark_group(format!("attention_{}", shape.name));
         group.sample_size(20);
         for (kernel, label) in [
@@ -59,7 +62,8 @@ fn attention_shapes(c: &mut Criterion) {
                             .chain(bias.as_ref())
                             .map(|t| tape.leaf(t.clone()))
                             .collect();
-                        let out = attention(kernel, &v[0], &v[1], &v[2], v.get(3), None, false).out;
+                        let out =
+                            attention(kernel, &v[0], &v[1], shape.heads, v.get(2), None, false).out;
                         if backward {
                             black_box(tape.backward_from(&out, grad.clone()));
                         }

@@ -82,7 +82,8 @@ mod gradcheck {
         }
     }
 
-    /// Random q, k, v `[b, h, lq|lk, dh]`, a bias of the given broadcast shape and a mask.
+    /// Random `[q, kv, bias]` in the layout the kernels take (`q` `[b, lq, h·dh]`, `kv`
+    /// `[b, lk, 2·h·dh]`), a bias of the given broadcast shape, a mask, and the head count.
     fn attention_case() -> impl Strategy<Value = (Vec<Tensor<f64>>, Tensor<bool>, usize)> {
         (
             1..3usize,
@@ -105,17 +106,17 @@ mod gradcheck {
                     tensor_in(vec![b, h, lk, dh], -1.5, 1.5),
                     tensor_in(bias_shape, -1.0, 1.0),
                     prop::collection::vec(prop::bool::weighted(0.3), b * lq * lk),
-                    Just((b, lq, lk)),
+                    Just((b, h, lq, lk)),
                     any::<bool>(),
                 )
-                    .prop_map(|(q, k, v, bias, bits, (b, lq, lk), row_mask)| {
+                    .prop_map(|(q, k, v, bias, bits, (b, h, lq, lk), row_mask)| {
                         // Either a per-query mask or key padding broadcast over queries.
                         let mask = if row_mask {
                             Tensor::from_vec(bits, &[b, 1, lq, lk])
                         } else {
                             Tensor::from_vec(bits[..b * lk].to_vec(), &[b, 1, 1, lk])
                         };
-                        (vec![q, k, v, bias], mask, 0)
+                        (packed_inputs(&[q, k, v, bias]), mask, h)
                     })
             })
     }
@@ -124,36 +125,24 @@ mod gradcheck {
         #![proptest_config(ProptestConfig::with_cases(24))]
 
         #[test]
-        fn fused_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
-            gradcheck(|v| fused::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out, &inputs)?;
+        fn fused_attention_with_bias_and_mask((inputs, mask, heads) in attention_case()) {
+            gradcheck(|v| fused::attention(&v[0], &v[1], heads, Some(&v[2]), Some(&mask), false).out, &inputs)?;
         }
 
         #[test]
-        fn fused_attention_plain((inputs, _, _) in attention_case()) {
-            gradcheck(|v| fused::attention(&v[0], &v[1], &v[2], None, None, false).out, &inputs[..3])?;
+        fn fused_attention_plain((inputs, _, heads) in attention_case()) {
+            gradcheck(|v| fused::attention(&v[0], &v[1], heads, None, None, false).out, &inputs[..2])?;
         }
 
         #[test]
-        fn fused_packed_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
-            let heads = inputs[0].shape()[1];
-            let packed = packed_inputs(&inputs);
-            gradcheck(|v| fused::attention_packed(&v[0], &v[1], heads, Some(&v[2]), Some(&mask), false).out, &packed)?;
+        fn composed_attention_with_bias_and_mask((inputs, mask, heads) in attention_case()) {
+            gradcheck(|v| composed::attention(&v[0], &v[1], heads, Some(&v[2]), Some(&mask), false).out, &inputs)?;
         }
 
         #[test]
-        fn fused_packed_equals_fused_split((inputs, mask, _) in attention_case(), use_bias in any::<bool>()) {
-            packed_vs_split(&inputs, use_bias, &mask).map_err(TestCaseError::fail)?;
-        }
-
-        #[test]
-        fn composed_attention_with_bias_and_mask((inputs, mask, _) in attention_case()) {
-            gradcheck(|v| composed::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out, &inputs)?;
-        }
-
-        #[test]
-        fn fused_matches_composed_in_f32((inputs, mask, _) in attention_case(), use_bias in any::<bool>(), use_mask in any::<bool>()) {
-            let inputs = if use_bias { &inputs[..] } else { &inputs[..3] };
-            fused_vs_composed_f32(inputs, use_mask.then_some(&mask)).map_err(TestCaseError::fail)?;
+        fn fused_matches_composed_in_f32((inputs, mask, heads) in attention_case(), use_bias in any::<bool>(), use_mask in any::<bool>()) {
+            let inputs = if use_bias { &inputs[..] } else { &inputs[..2] };
+            fused_vs_composed_f32(inputs, heads, use_mask.then_some(&mask)).map_err(TestCaseError::fail)?;
         }
     }
 
@@ -179,107 +168,21 @@ mod gradcheck {
         vec![qp, kv, inputs[3].clone()]
     }
 
-    /// The packed layout computes exactly what the split layout does: outputs (heads
-    /// merged), probabilities and every gradient, to rounding of the same arithmetic.
-    fn packed_vs_split(
-        inputs: &[Tensor<f64>],
-        use_bias: bool,
-        mask: &Tensor<bool>,
-    ) -> Result<(), String> {
-        let (b, h, lq, dh) = (
-            inputs[0].shape()[0],
-            inputs[0].shape()[1],
-            inputs[0].shape()[2],
-            inputs[0].shape()[3],
-        );
-        let lk = inputs[1].shape()[2];
-        let packed = packed_inputs(inputs);
-        let tape = Tape::<f64>::new();
-        let split: Vec<Var<f64>> = inputs.iter().map(|t| tape.leaf(t.clone())).collect();
-        let pk: Vec<Var<f64>> = packed.iter().map(|t| tape.leaf(t.clone())).collect();
-        let a = fused::attention(
-            &split[0],
-            &split[1],
-            &split[2],
-            use_bias.then_some(&split[3]),
-            Some(mask),
-            true,
-        );
-        let c = fused::attention_packed(
-            &pk[0],
-            &pk[1],
-            h,
-            use_bias.then_some(&pk[2]),
-            Some(mask),
-            true,
-        );
-        let merged = a.out.permute(&[0, 2, 1, 3]).reshape(&[b, lq, h * dh]);
-        let w = Tensor::from_fn(merged.shape(), |i| ((i * 7) % 5) as f64 - 2.0);
-        let loss = merged
-            .mul(&tape.constant(w.clone()))
-            .sum_all()
-            .add(&c.out.mul(&tape.constant(w)).sum_all());
-        let grads = tape.backward(&loss);
-        let close = |x: &Tensor<f64>, y: &Tensor<f64>, what: &str| {
-            let scale = y.data().iter().fold(1.0f64, |m, v| m.max(v.abs()));
-            let diff = x.max_abs_diff(y);
-            if diff > 1e-12 * scale {
-                Err(format!("{what}: packed and split differ by {diff}"))
-            } else {
-                Ok(())
-            }
-        };
-        close(c.out.value(), merged.value(), "output")?;
-        close(
-            c.weights.as_ref().unwrap(),
-            a.weights.as_ref().unwrap(),
-            "probabilities",
-        )?;
-        let gq = grads.get_or_zeros(&split[0]);
-        let gq_packed = Tensor::from_fn(&[b, lq, h * dh], |i| {
-            let (bi, t, c) = (i / (lq * h * dh), i / (h * dh) % lq, i % (h * dh));
-            gq.at(&[bi, c / dh, t, c % dh])
-        });
-        close(&grads.get_or_zeros(&pk[0]), &gq_packed, "dq")?;
-        let (gk, gv) = (grads.get_or_zeros(&split[1]), grads.get_or_zeros(&split[2]));
-        let gkv_packed = Tensor::from_fn(&[b, lk, 2 * h * dh], |i| {
-            let (bi, t, c) = (
-                i / (lk * 2 * h * dh),
-                i / (2 * h * dh) % lk,
-                i % (2 * h * dh),
-            );
-            let (src, c) = if c < h * dh {
-                (&gk, c)
-            } else {
-                (&gv, c - h * dh)
-            };
-            src.at(&[bi, c / dh, t, c % dh])
-        });
-        close(&grads.get_or_zeros(&pk[1]), &gkv_packed, "dkv")?;
-        if use_bias {
-            close(
-                &grads.get_or_zeros(&pk[2]),
-                &grads.get_or_zeros(&split[3]),
-                "dbias",
-            )?;
-        }
-        Ok(())
-    }
-
     fn to_f32(t: &Tensor<f64>) -> Tensor<f32> {
         Tensor::from_vec(t.data().iter().map(|&x| x as f32).collect(), t.shape())
     }
 
-    /// Runs both kernels in f32 on `[q, k, v]` or `[q, k, v, bias]` and compares outputs,
-    /// weights and every input gradient; `Err` names the largest difference.
+    /// Runs both kernels in f32 on `[q, kv]` or `[q, kv, bias]` with `heads` heads and
+    /// compares outputs, weights and every input gradient; `Err` names the largest difference.
     fn fused_vs_composed_f32(
         inputs: &[Tensor<f64>],
+        heads: usize,
         mask: Option<&Tensor<bool>>,
     ) -> Result<(), String> {
         let run = |kernel: AttentionKernel| {
             let tape = Tape::<f32>::new();
             let v: Vec<Var<f32>> = inputs.iter().map(|t| tape.leaf(to_f32(t))).collect();
-            let r = nn::attention::attention(kernel, &v[0], &v[1], &v[2], v.get(3), mask, true);
+            let r = nn::attention::attention(kernel, &v[0], &v[1], heads, v.get(2), mask, true);
             let w = Tensor::from_fn(r.out.shape(), |i| ((i * 7) % 5) as f32 - 2.0);
             let grads = tape.backward(&r.out.mul(&tape.constant(w)).sum_all());
             let mut all = vec![r.out.value().clone(), r.weights.unwrap()];
@@ -381,21 +284,26 @@ mod gradcheck {
 
     /// A pair of `[2, 2, lq|lk, dh]` blocks with a per-head bias broadcast over the batch, a
     /// key-padding mask and one fully masked row (batch 1, query 5).
+    /// `[q, kv, bias]` with [`SIZED_HEADS`] heads (batch 2) and a mask that excludes every
+    /// key of query row 5 in batch item 1.
     fn sized_case(lq: usize, lk: usize, dh: usize) -> (Vec<Tensor<f64>>, Tensor<bool>) {
         let mut r = rng(7);
-        let (b, h) = (2, 2);
-        let inputs = vec![
+        let (b, h) = (2, SIZED_HEADS);
+        let inputs = packed_inputs(&[
             Tensor::randn(&[b, h, lq, dh], 1.0, &mut r),
             Tensor::randn(&[b, h, lk, dh], 1.0, &mut r),
             Tensor::randn(&[b, h, lk, dh], 1.0, &mut r),
             Tensor::randn(&[1, h, lq, lk], 1.0, &mut r),
-        ];
+        ]);
         let mask = Tensor::from_fn(&[b, 1, lq, lk], |i| {
             let (bi, qi, kj) = (i / (lq * lk), i / lk % lq, i % lk);
             (bi == 1 && qi == 5) || kj % 7 == 3
         });
         (inputs, mask)
     }
+
+    /// Heads of [`sized_case`].
+    const SIZED_HEADS: usize = 2;
 
     /// The fused kernel's paths (`(Lq, Lk, d_head)`): faer GEMMs with per-row exp (≥ 32 keys)
     /// and with one exp over the block (17–31 keys); the small register-blocked path (≤ 16
@@ -435,21 +343,13 @@ mod gradcheck {
         }
     }
 
-    #[test]
-    fn packed_layout_equals_split_on_every_kernel_path() {
-        for (lq, lk, dh) in PATHS {
-            let (inputs, mask) = sized_case(lq, lk, dh);
-            packed_vs_split(&inputs, true, &mask).unwrap();
-        }
-    }
-
     fn fused_attention_gradcheck((inputs, mask): (Vec<Tensor<f64>>, Tensor<bool>)) {
         let config = autograd::gradcheck::GradCheckConfig {
             max_elements_per_input: Some(40),
             ..Default::default()
         };
         gradcheck_with(
-            |v| fused::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false).out,
+            |v| fused::attention(&v[0], &v[1], SIZED_HEADS, Some(&v[2]), Some(&mask), false).out,
             &inputs,
             &config,
         )
@@ -464,21 +364,19 @@ mod gradcheck {
     }
 
     fn fused_path_matches_composed((inputs, mask): (Vec<Tensor<f64>>, Tensor<bool>), dh: usize) {
-        fused_vs_composed_f32(&inputs, Some(&mask)).unwrap();
+        fused_vs_composed_f32(&inputs, SIZED_HEADS, Some(&mask)).unwrap();
         let tape = Tape::<f32>::no_grad();
         let v: Vec<Var<f32>> = inputs.iter().map(|t| tape.constant(to_f32(t))).collect();
         let a = [
-            fused::attention(&v[0], &v[1], &v[2], Some(&v[3]), Some(&mask), false)
+            fused::attention(&v[0], &v[1], SIZED_HEADS, Some(&v[2]), Some(&mask), false)
                 .out
                 .value()
                 .clone(),
         ];
         // The fully masked query row (batch 1, row 5) is zero in every head.
         let out = &a[0];
-        for h in 0..2 {
-            for d in 0..dh {
-                assert_eq!(out.at(&[1, h, 5, d]), 0.0);
-            }
+        for c in 0..SIZED_HEADS * dh {
+            assert_eq!(out.at(&[1, 5, c]), 0.0);
         }
     }
 
@@ -571,12 +469,19 @@ mod gradcheck {
     fn fully_masked_query_gives_zeros_and_no_gradient() {
         for kernel in [AttentionKernel::Fused, AttentionKernel::Composed] {
             let tape = Tape::<f64>::new();
-            let q = tape.leaf(Tensor::from_fn(&[1, 1, 2, 3], |i| i as f64 * 0.3));
-            let k = tape.leaf(Tensor::from_fn(&[1, 1, 2, 3], |i| 1.0 - i as f64 * 0.2));
-            let v = tape.leaf(Tensor::from_fn(&[1, 1, 2, 3], |i| i as f64));
+            // One head of width 3: each of the 2 tokens' keys, then its values.
+            let q = tape.leaf(Tensor::from_fn(&[1, 2, 3], |i| i as f64 * 0.3));
+            let kv = tape.leaf(Tensor::from_fn(&[1, 2, 6], |i| {
+                let (t, c) = (i / 6, i % 6);
+                if c < 3 {
+                    1.0 - (t * 3 + c) as f64 * 0.2
+                } else {
+                    (t * 3 + c - 3) as f64
+                }
+            }));
             // Query row 1 sees no key.
             let mask = Tensor::from_vec(vec![false, true, true, true], &[1, 1, 2, 2]);
-            let r = nn::attention::attention(kernel, &q, &k, &v, None, Some(&mask), true);
+            let r = nn::attention::attention(kernel, &q, &kv, 1, None, Some(&mask), true);
             assert_eq!(&r.out.value().data()[3..], &[0.0, 0.0, 0.0], "{kernel:?}");
             assert_eq!(r.weights.unwrap().data(), &[1.0, 0.0, 0.0, 0.0]);
             let grads = tape.backward(&r.out.sum_all());

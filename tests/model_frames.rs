@@ -401,3 +401,43 @@ fn speed_residuals_scale_each_residual_by_the_agents_observed_speed() {
         assert!(checked_fast, "the crowd has an agent faster than the floor");
     }
 }
+
+/// `neighbour_dropout` masks neighbour tokens in training passes only: an evaluation pass
+/// gives exactly the predictions of the same weights without it, a training pass differs
+/// from them, and the same pass seed gives the same masks.
+#[test]
+fn neighbour_dropout_acts_in_training_passes_only() {
+    use rankformer::ModelConfig;
+    let config = |rate: f64| ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ffn: 24,
+        bias_hidden: 8,
+        k: 3,
+        neighbours: 4,
+        neighbour_dropout: rate,
+        ..Default::default()
+    };
+    let (plain, dropped) = (build(&config(0.0), 5), build(&config(0.5), 5));
+    let w = crowd(8);
+    let s = scene(&w, &SceneConfig::default(), 0.0);
+    let x = ModelInput::<f64>::from_batch_decoding(
+        &batch(&[&s], None),
+        Decode::All,
+        AgentFrame::Heading,
+    );
+    let run = |(store, model): &(nn::ParamStore<f64>, rankformer::RankFormer), mode| {
+        let tape = autograd::Tape::no_grad();
+        let out = model.forward(&store.bind(&tape, mode), &x);
+        out.traj.value().data().to_vec()
+    };
+    let eval = run(&plain, nn::Mode::Eval);
+    assert_eq!(run(&dropped, nn::Mode::Eval), eval);
+    assert_eq!(run(&plain, nn::Mode::Train { seed: 9 }), eval);
+    let train = run(&dropped, nn::Mode::Train { seed: 9 });
+    assert!(
+        max_diff(&train, &eval) > 1e-6,
+        "no neighbour token was dropped"
+    );
+    assert_eq!(run(&dropped, nn::Mode::Train { seed: 9 }), train);
+}

@@ -148,7 +148,8 @@ pub fn median_us(reps: usize, warm: usize, mut f: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
-/// Times one shape and pass with the given kernel.
+/// Times one shape and pass with the given kernel, on the layout the model runs (see
+/// [`crate::attention`]).
 pub fn bench_attention(
     shape: &AttentionShape,
     pass: Pass,
@@ -164,20 +165,21 @@ pub fn bench_attention(
         head_dim,
         ..
     } = *shape;
-    let qkv_shape = [batch, heads, len, head_dim];
-    let q = Tensor::<f32>::randn(&qkv_shape, 1.0, &mut rng);
-    let k = Tensor::<f32>::randn(&qkv_shape, 1.0, &mut rng);
-    let v = Tensor::<f32>::randn(&qkv_shape, 1.0, &mut rng);
+    // The layout the model runs: queries `[batch, L, heads · d_head]`, keys and values
+    // `[batch, L, 2 · heads · d_head]` as the projections write them.
+    let width = heads * head_dim;
+    let q = Tensor::<f32>::randn(&[batch, len, width], 1.0, &mut rng);
+    let kv = Tensor::<f32>::randn(&[batch, len, 2 * width], 1.0, &mut rng);
     let bias = shape
         .bias
         .then(|| Tensor::<f32>::randn(&[batch, heads, len, len], 1.0, &mut rng));
-    let grad_out = Tensor::<f32>::randn(&qkv_shape, 1.0, &mut rng);
+    let grad_out = Tensor::<f32>::randn(&[batch, len, width], 1.0, &mut rng);
     let run = || {
         let tape = match pass {
             Pass::Forward => Tape::no_grad(),
             Pass::ForwardBackward => Tape::new(),
         };
-        let leaves: Vec<Var<f32>> = [&q, &k, &v]
+        let leaves: Vec<Var<f32>> = [&q, &kv]
             .into_iter()
             .chain(bias.as_ref())
             .map(|t| tape.leaf(t.clone()))
@@ -186,8 +188,8 @@ pub fn bench_attention(
             kernel,
             &leaves[0],
             &leaves[1],
-            &leaves[2],
-            leaves.get(3),
+            heads,
+            leaves.get(2),
             None,
             false,
         )

@@ -4,7 +4,7 @@
 use autograd::{Float, Tensor, Var};
 use rand::Rng;
 
-use crate::attention::{AttentionKernel, AttentionOutput, attention, fused};
+use crate::attention::{AttentionKernel, AttentionOutput, attention};
 use crate::init::Init;
 use crate::linear::Linear;
 use crate::params::{Binding, ParamStore};
@@ -148,8 +148,7 @@ impl MultiHeadAttention {
             "MultiHeadAttention: queries {xs:?} and memory {ms:?} must be [N, L, {}] with equal N",
             self.dim
         );
-        let (n, lq, lk) = (xs[0], xs[1], ms[1]);
-        let (h, dh) = (self.heads, self.dim / self.heads);
+        let (n, lk) = (xs[0], ms[1]);
         let mask = args.key_padding.map(|m| {
             assert_eq!(
                 m.shape(),
@@ -160,31 +159,18 @@ impl MultiHeadAttention {
             m.reshape(&[n, 1, 1, lk])
         });
         let (q, kv) = (self.q.forward(p, x), self.kv.forward(p, memory));
-        if self.kernel == AttentionKernel::Fused {
-            // The fused kernel reads heads where the projections wrote them.
-            let core =
-                fused::attention_packed(&q, &kv, h, args.bias, mask.as_ref(), args.return_weights);
-            return AttentionOutput {
-                out: self.o.forward(p, &core.out),
-                weights: core.weights,
-            };
-        }
-        let q = q.reshape(&[n, lq, h, dh]).permute(&[0, 2, 1, 3]);
-        let kv = kv.reshape(&[n, lk, 2, h, dh]).permute(&[2, 0, 3, 1, 4]);
-        let k = kv.narrow(0, 0, 1).reshape(&[n, h, lk, dh]);
-        let v = kv.narrow(0, 1, 1).reshape(&[n, h, lk, dh]);
+        // The core reads heads where the projections wrote them.
         let core = attention(
             self.kernel,
             &q,
-            &k,
-            &v,
+            &kv,
+            self.heads,
             args.bias,
             mask.as_ref(),
             args.return_weights,
         );
-        let merged = core.out.permute(&[0, 2, 1, 3]).reshape(&[n, lq, self.dim]);
         AttentionOutput {
-            out: self.o.forward(p, &merged),
+            out: self.o.forward(p, &core.out),
             weights: core.weights,
         }
     }
@@ -221,7 +207,6 @@ impl MultiHeadAttention {
             "MultiHeadAttention::forward_grid: key padding {:?} is not [{n}, {l}]",
             key_padding.shape()
         );
-        let (h, dh) = (self.heads, self.dim / self.heads);
         let mask = key_padding.reshape(&[n, 1, 1, l]);
         let q = self
             .q
@@ -233,33 +218,13 @@ impl MultiHeadAttention {
             .forward(p, x)
             .index_select(0, &grid.cell_rows)
             .reshape(&[n, l, 2 * self.dim]);
-        if self.kernel == AttentionKernel::Fused {
-            let core = fused::attention_packed(&q, &kv, h, bias, Some(&mask), trace);
-            let trace = core.weights.map(|weights| AttentionTrace {
-                weights,
-                value_norms: packed_value_norms(kv.value(), h),
-            });
-            let merged = core
-                .out
-                .reshape(&[n * l, self.dim])
-                .index_select(0, &grid.row_cells);
-            return GridAttentionOutput {
-                out: self.o.forward(p, &merged),
-                trace,
-            };
-        }
-        let q = q.reshape(&[n, l, h, dh]).permute(&[0, 2, 1, 3]);
-        let kv = kv.reshape(&[n, l, 2, h, dh]).permute(&[2, 0, 3, 1, 4]);
-        let k = kv.narrow(0, 0, 1).reshape(&[n, h, l, dh]);
-        let v = kv.narrow(0, 1, 1).reshape(&[n, h, l, dh]);
-        let core = attention(self.kernel, &q, &k, &v, bias, Some(&mask), trace);
+        let core = attention(self.kernel, &q, &kv, self.heads, bias, Some(&mask), trace);
         let trace = core.weights.map(|weights| AttentionTrace {
             weights,
-            value_norms: value_norms(v.value()),
+            value_norms: packed_value_norms(kv.value(), self.heads),
         });
         let merged = core
             .out
-            .permute(&[0, 2, 1, 3])
             .reshape(&[n * l, self.dim])
             .index_select(0, &grid.row_cells);
         GridAttentionOutput {
@@ -270,7 +235,7 @@ impl MultiHeadAttention {
 }
 
 /// `||v||` per head of packed keys and values `[n, L, 2 · heads · d_head]` (values in the
-/// second half of each row): `[n, heads, L]`, as [`value_norms`] gives for split heads.
+/// second half of each row): `[n, heads, L]`.
 fn packed_value_norms<T: Float>(kv: &Tensor<T>, heads: usize) -> Tensor<T> {
     let s = kv.shape();
     let (n, l, width) = (s[0], s[1], s[2] / 2);
@@ -280,19 +245,6 @@ fn packed_value_norms<T: Float>(kv: &Tensor<T>, heads: usize) -> Tensor<T> {
         let (b, h, j) = (i / (heads * l), i / l % heads, i % l);
         let at = (b * l + j) * 2 * width + width + h * dh;
         data[at..at + dh]
-            .iter()
-            .fold(T::ZERO, |acc, &x| acc + x * x)
-            .sqrt()
-    })
-}
-
-/// `||v||` over the last axis of `[n, heads, L, d_head]` values: `[n, heads, L]`.
-fn value_norms<T: Float>(v: &Tensor<T>) -> Tensor<T> {
-    let s = v.shape();
-    let dh = s[3];
-    let data = v.data();
-    Tensor::from_fn(&[s[0], s[1], s[2]], |i| {
-        data[i * dh..(i + 1) * dh]
             .iter()
             .fold(T::ZERO, |acc, &x| acc + x * x)
             .sqrt()

@@ -67,6 +67,11 @@ pub struct ModelConfig {
     /// agent's own history only. Pedestrians gain from 8 (`scripts/eth_ucy.toml`), vehicles
     /// lose (`docs/paper-map.md`).
     pub neighbours: usize,
+    /// Not in the paper: in training only, each decoded agent's neighbour token is masked
+    /// out of the decoder's memory with this probability (drawn per agent and token from
+    /// the pass's seeded generator), so that the decoder cannot lean on the neighbours of
+    /// the training crowds alone. 0 (the default): no dropout. Inference never drops.
+    pub neighbour_dropout: f64,
     /// What each decoded agent's query tokens start from (before `e_k` is added).
     pub decoder_query: DecoderQuery,
     /// Not in the paper: whether each mode is a residual to a k-means prototype of the
@@ -154,6 +159,15 @@ impl ModelConfig {
                 format!("{} neighbour tokens; at most 1024", self.neighbours),
             );
         }
+        if !(0.0..1.0).contains(&self.neighbour_dropout) {
+            return bad(
+                "neighbour_dropout",
+                format!(
+                    "{} is not a probability in [0, 1) (0: no dropout)",
+                    self.neighbour_dropout
+                ),
+            );
+        }
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return bad(
                 "dt",
@@ -178,6 +192,21 @@ impl ModelConfig {
             );
         }
         Ok(())
+    }
+
+    /// A lower bound of the parameter count (in `f64`, so no size can overflow it): the
+    /// projections and feed-forward layers of one attention block per encoder and decoder
+    /// layer (RankFormer), or the two hidden layers of the paths MLP (own-states MLP). A
+    /// checkpoint holding fewer weights than this cannot belong to its config, which is
+    /// found before a model of that size is built.
+    pub(crate) fn parameter_lower_bound(&self) -> f64 {
+        let (d, f) = (self.d_model as f64, self.ffn as f64);
+        match self.architecture {
+            Architecture::Rankformer => {
+                (self.enc_layers + self.dec_layers) as f64 * (4.0 * d * d + 2.0 * d * f)
+            }
+            Architecture::OwnMlp => f * f + f * 2.0 * (self.k * self.pred) as f64,
+        }
     }
 
     /// An upper estimate of the parameter count (in `f64`, so no size can overflow it).
@@ -275,6 +304,7 @@ impl Default for ModelConfig {
             anchors: Anchors::None,
             mirror_average: false,
             speed_residuals: false,
+            neighbour_dropout: 0.0,
         }
     }
 }
@@ -324,5 +354,54 @@ mod tests {
             estimate >= real && estimate < 3.0 * real,
             "{estimate} vs {real}"
         );
+        assert!(error(|c| c.neighbour_dropout = 1.0).starts_with("model.neighbour_dropout:"));
+        assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
+    }
+
+    /// The checkpoint loader's bounds hold the real parameter count of every network shape a
+    /// config can describe.
+    #[test]
+    fn parameter_bounds_hold_the_real_count() {
+        let variants: Vec<fn(&mut ModelConfig)> = vec![
+            |_| {},
+            |c| *c = ModelConfig::paper(),
+            |c| c.architecture = Architecture::OwnMlp,
+            |c| {
+                c.architecture = Architecture::OwnMlp;
+                c.k = 20;
+                c.ffn = 16;
+            },
+            |c| c.neighbours = 8,
+            |c| c.separate_ranker = true,
+            |c| c.ranker_sees_paths = true,
+            |c| c.decoder_query = DecoderQuery::History,
+            |c| c.anchors = Anchors::Kmeans,
+            |c| c.spatial = false,
+            |c| {
+                c.enc_layers = 1;
+                c.dec_layers = 3;
+                c.k = 20;
+            },
+            |c| {
+                c.d_model = 8;
+                c.heads = 1;
+                c.ffn = 4;
+                c.bias_hidden = 1;
+                c.k = 1;
+            },
+        ];
+        for (i, variant) in variants.into_iter().enumerate() {
+            let mut config = ModelConfig::default();
+            variant(&mut config);
+            let mut store = nn::ParamStore::<f32>::new();
+            let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+            crate::RankFormer::new(&mut store, &config, &mut rng);
+            let real = store.num_elements() as f64;
+            let (low, high) = (config.parameter_lower_bound(), config.parameter_estimate());
+            assert!(
+                low <= real && real <= high,
+                "variant {i}: {real} parameters outside [{low}, {high}]"
+            );
+        }
     }
 }

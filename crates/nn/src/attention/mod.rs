@@ -1,6 +1,8 @@
-//! Scaled dot-product attention `softmax(Q Kᵀ/√d + B, mask) V` on `[batch, heads, L, d_head]`
-//! tensors, with an optional additive bias broadcastable to `[batch, heads, Lq, Lk]` (the
-//! paper's `B^(h)` and `C^(h)`) and an optional boolean mask of the same broadcast shape
+//! Scaled dot-product attention `softmax(Q Kᵀ/√d + B, mask) V` on the layout the
+//! projections write: queries `[batch, Lq, heads · d_head]` and keys with values `[batch, Lk,
+//! 2 · heads · d_head]` (each token's keys for every head, then its values), output `[batch,
+//! Lq, heads · d_head]`. An optional additive bias broadcastable to `[batch, heads, Lq, Lk]`
+//! (the paper's `B^(h)` and `C^(h)`) and an optional boolean mask of the same broadcast shape
 //! (`true` = excluded). A query whose keys are all excluded gets a zero output and passes no
 //! gradient.
 //!
@@ -34,60 +36,65 @@ pub enum AttentionKernel {
 
 /// The attention core's result.
 pub struct AttentionOutput<T: Float> {
-    /// `[batch, heads, Lq, d_head]`.
+    /// `[batch, Lq, heads · d_head]` (after a layer's output projection, `[N, L, d]`).
     pub out: Var<T>,
     /// The attention probabilities `[batch, heads, Lq, Lk]` when requested.
     pub weights: Option<Tensor<T>>,
 }
 
-/// Runs the attention core with the chosen kernel.
+/// Runs the attention core with the chosen kernel on `q` `[batch, Lq, heads · d_head]` and
+/// `kv` `[batch, Lk, 2 · heads · d_head]`; the output is `[batch, Lq, heads · d_head]`.
 ///
 /// # Panics
-/// If `q`, `k`, `v` are not rank 4 with matching batch, heads and widths, or the bias or
-/// mask does not broadcast to `[batch, heads, Lq, Lk]`.
+/// If `q` or `kv` is not rank 3 with matching batch and a width divisible into `heads` heads
+/// (twice for `kv`), or the bias or mask does not broadcast to `[batch, heads, Lq, Lk]`.
 #[track_caller]
 pub fn attention<T: Float>(
     kernel: AttentionKernel,
     q: &Var<T>,
-    k: &Var<T>,
-    v: &Var<T>,
+    kv: &Var<T>,
+    heads: usize,
     bias: Option<&Var<T>>,
     mask: Option<&Tensor<bool>>,
     return_weights: bool,
 ) -> AttentionOutput<T> {
     match kernel {
-        AttentionKernel::Fused => fused::attention(q, k, v, bias, mask, return_weights),
-        AttentionKernel::Composed => composed::attention(q, k, v, bias, mask, return_weights),
+        AttentionKernel::Fused => fused::attention(q, kv, heads, bias, mask, return_weights),
+        AttentionKernel::Composed => composed::attention(q, kv, heads, bias, mask, return_weights),
     }
 }
 
-/// The `(batch, heads, Lq, Lk, d_head)` of an attention call, after checking every shape.
+/// The `(batch, heads, Lq, Lk, d_head)` of an attention call on `q` and `kv` with `heads`
+/// heads, after checking every shape; `op` names the caller in the panic message.
 #[track_caller]
 pub(crate) fn check_shapes<T: Float>(
+    op: &str,
     q: &Var<T>,
-    k: &Var<T>,
-    v: &Var<T>,
+    kv: &Var<T>,
+    heads: usize,
     bias: Option<&Var<T>>,
     mask: Option<&Tensor<bool>>,
 ) -> [usize; 5] {
-    let (qs, ks, vs) = (q.shape(), k.shape(), v.shape());
+    let (qs, ks) = (q.shape(), kv.shape());
     assert!(
-        qs.len() == 4 && ks.len() == 4 && vs.len() == 4,
-        "attention: q {qs:?}, k {ks:?} and v {vs:?} must be [batch, heads, L, d_head]"
+        qs.len() == 3
+            && ks.len() == 3
+            && qs[0] == ks[0]
+            && heads > 0
+            && qs[2] > 0
+            && qs[2] % heads == 0
+            && ks[2] == 2 * qs[2],
+        "{op}: q {qs:?} must be [batch, Lq, heads·d_head] and kv {ks:?} \
+         [batch, Lk, 2·heads·d_head] with {heads} heads"
     );
-    assert!(
-        ks == vs && qs[0] == ks[0] && qs[1] == ks[1] && qs[3] == ks[3],
-        "attention: q {qs:?}, k {ks:?} and v {vs:?} disagree"
-    );
-    assert!(qs[3] > 0, "attention: head width of q {qs:?} is zero");
-    check_bias_and_mask("attention", bias, mask, [qs[0], qs[1], qs[2], ks[2]]);
-    [qs[0], qs[1], qs[2], ks[2], qs[3]]
+    check_bias_and_mask(op, bias, mask, [qs[0], heads, qs[1], ks[1]]);
+    [qs[0], heads, qs[1], ks[1], qs[2] / heads]
 }
 
 /// Checks that the bias and the mask broadcast to `full` (`[batch, heads, Lq, Lk]`); `op`
 /// names the caller in the panic message.
 #[track_caller]
-pub(crate) fn check_bias_and_mask<T: Float>(
+fn check_bias_and_mask<T: Float>(
     op: &str,
     bias: Option<&Var<T>>,
     mask: Option<&Tensor<bool>>,

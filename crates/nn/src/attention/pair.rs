@@ -117,16 +117,6 @@ pub struct Place {
 }
 
 impl Place {
-    /// Heads split out: `[batch, heads, len, d_head]`.
-    pub fn split(heads: usize, len: usize, d_head: usize) -> Self {
-        Self {
-            base: 0,
-            batch: heads * len * d_head,
-            head: len * d_head,
-            row: d_head,
-        }
-    }
-
     /// Heads packed in each token's row, as a projection writes them: token `i` of batch
     /// item `b` is `row` elements wide, and head `h` sits at `base + h·d_head` in it.
     pub fn packed(base: usize, len: usize, row: usize, d_head: usize) -> Self {

@@ -1,7 +1,7 @@
 //! A row-major block inside a larger buffer: how the attention kernel reads one head's rows
-//! of `q`, `k`, `v`, `o` and `dO`, whether heads are split out (`[batch, heads, L, d_head]`,
-//! rows `d_head` apart) or still packed as the projections wrote them (`[batch, L, heads ·
-//! d_head]`, rows `heads · d_head` apart): no copy either way.
+//! of `q`, `k`, `v`, `o` and `dO`, packed as the projections wrote them (`[batch, L, heads ·
+//! d_head]`, rows `heads · d_head` apart) or contiguous in a pair's scratch (rows `d_head`
+//! apart): no copy either way.
 
 use autograd::Float;
 use faer::MatRef;

@@ -271,20 +271,95 @@ pub struct LoadedModel {
 }
 
 /// Builds the model a checkpoint's config describes and loads its weights (best or last).
+/// The file is read and its weight count checked against what the config can describe
+/// before a model is built, so a checkpoint whose tensors belong to another (or a forged)
+/// config fails at once, without building a network of the config's size.
 ///
 /// # Errors
 /// If the file is unreadable, not a rankformer checkpoint, or its tensors do not fit its
 /// own config (the error lists missing, unexpected and mis-shaped names).
 pub fn load_model(path: &Path) -> Result<LoadedModel, CheckpointError> {
-    let config = read_config(path)?;
+    let TensorFile { tensors, metadata } = read_tensors(path)?;
+    let config = config_of(path, &metadata)?;
+    let weights: BTreeMap<String, Tensor<f32>> = tensors
+        .into_iter()
+        .filter(|(n, _)| !n.starts_with("optimizer."))
+        .collect();
+    let held: usize = weights.values().map(Tensor::numel).sum();
+    let (low, high) = (
+        config.model.parameter_lower_bound(),
+        config.model.parameter_estimate(),
+    );
+    if (held as f64) < low || (held as f64) > high {
+        return Err(CheckpointError::Invalid {
+            path: path.to_path_buf(),
+            message: format!(
+                "its tensors hold {held} weights, but the model its `{CONFIG_KEY}` metadata \
+                 describes has between {low:.0} and {high:.0}: weights and config do not belong \
+                 together"
+            ),
+        });
+    }
     let mut store = ParamStore::new();
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let model = crate::model::RankFormer::new(&mut store, &config.model, &mut rng);
-    let metadata = load_weights(path, &mut store)?;
+    load_params(&mut store, &weights, path)?;
     Ok(LoadedModel {
         model,
         store,
         config,
         metadata,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ModelConfig;
+
+    fn small_weights(dir: &Path, config: &RunConfig) -> std::path::PathBuf {
+        let mut store = ParamStore::new();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        crate::model::RankFormer::new(&mut store, &config.model, &mut rng);
+        let path = dir.join("small.safetensors");
+        save_weights(&path, &store, config, &[]).unwrap();
+        path
+    }
+
+    /// Weights saved under a config that describes a far larger network are refused by
+    /// their count, before that network is built; with their own config they load.
+    #[test]
+    fn weights_of_another_config_are_refused_before_the_model_is_built() {
+        let dir = std::env::temp_dir().join(format!("rankformer-ckpt-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let small = RunConfig {
+            model: ModelConfig {
+                d_model: 16,
+                ffn: 32,
+                ..ModelConfig::default()
+            },
+            train: super::super::config::TrainConfig::default(),
+            data: toml::Table::new(),
+        };
+        let path = small_weights(&dir, &small);
+        let loaded = load_model(&path).unwrap();
+        assert_eq!(loaded.config.model, small.model);
+
+        let mut forged = small.clone();
+        forged.model.d_model = 1024;
+        forged.model.ffn = 4096;
+        let mut store = ParamStore::new();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        crate::model::RankFormer::new(&mut store, &small.model, &mut rng);
+        save_weights(&path, &store, &forged, &[]).unwrap();
+        let Err(error) = load_model(&path) else {
+            panic!("weights of a 16-wide model loaded under a 1024-wide config")
+        };
+        let message = error.to_string();
+        assert!(
+            message.contains("do not belong together") && message.contains("small.safetensors"),
+            "{message}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -4,6 +4,7 @@
 
 use autograd::{Float, Tensor, Var};
 use nn::{Binding, BlockArgs};
+use rand::RngExt;
 use trajdata::scene::STATE_DIM;
 
 use super::{Pass, Transformer};
@@ -49,7 +50,13 @@ impl Transformer {
             return (own, Tensor::from_vec(own_pad, &[m, t]));
         };
         let slots = cfg.neighbours;
-        let nb = nearest_neighbours(input, slots);
+        let mut nb = nearest_neighbours(input, slots);
+        if p.training() && cfg.neighbour_dropout > 0.0 {
+            let mut rng = p.rng();
+            for masked in nb.padding.data_mut().iter_mut().filter(|m| !**m) {
+                *masked = rng.random::<f64>() < cfg.neighbour_dropout;
+            }
+        }
         let rows: Vec<usize> = nb
             .slot
             .iter()
