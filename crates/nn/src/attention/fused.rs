@@ -68,34 +68,44 @@ fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, s
 }
 
 /// The operands in the projections' layout: `q` `[batch, Lq, heads · d_head]`, `kv`
-/// `[batch, Lk, 2 · heads · d_head]` (each token's keys for every head, then its values).
-struct Packed<T: Float> {
+/// `[batch, Lk, 2 · heads · d_head]` (each token's keys for every head, then its values), and
+/// the bias and mask, each broadcastable to `[batch, heads, Lq, Lk]`.
+struct Operands<T: Float> {
     q: Tensor<T>,
     kv: Tensor<T>,
+    bias: Option<Tensor<T>>,
+    mask: Option<Tensor<bool>>,
 }
 
-impl<T: Float> Packed<T> {
-    /// The pair problem over these inputs.
-    fn problem<'a>(
-        &'a self,
-        dims: [usize; 5],
-        bias: Option<(&'a [T], &'a Broadcast)>,
-        mask: Option<(&'a [bool], &'a Broadcast)>,
-    ) -> Problem<'a, T> {
-        let [_, heads, lq, lk, dh] = dims;
+impl<T: Float> Operands<T> {
+    /// Runs `f` on the pair problem over these operands (`dims`: batch, heads, Lq, Lk,
+    /// d_head), for forward and backward alike.
+    fn with_problem<R>(&self, dims: [usize; 5], f: impl FnOnce(&Problem<'_, T>) -> R) -> R {
+        let [batch, heads, lq, lk, dh] = dims;
+        let full = [batch, heads, lq, lk];
+        let bias_at = self.bias.as_ref().map(|b| Broadcast::new(b.shape(), &full));
+        let mask_at = self.mask.as_ref().map(|m| Broadcast::new(m.shape(), &full));
         let width = heads * dh;
-        Problem {
+        f(&Problem {
             q: self.q.data(),
             k: self.kv.data(),
             v: self.kv.data(),
             q_at: Place::packed(0, lq, width, dh),
             k_at: Place::packed(0, lk, 2 * width, dh),
             v_at: Place::packed(width, lk, 2 * width, dh),
-            bias,
-            mask,
+            bias: self
+                .bias
+                .as_ref()
+                .zip(bias_at.as_ref())
+                .map(|(b, at)| (b.data(), at)),
+            mask: self
+                .mask
+                .as_ref()
+                .zip(mask_at.as_ref())
+                .map(|(m, at)| (m.data(), at)),
             dims,
             scale: T::ONE / T::from_usize(dh).sqrt(),
-        }
+        })
     }
 }
 
@@ -136,9 +146,7 @@ fn forward_all<T: Float>(
 
 /// What backward needs.
 struct FusedAttention<T: Float> {
-    inputs: Packed<T>,
-    bias: Option<Tensor<T>>,
-    mask: Option<Tensor<bool>>,
+    operands: Operands<T>,
     out: Tensor<T>,
     /// Per query row: the score maximum and `1/Σ exp(s − max)` (`-inf` and 0 for a row with
     /// every key masked). Saving the pair instead of the log-sum-exp spares a logarithm per
@@ -153,19 +161,21 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
     }
 
     fn backward(&self, g: &Tensor<T>, needs: &[bool]) -> Vec<Option<Tensor<T>>> {
+        self.operands
+            .with_problem(self.dims, |problem| self.backward_on(problem, g, needs))
+    }
+}
+
+impl<T: Float> FusedAttention<T> {
+    /// Backward over `problem` (the saved operands' pairs): the gradients of `q`, `kv` and,
+    /// when there is one, the bias.
+    fn backward_on(
+        &self,
+        problem: &Problem<'_, T>,
+        g: &Tensor<T>,
+        needs: &[bool],
+    ) -> Vec<Option<Tensor<T>>> {
         let [batch, heads, lq, lk, dh] = self.dims;
-        let full = [batch, heads, lq, lk];
-        let bias_at = self.bias.as_ref().map(|b| Broadcast::new(b.shape(), &full));
-        let mask_at = self.mask.as_ref().map(|m| Broadcast::new(m.shape(), &full));
-        let problem = self.inputs.problem(
-            self.dims,
-            self.bias
-                .as_ref()
-                .map(|b| (b.data(), bias_at.as_ref().unwrap())),
-            self.mask
-                .as_ref()
-                .map(|m| (m.data(), mask_at.as_ref().unwrap())),
-        );
         // `q`, `kv`, then the bias.
         let want_bias = needs.get(2).copied().unwrap_or(false);
         let pairs = batch * heads;
@@ -204,7 +214,7 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
                         ds,
                     };
                     let stats = &stats[h * 2 * lq..][..2 * lq];
-                    backward_pair(&problem, pair, (b, h), (go, out), stats, grads);
+                    backward_pair(problem, pair, (b, h), (go, out), stats, grads);
                     scatter_rows(rows_q, dh, dq, h * dh, width);
                     scatter_rows(rows_k, dh, dkv, h * dh, 2 * width);
                     scatter_rows(rows_v, dh, dkv, width + h * dh, 2 * width);
@@ -212,11 +222,12 @@ impl<T: Float> CustomOp<T> for FusedAttention<T> {
             });
         let (dq, dkv) = (dq.into_vec(), dkv.into_vec());
         let mut grads = vec![
-            needs[0].then(|| Tensor::from_vec(dq, self.inputs.q.shape())),
-            needs[1].then(|| Tensor::from_vec(dkv, self.inputs.kv.shape())),
+            needs[0].then(|| Tensor::from_vec(dq, self.operands.q.shape())),
+            needs[1].then(|| Tensor::from_vec(dkv, self.operands.kv.shape())),
         ];
         let ds_full = ds_full.into_vec();
-        if let Some(b) = &self.bias {
+        if let Some(b) = &self.operands.bias {
+            let full = [batch, heads, lq, lk];
             grads.push(
                 want_bias.then(|| sum_to_shape(&Tensor::from_vec(ds_full, &full), b.shape())),
             );
@@ -244,33 +255,23 @@ pub fn attention<T: Float>(
 ) -> AttentionOutput<T> {
     let dims = check_shapes("fused::attention", q, kv, heads, bias, mask);
     let [batch, heads, lq, lk, _] = dims;
-    let inputs = Packed {
+    let operands = Operands {
         q: q.value().clone(),
         kv: kv.value().clone(),
-    };
-    let (out, stats, weights) = {
-        let full = [batch, heads, lq, lk];
-        let bias_at = bias.map(|b| Broadcast::new(b.shape(), &full));
-        let mask_at = mask.map(|m| Broadcast::new(m.shape(), &full));
-        let problem = inputs.problem(
-            dims,
-            bias.map(|b| (b.value().data(), bias_at.as_ref().unwrap())),
-            mask.map(|m| (m.data(), mask_at.as_ref().unwrap())),
-        );
-        forward_all(&problem, return_weights)
-    };
-    let out = Tensor::from_vec(out, q.shape());
-    let op = FusedAttention {
-        inputs,
         bias: bias.map(|b| b.value().clone()),
         mask: mask.cloned(),
+    };
+    let (out, stats, weights) = operands.with_problem(dims, |p| forward_all(p, return_weights));
+    let out = Tensor::from_vec(out, q.shape());
+    let op = FusedAttention {
+        operands,
         out: out.clone(),
         stats,
         dims,
     };
-    let operands: Vec<&Var<T>> = [q, kv].into_iter().chain(bias).collect();
+    let inputs: Vec<&Var<T>> = [q, kv].into_iter().chain(bias).collect();
     AttentionOutput {
-        out: Var::custom(&operands, out, op),
+        out: Var::custom(&inputs, out, op),
         weights: return_weights.then(|| Tensor::from_vec(weights, &[batch, heads, lq, lk])),
     }
 }
