@@ -8,7 +8,8 @@
 #
 # <root> holds eth_ucy/ and vtp_tl/ (default: $RANKFORMER_DATA, else ../shared/data).
 # Runs: per ETH/UCY split, the full model (scripts/eth_ucy.toml) at K=6 with seeds 0, 1, 2
-# and at K=20, K=1 and K=6 without inter-agent paths, the paper's model (scripts/paper.toml)
+# and K=1 and K=6 without inter-agent paths, at K=20 with speed residuals
+# (scripts/eth_ucy_k20.toml), the paper's model (scripts/paper.toml)
 # at K=6, and the own-states MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone
 # simulator with spatial attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at
 # once, each on one thread (RAYON_NUM_THREADS=1; two single-threaded runs use 2 cores better
@@ -58,7 +59,7 @@ for split in $splits; do
     for seed in 0 1 2; do
         echo "$split/k6-seed$seed $full --k 6 --seed $seed" >> "$list"
     done
-    echo "$split/k20 $full --k 20 --select min-ade" >> "$list"
+    echo "$split/k20 $d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 20 --select min-ade" >> "$list"
     echo "$split/paper-k6 $d --config scripts/paper.toml --epochs $e_paper --k 6" >> "$list"
     mlp="$d --config scripts/mlp.toml --epochs $e_mlp"
     echo "$split/mlp-k1 $mlp --k 1" >> "$list"

@@ -30,7 +30,10 @@ pub(super) fn relative_states<T: Float>(
     let present = |si: usize, a: usize, ti: usize| input.obs_mask[(si * n + a) * t + ti];
     let state =
         |si: usize, a: usize, ti: usize| &wd[((si * n + a) * t + ti) * STATE_DIM..][..STATE_DIM];
-    let mut values = Vec::new();
+    let pairs: usize = (0..s * t)
+        .map(|c| (0..n).filter(|&a| present(c / t, a, c % t)).count().pow(2))
+        .sum();
+    let mut values = Vec::with_capacity(pairs.max(1) * STATE_DIM);
     let mut cell_pairs = vec![0; s * t * n * n];
     for si in 0..s {
         for ti in 0..t {
@@ -54,8 +57,14 @@ pub(super) fn relative_states<T: Float>(
                             ds[c] = T::from_f64(cos * x - sin * y);
                             ds[c + 1] = T::from_f64(sin * x + cos * y);
                         }
+                        // Wrapped into (−π, π] by `atan2(sin h, cos h)`. Within that
+                        // range the wrap is `h` itself to a few ulps of f64, which rounding
+                        // back to f32 removes (`h` is a difference of f32 values): the
+                        // three calls are made only where they change something.
                         let h = ds[6].to_f64();
-                        ds[6] = T::from_f64(h.sin().atan2(h.cos()));
+                        if h.abs() > std::f64::consts::PI {
+                            ds[6] = T::from_f64(h.sin().atan2(h.cos()));
+                        }
                     }
                     if unit != 1.0 {
                         for v in &mut ds[..6] {
