@@ -282,6 +282,17 @@ mod gradcheck {
         });
     }
 
+    /// An output layer per mode in the decoder head (`model.mode_heads`), with speed
+    /// residuals (the K=20 model's).
+    #[test]
+    fn whole_loss_with_per_mode_heads() {
+        check_config(&ModelConfig {
+            mode_heads: true,
+            speed_residuals: true,
+            ..tiny(true)
+        });
+    }
+
     /// The learned baseline over the agent's own states.
     #[test]
     fn whole_loss_of_the_own_states_mlp() {

@@ -1,4 +1,4 @@
-//! f64 finite-difference checks of every nn layer, the fused and composed attention (bias,
+//! f64 finite-difference checks of every nn layer (linear, grouped linear, layer norm, MLP, dropout), the fused and composed attention (bias,
 //! mask, cross-attention cases), multi-head attention, the pre-LN block and a 2-block stack,
 //! plus the fused kernel's agreement with the composed reference in f32.
 
@@ -7,7 +7,8 @@ mod gradcheck {
     use nn::attention::{composed, fused};
     use nn::{
         Activation, AttentionArgs, AttentionBlock, AttentionKernel, Binding, BlockArgs,
-        BlockConfig, Init, LayerNorm, Linear, Mlp, Mode, MultiHeadAttention, ParamStore, dropout,
+        BlockConfig, GroupedLinear, Init, LayerNorm, Linear, Mlp, Mode, MultiHeadAttention,
+        ParamStore, dropout,
     };
     use proptest::prelude::*;
     use rand::SeedableRng;
@@ -47,6 +48,16 @@ mod gradcheck {
             // Non-zero biases so their gradient path is exercised with real values.
             let b = store.id("lin.bias").unwrap();
             *store.get_mut(b) = Tensor::from_fn(&[out], |i| 0.1 * i as f64 - 0.2);
+            check_layer(&store, x, Mode::Eval, |p, x| layer.forward(p, x))?;
+        }
+
+        #[test]
+        fn grouped_linear(x in (1..4usize, 1..4usize, 1..4usize, 1..5usize).prop_flat_map(|(a, b, g, i)| tensor_in(vec![a, b, g, i], -2.0, 2.0)), out in 1..5usize, seed in 0..1000u64) {
+            let mut store = ParamStore::new();
+            let (groups, inputs) = (x.shape()[2], x.shape()[3]);
+            let layer = GroupedLinear::new(&mut store, "g", groups, inputs, out, Init::TorchDefault, &mut rng(seed));
+            let b = store.id("g.bias").unwrap();
+            *store.get_mut(b) = Tensor::from_fn(&[groups, out], |i| 0.1 * i as f64 - 0.2);
             check_layer(&store, x, Mode::Eval, |p, x| layer.forward(p, x))?;
         }
 

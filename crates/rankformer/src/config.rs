@@ -88,6 +88,11 @@ pub struct ModelConfig {
     /// being bounded by what the normalised decoder features reach; the inputs stay in the
     /// data's units. Off: residuals in the data's units.
     pub speed_residuals: bool,
+    /// Not in the paper: with the one-token-per-mode decoder, each mode has its own output
+    /// layer in the decoder head (`decoder.head.2`, `[K, 2·T_pred, ffn]`), the hidden layer
+    /// shared — fixed output slots, as the own-states MLP's — instead of one output layer
+    /// for every mode. Off: one shared head.
+    pub mode_heads: bool,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -140,6 +145,14 @@ impl ModelConfig {
                     "{} heads do not divide d_model = {}",
                     self.heads, self.d_model
                 ),
+            );
+        }
+        if self.mode_heads && self.decoder != DecoderKind::Modes {
+            return bad(
+                "mode_heads",
+                "per-mode output layers need the one-token-per-mode decoder \
+                 (decoder = \"modes\")"
+                    .into(),
             );
         }
         if self.speed_residuals && self.agent_frame == AgentFrame::HeadingSpeed {
@@ -305,6 +318,7 @@ impl Default for ModelConfig {
             mirror_average: false,
             speed_residuals: false,
             neighbour_dropout: 0.0,
+            mode_heads: false,
         }
     }
 }
@@ -356,6 +370,13 @@ mod tests {
         );
         assert!(error(|c| c.neighbour_dropout = 1.0).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
+        assert!(
+            error(|c| {
+                c.mode_heads = true;
+                c.decoder = DecoderKind::Steps;
+            })
+            .starts_with("model.mode_heads:")
+        );
     }
 
     /// The checkpoint loader's bounds hold the real parameter count of every network shape a
@@ -377,6 +398,10 @@ mod tests {
             |c| c.decoder_query = DecoderQuery::History,
             |c| c.anchors = Anchors::Kmeans,
             |c| c.spatial = false,
+            |c| {
+                c.mode_heads = true;
+                c.k = 20;
+            },
             |c| {
                 c.enc_layers = 1;
                 c.dec_layers = 3;

@@ -15,9 +15,11 @@ use crate::config::{DecoderKind, DecoderQuery, ModelConfig};
 use crate::input::ModelInput;
 use crate::neighbours::NEIGHBOUR_DIM;
 use crate::own_mlp::FRAME_WIDTH;
+use head::{Head, PerModeHead};
 
 mod decoder;
 mod encoder;
+mod head;
 mod ranker;
 
 /// What every part of one forward pass reads: the configuration, the bound parameters, the
@@ -46,7 +48,7 @@ pub(super) struct Transformer {
     dec_input: Mlp,
     decoder: Vec<AttentionBlock>,
     dec_ln: LayerNorm,
-    head: Mlp,
+    head: Head,
     neighbour: Option<Mlp>,
     rk_spatial: Option<(AttentionBlock, Mlp)>,
     rk_temporal: AttentionBlock,
@@ -116,9 +118,17 @@ impl Transformer {
             .map(|l| AttentionBlock::new(store, &format!("decoder.layers.{l}"), block(true), rng))
             .collect();
         let dec_ln = LayerNorm::new(store, "decoder.ln", d);
-        let head = match config.decoder {
-            DecoderKind::Steps => mlp(store, "decoder.head", d, d, 2, rng),
-            DecoderKind::Modes => mlp(store, "decoder.head", d, config.ffn, 2 * config.pred, rng),
+        let head = match (config.decoder, config.mode_heads) {
+            (DecoderKind::Steps, _) => Head::Shared(mlp(store, "decoder.head", d, d, 2, rng)),
+            (DecoderKind::Modes, false) => Head::Shared(mlp(
+                store,
+                "decoder.head",
+                d,
+                config.ffn,
+                2 * config.pred,
+                rng,
+            )),
+            (DecoderKind::Modes, true) => Head::PerMode(PerModeHead::new(store, config, rng)),
         };
         let neighbour = (config.neighbours > 0)
             .then(|| mlp(store, "decoder.neighbour", NEIGHBOUR_DIM, d, d, rng));
