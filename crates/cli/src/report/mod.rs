@@ -210,7 +210,29 @@ pub(super) fn mean_sd(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn training_table(doc: &mut String, groups: &[(&str, Group)]) {
+/// The machine the runs trained on, as `scripts/reproduce.sh` wrote it into
+/// `<runs>/machine.txt` (`lscpu`'s CPU name, family, model, CPU count and SIMD): `None` if
+/// the file is absent.
+fn machine(runs: &Path) -> Result<Option<String>, String> {
+    let path = runs.join("machine.txt");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let line = text.split_whitespace().collect::<Vec<_>>().join(" ");
+            if line.is_empty() || line.len() > 500 {
+                return Err(format!(
+                    "{}: expected one line describing the CPU, found {} characters",
+                    path.display(),
+                    line.len()
+                ));
+            }
+            Ok(Some(line))
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(format!("{}: {e}", path.display())),
+    }
+}
+
+fn training_table(doc: &mut String, groups: &[(&str, Group)], machine: Option<&str>) {
     let _ = writeln!(doc, "### Training of every run\n");
     let _ = writeln!(
         doc,
@@ -247,6 +269,9 @@ fn training_table(doc: &mut String, groups: &[(&str, Group)]) {
         "\nSum of the training wall times above: {:.1} min.\n",
         total / 60.0
     );
+    if let Some(m) = machine {
+        let _ = writeln!(doc, "Machine of the runs (`machine.txt`): {m}.\n");
+    }
 }
 
 fn vehicle_table(doc: &mut String, title: &str, g: &Group) {
@@ -418,7 +443,7 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
         );
         all.push(("vtp", g));
     }
-    training_table(&mut doc, &all);
+    training_table(&mut doc, &all, machine(&args.runs)?.as_deref());
     if let Some(json) = &args.json {
         records::write(json, &all)?;
     }
@@ -437,4 +462,27 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", args.out.display()))?;
     eprintln!("→ {}", args.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_machine_line_is_read_checked_or_absent() {
+        let dir = std::env::temp_dir().join(format!("rf-report-machine-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(machine(&dir).unwrap(), None);
+        std::fs::write(dir.join("machine.txt"), "AMD EPYC\n(family 25, model 1)\n").unwrap();
+        assert_eq!(
+            machine(&dir).unwrap().as_deref(),
+            Some("AMD EPYC (family 25, model 1)")
+        );
+        std::fs::write(dir.join("machine.txt"), "x".repeat(501)).unwrap();
+        let err = machine(&dir).unwrap_err();
+        assert!(err.contains("machine.txt") && err.contains("501"), "{err}");
+        std::fs::write(dir.join("machine.txt"), " \n").unwrap();
+        assert!(machine(&dir).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
