@@ -53,7 +53,7 @@ mkdir -p "$runs"
 simd=$(grep -o -w -E 'avx512f|avx2|fma' /proc/cpuinfo 2>/dev/null | sort -u | tr '\n' ' ' | sed 's/ $//')
 echo "$(lscpu 2>/dev/null | sed -n 's/^Model name: *//p' | head -1) (lscpu family \
 $(lscpu 2>/dev/null | sed -n 's/^CPU family: *//p' | head -1), model \
-$(lscpu 2>/dev/null | sed -n 's/^Model: *//p' | head -1); $(nproc) CPUs; ${simd:-no AVX2}) " \
+$(lscpu 2>/dev/null | sed -n 's/^Model: *//p' | head -1); $(nproc) CPUs; ${simd:-no AVX2})" \
     > "$runs/machine.txt"
 list="$runs/jobs.txt"
 : > "$list"

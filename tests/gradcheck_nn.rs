@@ -1,6 +1,7 @@
-//! f64 finite-difference checks of every nn layer (linear, grouped linear, layer norm, MLP, dropout), the fused and composed attention (bias,
-//! mask, cross-attention cases), multi-head attention, the pre-LN block and a 2-block stack,
-//! plus the fused kernel's agreement with the composed reference in f32.
+//! f64 finite-difference checks of every nn layer (linear, grouped linear, layer norm, MLP,
+//! dropout), the fused and composed attention (bias, mask, cross-attention cases), multi-head
+//! attention, the pre-LN block and a 2-block stack, plus the fused kernel's agreement with the
+//! composed reference in f32.
 
 mod gradcheck {
     use autograd::{Tape, Tensor, Var};
