@@ -321,28 +321,37 @@ mod gradcheck {
     /// and with one exp over the block (17–31 keys); the small register-blocked path (≤ 16
     /// keys; with d_head a multiple of its lane count, and not); and in f32 at d_head 16
     /// with ≤ 64 keys the AVX-512 path (where the CPU has it: long and short rows, at its
-    /// 64-key limit, and one key past it, which is faer's again).
-    const PATHS: [(usize, usize, usize); 7] = [
+    /// 64-key limit, and one key past it, which is faer's again), with ≤ 16 keys the AVX2
+    /// path (where the CPU has AVX2 and not AVX-512, or `RANKFORMER_KERNELS=avx2`).
+    const PATHS: [(usize, usize, usize); 9] = [
         (33, 40, 16),
         (9, 20, 16),
         (12, 12, 16),
+        (8, 8, 16),
+        (20, 16, 16),
         (8, 7, 5),
         (6, 64, 16),
         (7, 65, 16),
         (9, 20, 8),
     ];
 
-    /// CI runs this file a second time with `RANKFORMER_KERNELS=generic` (`.ci/run`), so on an
-    /// AVX-512 machine the checks below cover the generic f32 paths as well; this test makes
-    /// sure that the switch took effect.
+    /// CI runs this file again with `RANKFORMER_KERNELS=generic` and `=avx2` (`.ci/run`), so
+    /// on an AVX-512 machine the checks below cover the generic and AVX2 f32 paths as well;
+    /// this test makes sure that the switch took effect.
     #[test]
-    fn the_kernel_switch_selects_the_generic_path() {
+    fn the_kernel_switch_selects_the_path_asked_for() {
         let described = nn::attention::kernel_description();
         eprintln!("attention kernels: {described}");
         match std::env::var(nn::attention::KERNELS_ENV).as_deref() {
             Ok("generic") => assert!(described.starts_with("generic"), "{described}"),
+            Ok("avx2") => assert!(
+                described.starts_with("avx2") || described.contains("neither"),
+                "{described}"
+            ),
             _ => assert!(
-                described.starts_with("avx512") || described.contains("no AVX-512F"),
+                described.starts_with("avx512")
+                    || described.starts_with("avx2") && described.contains("no AVX-512F")
+                    || described.contains("neither"),
                 "{described}"
             ),
         }

@@ -62,6 +62,15 @@ impl<T: Float> ScratchPool<T> {
 /// Copies `rows` (`[n, dh]`, contiguous) into `dst` at `offset`, rows `stride` apart.
 #[inline]
 fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, stride: usize) {
+    if dh == 16 {
+        // The model's head width: fixed-size copies the compiler inlines (a runtime length
+        // is a `memcpy` call a row, a tenth of the short shapes' time).
+        for (j, r) in rows.chunks_exact(16).enumerate() {
+            let d: &mut [T; 16] = (&mut dst[offset + j * stride..][..16]).try_into().unwrap();
+            *d = r.try_into().unwrap();
+        }
+        return;
+    }
     for (j, r) in rows.chunks_exact(dh).enumerate() {
         dst[offset + j * stride..][..dh].copy_from_slice(r);
     }

@@ -10,15 +10,19 @@
 //! for training, and [`composed`], built from engine primitives and kept as the reference.
 
 #[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
 mod avx512;
 pub mod composed;
 pub mod fused;
 mod pair;
+#[cfg(target_arch = "x86_64")]
+mod pair_avx2;
 mod path;
 mod rows;
 mod small;
 
-pub use path::{KERNELS_ENV, kernel_description, kernel_setting};
+pub use path::{KERNELS_ENV, KernelChoice, kernel_description, kernel_setting};
 
 use autograd::{Float, Tensor, Var};
 use serde::{Deserialize, Serialize};

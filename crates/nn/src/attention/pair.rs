@@ -11,9 +11,10 @@
 //! `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`
 //! and `dB = dS`. Which code computes the products is the pair's [`Path`]: in f32 at the
 //! model's head width (16) with up to 64 keys (the model's temporal, decoder and spatial
-//! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them; otherwise
-//! pairs with at most `small::LANES` keys take [`small`]'s register-blocked loops and longer
-//! ones faer, whose small-matrix path spends most of its time packing such short blocks
+//! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them; on a CPU
+//! with AVX2 and FMA but no AVX-512, pairs of at most 16 keys at that width run whole in
+//! `super::pair_avx2` (the same bits); otherwise pairs with at most `small::LANES` keys take
+//! [`small`]'s register-blocked loops and longer ones faer, whose small-matrix path spends most of its time packing such short blocks
 //! (docs/benchmarks.md).
 
 use autograd::Float;
@@ -28,7 +29,7 @@ use super::small;
 
 /// Dot product with eight independent accumulators (vectorises; fixed order).
 #[inline]
-fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+pub(super) fn dot<T: Float>(a: &[T], b: &[T]) -> T {
     let mut acc = [T::ZERO; 8];
     let mut ca = a.chunks_exact(8);
     let mut cb = b.chunks_exact(8);
@@ -83,12 +84,12 @@ impl Broadcast {
     }
 
     #[inline]
-    fn row(&self, b: usize, h: usize, i: usize) -> usize {
+    pub(super) fn row(&self, b: usize, h: usize, i: usize) -> usize {
         b * self.strides[0] + h * self.strides[1] + i * self.strides[2]
     }
 
     #[inline]
-    fn col(&self) -> usize {
+    pub(super) fn col(&self) -> usize {
         self.strides[3]
     }
 
@@ -162,13 +163,16 @@ pub struct Problem<'a, T> {
 /// Per-thread scratch: two `[Lq, Lk]` blocks (scores/probabilities and their gradient),
 /// and for the small path the packed operands.
 pub struct PairScratch<T> {
-    block: Vec<T>,
-    block2: Vec<T>,
-    row_scale: Vec<T>,
+    /// Scores and probabilities (`[Lq, Lk]`; transposed blocks on the AVX2 path).
+    pub(super) block: Vec<T>,
+    /// Their gradient (likewise).
+    pub(super) block2: Vec<T>,
+    /// Per query row: `1/Σ`.
+    pub(super) row_scale: Vec<T>,
     /// `Kᵀ` and `Vᵀ` for the AVX-512 path (16-key panels) or the small path (padded to
     /// `LANES` columns, `[dh, LANES]`; the padding lanes stay zero: a scratch serves one
-    /// call, so one shape).
-    kt: Vec<T>,
+    /// call, so one shape); on the AVX2 path `kt` holds `Qᵀ` or `dOᵀ` (`[16, 16]`).
+    pub(super) kt: Vec<T>,
     vt: Vec<T>,
     /// Small path: K, V, Q and dO with rows padded to a multiple of `LANES`.
     kp: Vec<T>,
@@ -181,17 +185,30 @@ pub struct PairScratch<T> {
 }
 
 impl<T: Float> PairScratch<T> {
-    /// Scratch for pairs of `dims` (`[batch, heads, Lq, Lk, d_head]`).
+    /// Scratch for pairs of `dims` (`[batch, heads, Lq, Lk, d_head]`) on this CPU's path.
     pub fn new(dims: [usize; 5]) -> Self {
+        Self::for_path(dims, Path::of::<T>(dims[3], dims[4]))
+    }
+
+    /// Scratch for pairs of `dims` on `path`.
+    pub(super) fn for_path(dims: [usize; 5], path: Path) -> Self {
         let [_, _, lq, lk, dh] = dims;
-        let path = Path::of::<T>(lk, dh);
         let z = |n: usize| vec![T::ZERO; if path == Path::Small { n } else { 0 }];
         // `Kᵀ` and `Vᵀ`: the AVX-512 path's 16-key panels (`[Lk/16 rounded up, 16, 16]`),
         // the small path's padded `[dh, LANES]`, nothing for faer.
         let transposed = match path {
             Path::Avx512(_) => lk.div_ceil(16) * 256,
             Path::Small => dh * small::LANES,
-            Path::Faer => 0,
+            // `Qᵀ` (and `dOᵀ`) of a block of sixteen queries.
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx2(_) => super::avx2::WIDTH * super::avx2::BLOCK,
+            _ => 0,
+        };
+        // The AVX2 path keeps the blocks transposed, sixteen query lanes a key row.
+        let block = match path {
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx2(_) => lq.div_ceil(super::avx2::BLOCK) * lk * super::avx2::BLOCK,
+            _ => lq * lk,
         };
         // Row copies are only needed when dh is not a multiple of the lane count.
         let dhp = if small::padded(dh) == dh {
@@ -200,8 +217,8 @@ impl<T: Float> PairScratch<T> {
             small::padded(dh)
         };
         Self {
-            block: vec![T::ZERO; lq * lk],
-            block2: vec![T::ZERO; lq * lk],
+            block: vec![T::ZERO; block],
+            block2: vec![T::ZERO; block],
             row_scale: vec![T::ZERO; lq],
             kt: vec![T::ZERO; transposed],
             vt: vec![T::ZERO; transposed],
@@ -221,7 +238,7 @@ const SHORT_ROW: usize = 32;
 impl<'a, T: Float> Problem<'a, T> {
     /// Pair `(b, h)`'s query, key and value rows.
     #[inline]
-    fn blocks(&self, b: usize, h: usize) -> (Rows<'a, T>, Rows<'a, T>, Rows<'a, T>) {
+    pub(super) fn blocks(&self, b: usize, h: usize) -> (Rows<'a, T>, Rows<'a, T>, Rows<'a, T>) {
         let [_, _, lq, lk, dh] = self.dims;
         (
             Rows::new(&self.q[self.q_at.at(b, h)..], lq, dh, self.q_at.row),
@@ -232,7 +249,7 @@ impl<'a, T: Float> Problem<'a, T> {
 
     /// Pair `(b, h)`'s rows of a tensor laid out like `q` (the output and its gradient).
     #[inline]
-    fn like_q(&self, data: &'a [T], b: usize, h: usize) -> Rows<'a, T> {
+    pub(super) fn like_q(&self, data: &'a [T], b: usize, h: usize) -> Rows<'a, T> {
         let [_, _, lq, _, dh] = self.dims;
         Rows::new(&data[self.q_at.at(b, h)..], lq, dh, self.q_at.row)
     }
@@ -402,11 +419,10 @@ impl<'a, T: Float> Problem<'a, T> {
         }
     }
 
-    /// `S = scale · Q Kᵀ` for pair `(b, h)` into `s` (`[Lq, Lk]`).
-    fn scores(&self, b: usize, h: usize, sc_kt: &mut [T], s: &mut [T]) {
-        let [_, _, _, lk, dh] = self.dims;
+    /// `S = scale · Q Kᵀ` for pair `(b, h)` into `s` (`[Lq, Lk]`) on `path`.
+    fn scores(&self, path: Path, b: usize, h: usize, sc_kt: &mut [T], s: &mut [T]) {
         let (qs, ks, _) = self.blocks(b, h);
-        a_bt(Path::of::<T>(lk, dh), qs, ks, self.scale, sc_kt, s);
+        a_bt(path, qs, ks, self.scale, sc_kt, s);
     }
 }
 
@@ -415,16 +431,33 @@ impl<'a, T: Float> Problem<'a, T> {
 pub fn forward_pair<T: Float>(
     problem: &Problem<'_, T>,
     sc: &mut PairScratch<T>,
+    pair: (usize, usize),
+    out: &mut [T],
+    stats: &mut [T],
+    w: &mut [T],
+) {
+    let path = Path::of::<T>(problem.dims[3], problem.dims[4]);
+    forward_pair_on(path, problem, sc, pair, out, stats, w);
+}
+
+/// [`forward_pair`] on `path` (the scratch made for it).
+pub(super) fn forward_pair_on<T: Float>(
+    path: Path,
+    problem: &Problem<'_, T>,
+    sc: &mut PairScratch<T>,
     (b, h): (usize, usize),
     out: &mut [T],
     stats: &mut [T],
     w: &mut [T],
 ) {
     let [_, _, lq, lk, dh] = problem.dims;
+    #[cfg(target_arch = "x86_64")]
+    if let Path::Avx2(cpu) = path {
+        return super::pair_avx2::forward_pair(cpu, problem, sc, (b, h), out, stats, w);
+    }
     let (_, _, vs) = problem.blocks(b, h);
     let p = &mut sc.block;
     let inv = &mut sc.row_scale;
-    let path = Path::of::<T>(lk, dh);
     #[cfg(target_arch = "x86_64")]
     let fused = problem.fused_terms(path, (b, h));
     #[cfg(not(target_arch = "x86_64"))]
@@ -444,7 +477,7 @@ pub fn forward_pair<T: Float>(
             inv[i] = stats[2 * i + 1];
         }
     } else {
-        problem.scores(b, h, &mut sc.kt, p);
+        problem.scores(path, b, h, &mut sc.kt, p);
         let bias_done = problem.add_bias_block(b, h, p);
         problem.numerators(b, h, bias_done, p, stats, inv);
     }
@@ -492,16 +525,33 @@ pub struct PairGrads<'g, T> {
 pub fn backward_pair<T: Float>(
     problem: &Problem<'_, T>,
     sc: &mut PairScratch<T>,
+    pair: (usize, usize),
+    saved: (&[T], &[T]),
+    stats: &[T],
+    grads: PairGrads<'_, T>,
+) {
+    let path = Path::of::<T>(problem.dims[3], problem.dims[4]);
+    backward_pair_on(path, problem, sc, pair, saved, stats, grads);
+}
+
+/// [`backward_pair`] on `path` (the scratch made for it).
+pub(super) fn backward_pair_on<T: Float>(
+    path: Path,
+    problem: &Problem<'_, T>,
+    sc: &mut PairScratch<T>,
     (b, h): (usize, usize),
     (go, out): (&[T], &[T]),
     stats: &[T],
     grads: PairGrads<'_, T>,
 ) {
     let [_, _, lq, lk, dh] = problem.dims;
+    #[cfg(target_arch = "x86_64")]
+    if let Path::Avx2(cpu) = path {
+        return super::pair_avx2::backward_pair(cpu, problem, sc, (b, h), (go, out), stats, grads);
+    }
     let (qs, ks, vs) = problem.blocks(b, h);
     let dos = problem.like_q(go, b, h);
     let os = problem.like_q(out, b, h);
-    let path = Path::of::<T>(lk, dh);
     let PairGrads { dq, dk, dv, ds } = grads;
     // dS is written straight into the bias gradient when there is one.
     let (p, dsb) = if ds.is_empty() {
@@ -525,7 +575,7 @@ pub fn backward_pair<T: Float>(
             }
         }
     } else {
-        problem.scores(b, h, &mut sc.kt, p);
+        problem.scores(path, b, h, &mut sc.kt, p);
         let bias_done = problem.add_bias_block(b, h, p);
         for (i, row) in p.chunks_exact_mut(lk).enumerate() {
             let max = stats[2 * i];

@@ -1,7 +1,8 @@
 //! Which code computes a pair's products ([`Path`]), and the products' dispatch: the
 //! AVX-512 kernels of [`super::avx512`] (f32, head width 16, at most 64 keys, a CPU that has
-//! AVX-512F), [`super::small`]'s generic register-blocked loops (at most 16 keys), or faer
-//! GEMMs.
+//! AVX-512F), the AVX2 + FMA whole-pair kernels of [`super::avx2`] (f32, head width 16, at
+//! most 16 keys), [`super::small`]'s generic register-blocked loops (at most 16 keys), or
+//! faer GEMMs.
 
 use autograd::Float;
 use faer::linalg::matmul::matmul as faer_matmul;
@@ -17,12 +18,31 @@ use super::small;
 pub struct Avx512Cpu(());
 
 impl Avx512Cpu {
-    /// The token, if this CPU has AVX-512F and [`KERNELS_ENV`] does not turn the AVX-512
-    /// kernels off (two atomic loads after the first call).
+    /// The token, if this CPU has AVX-512F and [`KERNELS_ENV`] asks for the fastest path
+    /// (two atomic loads after the first call).
     #[inline]
     pub fn detect() -> Option<Self> {
         #[cfg(target_arch = "x86_64")]
-        if super::avx512::available() && !generic_forced() {
+        if super::avx512::available() && kernel_choice() == KernelChoice::Auto {
+            return Some(Self(()));
+        }
+        None
+    }
+}
+
+/// Proof that this CPU has AVX2 and FMA (as [`Avx512Cpu`]): only [`Avx2Cpu::detect`] makes
+/// one, and a function that holds one may call the `#[target_feature(enable = "avx2,fma")]`
+/// kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Avx2Cpu(());
+
+impl Avx2Cpu {
+    /// The token, if this CPU has AVX2 and FMA and [`KERNELS_ENV`] does not ask for the
+    /// generic kernels.
+    #[inline]
+    pub fn detect() -> Option<Self> {
+        #[cfg(target_arch = "x86_64")]
+        if super::avx2::available() && kernel_choice() != KernelChoice::Generic {
             return Some(Self(()));
         }
         None
@@ -30,53 +50,89 @@ impl Avx512Cpu {
 }
 
 /// The environment variable that chooses the attention kernels: `generic` runs the portable
-/// paths (register-blocked loops and faer, what an AVX2-only CPU runs) even where the CPU has
-/// AVX-512, so that both can be measured and tested on one machine; unset or `auto`, the
-/// fastest path the CPU has. Read once per process.
+/// paths (register-blocked loops and faer) even where the CPU has AVX2 or AVX-512, `avx2`
+/// the AVX2 kernels even where it has AVX-512 (what an AVX2-only CPU runs), so that every
+/// path can be measured and tested on one machine; unset or `auto`, the fastest path the CPU
+/// has. Read once per process.
 pub const KERNELS_ENV: &str = "RANKFORMER_KERNELS";
 
-/// What [`KERNELS_ENV`] asks for: `Ok(true)` for the generic kernels, `Ok(false)` for the
-/// fastest path (unset, empty or `auto`).
+/// What [`KERNELS_ENV`] asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelChoice {
+    /// The fastest path this CPU has (unset, empty or `auto`).
+    Auto,
+    /// The portable loops and faer (`generic`).
+    Generic,
+    /// The AVX2 kernels where the CPU has AVX2, never the AVX-512 ones (`avx2`).
+    Avx2,
+}
+
+/// What [`KERNELS_ENV`] asks for.
 ///
 /// # Errors
 /// A message naming the variable when it holds anything else (a misspelt setting would
 /// otherwise measure the wrong kernels without a word). Programs check it at start.
-pub fn kernel_setting() -> Result<bool, String> {
+pub fn kernel_setting() -> Result<KernelChoice, String> {
     match std::env::var(KERNELS_ENV) {
-        Err(std::env::VarError::NotPresent) => Ok(false),
-        Ok(v) if v.is_empty() || v == "auto" => Ok(false),
-        Ok(v) if v == "generic" => Ok(true),
-        Ok(v) => Err(format!("{KERNELS_ENV}={v:?}: expected `auto` or `generic`")),
+        Err(std::env::VarError::NotPresent) => Ok(KernelChoice::Auto),
+        Ok(v) if v.is_empty() || v == "auto" => Ok(KernelChoice::Auto),
+        Ok(v) if v == "generic" => Ok(KernelChoice::Generic),
+        Ok(v) if v == "avx2" => Ok(KernelChoice::Avx2),
+        Ok(v) => Err(format!(
+            "{KERNELS_ENV}={v:?}: expected `auto`, `generic` or `avx2`"
+        )),
         Err(e) => Err(format!("{KERNELS_ENV}: {e}")),
     }
 }
 
-/// Whether [`KERNELS_ENV`] asks for the generic kernels (read once per process). An invalid
-/// setting counts as `auto` here, so that no kernel call can fail on it; the `rankformer`
-/// binary refuses it with [`kernel_setting`]'s error before any work, and a program that
-/// embeds the library can do the same.
+/// [`kernel_setting`], read once per process. An invalid setting counts as `auto` here, so
+/// that no kernel call can fail on it; the `rankformer` binary refuses it with
+/// [`kernel_setting`]'s error before any work, and a program that embeds the library can do
+/// the same.
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-fn generic_forced() -> bool {
-    static FORCED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *FORCED.get_or_init(|| kernel_setting().unwrap_or(false))
+fn kernel_choice() -> KernelChoice {
+    static CHOICE: std::sync::OnceLock<KernelChoice> = std::sync::OnceLock::new();
+    *CHOICE.get_or_init(|| kernel_setting().unwrap_or(KernelChoice::Auto))
 }
 
 /// What the attention kernels run on this machine, in words (`bench attention` and
-/// `bench train` print it): the AVX-512 path, or the generic one and why.
+/// `bench train` print it): the AVX-512 path, the AVX2 one, or the generic one, and why.
 pub fn kernel_description() -> String {
     #[cfg(target_arch = "x86_64")]
-    if super::avx512::available() {
-        return if generic_forced() {
-            format!("generic ({KERNELS_ENV}=generic; this CPU has AVX-512F)")
-        } else {
+    {
+        use super::{avx2, avx512};
+        let avx2_path = || {
             format!(
-                "avx512 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
-                super::avx512::WIDTH,
-                super::avx512::MAX_KEYS
+                "avx2 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
+                avx2::WIDTH,
+                avx2::MAX_KEYS
             )
         };
+        match (kernel_choice(), avx512::available(), avx2::available()) {
+            (KernelChoice::Auto, true, _) => {
+                return format!(
+                    "avx512 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
+                    avx512::WIDTH,
+                    avx512::MAX_KEYS
+                );
+            }
+            (KernelChoice::Generic, true, _) => {
+                return format!("generic ({KERNELS_ENV}=generic; this CPU has AVX-512F)");
+            }
+            (KernelChoice::Generic, false, true) => {
+                return format!("generic ({KERNELS_ENV}=generic; this CPU has AVX2 and FMA)");
+            }
+            (_, true, true) => {
+                return format!(
+                    "{} ({KERNELS_ENV}=avx2; this CPU has AVX-512F)",
+                    avx2_path()
+                );
+            }
+            (_, false, true) => return format!("{} (this CPU has no AVX-512F)", avx2_path()),
+            _ => {}
+        }
     }
-    "generic (this CPU has no AVX-512F)".to_string()
+    "generic (this CPU has neither AVX-512F nor AVX2 with FMA)".to_string()
 }
 
 /// Which code computes a pair's products.
@@ -85,6 +141,9 @@ pub enum Path {
     /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, on a CPU with AVX-512F (the
     /// token proves it).
     Avx512(Avx512Cpu),
+    /// [`super::avx2`]: f32, `d_head = 16`, at most 16 keys, on a CPU with AVX2 and FMA
+    /// (the token proves it); the whole pair, forward and backward.
+    Avx2(Avx2Cpu),
     /// [`small`]: at most `small::LANES` keys.
     Small,
     /// faer GEMMs.
@@ -102,6 +161,14 @@ impl Path {
             && let Some(cpu) = Avx512Cpu::detect()
         {
             return Path::Avx512(cpu);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if is_f32::<T>()
+            && dh == super::avx2::WIDTH
+            && lk <= super::avx2::MAX_KEYS
+            && let Some(cpu) = Avx2Cpu::detect()
+        {
+            return Path::Avx2(cpu);
         }
         if lk <= small::LANES {
             Path::Small

@@ -1,0 +1,90 @@
+//! AVX2 + FMA kernels for whole pairs of short rows in f32 at the model's head width
+//! (`d_head = 16`, two 256-bit vectors per row of `Q`, `K`, `V`, `O`; at most
+//! [`MAX_KEYS`] keys): what an AVX2-only CPU runs for the model's temporal, decoder and
+//! ranker attention instead of [`super::small`]'s auto-vectorised loops.
+//!
+//! The blocks are kept **transposed**, queries along the vector lanes: `Sᵀ[j][i]`, one
+//! row of sixteen lanes a key. Then the softmax over the keys of each query is vertical —
+//! maximum, shift and sums are lane-wise operations across rows, with no horizontal
+//! reduction per query row — and the products read their coefficients as broadcasts:
+//! - [`scores_t`]: `Sᵀ = α K Qᵀ` (with `Qᵀ` built by in-register 8 × 8 transposes), also
+//!   `dPᵀ = V dOᵀ` in backward;
+//! - [`shift_t`], then the engine's own vectorised exp, then [`sums_t`]: the softmax
+//!   numerators and `1/Σ`;
+//! - [`c_rows`]: `O = α P V` (and `dQ = α dS K`), [`ct_rows`]: `dV = Pᵀ dO` and
+//!   `dK = α dSᵀ Q`, four rows of eight accumulators at a time.
+//!
+//! **The same bits as the generic path.** Every product is the generic code's fused
+//! multiply-adds in the generic code's order (over the head width ascending for scores,
+//! over the keys or queries ascending for the others), the row sums follow
+//! `autograd::kernels::reduce::sum_slice`'s order, and the exp is the engine's, so a model
+//! trains to the same weights on this path, the generic one and the AVX-512 one (tests in
+//! `super::pair`). The caller checks [`available`] first.
+
+//! Files: `transpose.rs` (the 8 × 8 transposes), `products.rs` (the three products),
+//! `softmax.rs` (shift, sums, scaling).
+
+use std::arch::x86_64::*;
+
+/// The head width these kernels are written for: two vectors.
+pub const WIDTH: usize = 16;
+
+/// The most keys a pair may have on this path.
+pub const MAX_KEYS: usize = 16;
+
+/// Query lanes of a transposed block row: one block holds up to sixteen queries (rows of
+/// `Sᵀ` are `BLOCK` floats apart whatever the block's query count).
+pub const BLOCK: usize = 16;
+
+/// Whether this CPU has AVX2 and FMA (std caches the CPUID answers; two atomic loads).
+#[inline]
+pub fn available() -> bool {
+    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+}
+
+/// Vectors of eight lanes that `nq` queries need (1 or 2).
+#[inline]
+fn vectors(nq: usize) -> usize {
+    if nq <= 8 { 1 } else { 2 }
+}
+
+/// The eight lanes of `src` at `at` (unaligned).
+///
+/// # Safety
+/// `src[at..at + 8]` must be in bounds.
+#[inline(always)]
+unsafe fn load(src: &[f32], at: usize) -> __m256 {
+    debug_assert!(at + 8 <= src.len());
+    // SAFETY: the caller guarantees the eight elements are in bounds.
+    unsafe { _mm256_loadu_ps(src.as_ptr().add(at)) }
+}
+
+/// Stores `v` into `dst[at..at + 8]` (unaligned).
+///
+/// # Safety
+/// `dst[at..at + 8]` must be in bounds.
+#[inline(always)]
+unsafe fn store(dst: &mut [f32], at: usize, v: __m256) {
+    debug_assert!(at + 8 <= dst.len());
+    // SAFETY: the caller guarantees the eight elements are in bounds.
+    unsafe { _mm256_storeu_ps(dst.as_mut_ptr().add(at), v) }
+}
+
+mod products;
+mod softmax;
+mod transpose;
+
+pub use products::Transposed;
+pub use products::{c_rows, ct_rows, scores_t};
+pub use softmax::{grad_scores_t, scale_t, shift_t, sums_t};
+
+/// What the tests of every file share.
+#[cfg(test)]
+mod testing {
+    /// Deterministic values in `[-1, 1]`.
+    pub fn values(len: usize, seed: usize) -> Vec<f32> {
+        (0..len)
+            .map(|i| (((i + seed) * 7919) % 101) as f32 / 50.0 - 1.0)
+            .collect()
+    }
+}
