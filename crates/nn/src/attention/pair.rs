@@ -14,8 +14,8 @@
 //! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them; on a CPU
 //! with AVX2 and FMA but no AVX-512, pairs of at most 16 keys at that width run whole in
 //! `super::pair_avx2` (the same bits); otherwise pairs with at most `small::LANES` keys take
-//! [`small`]'s register-blocked loops and longer ones faer, whose small-matrix path spends most of its time packing such short blocks
-//! (docs/benchmarks.md).
+//! [`small`]'s register-blocked loops and longer ones faer, whose small-matrix path spends
+//! most of its time packing such short blocks (docs/benchmarks.md).
 
 use autograd::Float;
 use autograd::kernels::reduce::sum_slice;
