@@ -321,7 +321,7 @@ mod gradcheck {
     /// and with one exp over the block (17–31 keys); the small register-blocked path (≤ 16
     /// keys; with d_head a multiple of its lane count, and not); and in f32 at d_head 16
     /// with ≤ 64 keys the AVX-512 path (where the CPU has it: long and short rows, at its
-    /// 64-key limit, and one key past it, which is faer's again), with ≤ 16 keys the AVX2
+    /// 64-key limit, and one key past it, which is faer's again), with ≤ 64 keys the AVX2
     /// path (where the CPU has AVX2 and not AVX-512, or `RANKFORMER_KERNELS=avx2`).
     const PATHS: [(usize, usize, usize); 9] = [
         (33, 40, 16),

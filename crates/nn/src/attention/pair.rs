@@ -12,7 +12,7 @@
 //! and `dB = dS`. Which code computes the products is the pair's [`Path`]: in f32 at the
 //! model's head width (16) with up to 64 keys (the model's temporal, decoder and spatial
 //! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them; on a CPU
-//! with AVX2 and FMA but no AVX-512, pairs of at most 16 keys at that width run whole in
+//! with AVX2 and FMA but no AVX-512, pairs of at most 64 keys at that width run whole in
 //! `super::pair_avx2` (the same bits); otherwise pairs with at most `small::LANES` keys take
 //! [`small`]'s register-blocked loops and longer ones faer, whose small-matrix path spends
 //! most of its time packing such short blocks (docs/benchmarks.md).
@@ -96,7 +96,7 @@ impl Broadcast {
     /// Whether every query row of a pair reads the same mask or bias row (a key-padding
     /// mask, broadcast over the query axis).
     #[inline]
-    fn rows_repeat(&self) -> bool {
+    pub(super) fn rows_repeat(&self) -> bool {
         self.strides[2] == 0
     }
 
@@ -233,7 +233,7 @@ impl<T: Float> PairScratch<T> {
 }
 
 /// Rows shorter than this take the whole-block exp path in forward.
-const SHORT_ROW: usize = 32;
+pub(super) const SHORT_ROW: usize = 32;
 
 impl<'a, T: Float> Problem<'a, T> {
     /// Pair `(b, h)`'s query, key and value rows.

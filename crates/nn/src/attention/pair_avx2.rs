@@ -1,5 +1,5 @@
 //! The fused kernel's work on one (batch, head) pair on the AVX2 path
-//! ([`super::avx2`]: f32, `d_head = 16`, at most 16 keys): the same function as
+//! ([`super::avx2`]: f32, `d_head = 16`, at most 64 keys): the same function as
 //! [`super::pair`]'s generic code, in the same order of operations (so the same bits), with
 //! the score blocks kept transposed (queries along the lanes) in the thread's scratch, sixteen
 //! queries a block.
@@ -12,7 +12,7 @@
 use autograd::Float;
 
 use super::avx2::{self, BLOCK, Transposed};
-use super::pair::{PairGrads, PairScratch, Problem, dot};
+use super::pair::{PairGrads, PairScratch, Problem, SHORT_ROW, dot};
 use super::path::{Avx2Cpu, f32s, f32s_mut};
 
 /// `x` as an `f32` (this path runs only for `T = f32`; checked).
@@ -33,15 +33,32 @@ fn terms_t<T: Float>(
     let lk = problem.dims[3];
     if let Some((bias, at)) = problem.bias {
         let step = at.col();
-        for l in 0..nq {
-            let base = at.row(b, h, i0 + l);
-            for j in 0..lk {
-                st[j * BLOCK + l] += bias[base + j * step];
+        if step == 1 {
+            // Rows of keys side by side (the model's full `b_ij` and `c_kl`): transposed in
+            // registers, eight by eight.
+            let bases: [usize; BLOCK] = std::array::from_fn(|l| at.row(b, h, i0 + l.min(nq - 1)));
+            // SAFETY: the path exists only on a CPU with AVX2 and FMA (the caller holds the
+            // `Avx2Cpu` token); the kernel checks its slice bounds.
+            unsafe { avx2::add_rows_t(f32s(bias), &bases, nq, lk, f32s_mut(st)) };
+        } else {
+            for l in 0..nq {
+                let base = at.row(b, h, i0 + l);
+                for j in 0..lk {
+                    st[j * BLOCK + l] += bias[base + j * step];
+                }
             }
         }
     }
     if let Some((mask, at)) = problem.mask {
         let step = at.col();
+        if at.rows_repeat() {
+            // A key-padding mask: whole key rows.
+            let base = at.row(b, h, 0);
+            for j in (0..lk).filter(|&j| mask[base + j * step]) {
+                st[j * BLOCK..][..nq].fill(T::NEG_INFINITY);
+            }
+            return;
+        }
         for l in 0..nq {
             let base = at.row(b, h, i0 + l);
             for j in 0..lk {
@@ -99,7 +116,7 @@ pub fn forward_pair<T: Float>(
         // SAFETY: as above.
         unsafe {
             avx2::shift_t(f32s_mut(sb), lk, nq, &mut max, true);
-            avx2::sums_t(f32s(sb), lk, nq, &max, &mut inv);
+            avx2::sums_t(f32s(sb), lk, nq, lk >= SHORT_ROW, &max, &mut inv);
         }
         let (stats, row_scale) = (f32s_mut(stats), f32s_mut(&mut sc.row_scale));
         for l in 0..nq {
@@ -202,10 +219,9 @@ pub fn backward_pair<T: Float>(
     }
     if !ds.is_empty() {
         let ds = f32s_mut(ds);
-        for i in 0..lq {
-            for j in 0..lk {
-                ds[i * lk + j] = ds_t.data[ds_t.at(i, j)];
-            }
+        for (blk, i0, nq) in query_blocks(lq) {
+            // SAFETY: as above.
+            unsafe { avx2::store_rows(&ds_t.data[blk * span..], nq, lk, &mut ds[i0 * lk..]) };
         }
     }
 }
@@ -265,6 +281,11 @@ mod tests {
             (1, 3, false, 0),
             (33, 7, true, 2),
             (9, 15, false, 2),
+            (20, 20, true, 1),
+            (33, 40, true, 1),
+            (64, 64, true, 1),
+            (17, 64, false, 2),
+            (5, 31, true, 0),
         ] {
             let (batch, heads, dh) = (2, 3, 16);
             let width = heads * dh;
@@ -298,8 +319,10 @@ mod tests {
             };
             // Any output and gradient laid out like `q` will do for comparing the paths.
             let (go, out) = (values(q.len(), 3), values(q.len(), 5));
+            // The generic path: the small loops up to 16 keys, faer beyond.
+            let generic_path = if lk <= 16 { Path::Small } else { Path::Faer };
             for pair in [(0, 0), (1, 2)] {
-                let generic = run(Path::Small, &problem, pair, (&go, &out));
+                let generic = run(generic_path, &problem, pair, (&go, &out));
                 let avx2 = run(Path::Avx2(cpu), &problem, pair, (&go, &out));
                 for (name, (g, a)) in ["out", "stats", "weights", "dq", "dk", "dv", "dbias"]
                     .iter()

@@ -1,7 +1,7 @@
 //! Which code computes a pair's products ([`Path`]), and the products' dispatch: the
 //! AVX-512 kernels of [`super::avx512`] (f32, head width 16, at most 64 keys, a CPU that has
 //! AVX-512F), the AVX2 + FMA whole-pair kernels of [`super::avx2`] (f32, head width 16, at
-//! most 16 keys), [`super::small`]'s generic register-blocked loops (at most 16 keys), or
+//! most 64 keys), [`super::small`]'s generic register-blocked loops (at most 16 keys), or
 //! faer GEMMs.
 
 use autograd::Float;
@@ -141,7 +141,7 @@ pub enum Path {
     /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, on a CPU with AVX-512F (the
     /// token proves it).
     Avx512(Avx512Cpu),
-    /// [`super::avx2`]: f32, `d_head = 16`, at most 16 keys, on a CPU with AVX2 and FMA
+    /// [`super::avx2`]: f32, `d_head = 16`, at most 64 keys, on a CPU with AVX2 and FMA
     /// (the token proves it); the whole pair, forward and backward.
     Avx2(Avx2Cpu),
     /// [`small`]: at most `small::LANES` keys.

@@ -1,7 +1,7 @@
 //! AVX2 + FMA kernels for whole pairs of short rows in f32 at the model's head width
 //! (`d_head = 16`, two 256-bit vectors per row of `Q`, `K`, `V`, `O`; at most
-//! [`MAX_KEYS`] keys): what an AVX2-only CPU runs for the model's temporal, decoder and
-//! ranker attention instead of [`super::small`]'s auto-vectorised loops.
+//! [`MAX_KEYS`] keys): what an AVX2-only CPU runs for the model's temporal, decoder, ranker
+//! and spatial attention instead of [`super::small`]'s auto-vectorised loops and faer.
 //!
 //! The blocks are kept **transposed**, queries along the vector lanes: `Sᵀ[j][i]`, one
 //! row of sixteen lanes a key. Then the softmax over the keys of each query is vertical —
@@ -16,8 +16,9 @@
 //!
 //! **The same bits as the generic path.** Every product is the generic code's fused
 //! multiply-adds in the generic code's order (over the head width ascending for scores,
-//! over the keys or queries ascending for the others), the row sums follow
-//! `autograd::kernels::reduce::sum_slice`'s order, and the exp is the engine's, so a model
+//! over the keys or queries ascending for the others, as faer's kernels sum too), the row
+//! sums follow the generic code's order for short rows (`sum_slice`) and long ones
+//! (`exp_shift_sum`), and the exp is the engine's, so a model
 //! trains to the same weights on this path, the generic one and the AVX-512 one (tests in
 //! `super::pair`). The caller checks [`available`] first.
 
@@ -30,7 +31,7 @@ use std::arch::x86_64::*;
 pub const WIDTH: usize = 16;
 
 /// The most keys a pair may have on this path.
-pub const MAX_KEYS: usize = 16;
+pub const MAX_KEYS: usize = 64;
 
 /// Query lanes of a transposed block row: one block holds up to sixteen queries (rows of
 /// `Sᵀ` are `BLOCK` floats apart whatever the block's query count).
@@ -77,6 +78,7 @@ mod transpose;
 pub use products::Transposed;
 pub use products::{c_rows, ct_rows, scores_t};
 pub use softmax::{grad_scores_t, scale_t, shift_t, sums_t};
+pub use transpose::{add_rows_t, store_rows};
 
 /// What the tests of every file share.
 #[cfg(test)]

@@ -97,36 +97,60 @@ pub fn shift_t(st: &mut [f32], nk: usize, nq: usize, max: &mut [f32; BLOCK], fin
 }
 
 /// Per query lane `l < nq`: `inv[l] = 1 / Σ_j st[j·16 + l]` (0 where `max[l]` is `-inf`),
-/// the sum in the order of the generic row sum (`autograd::kernels::reduce::sum_slice`:
-/// eight accumulators over the first `8·⌊nk/8⌋` keys, combined pairwise, then the rest
-/// added in turn).
+/// the sum in the generic code's order: for short rows (`long` false) that of
+/// `autograd::kernels::reduce::sum_slice` — eight accumulators over the first `8·⌊nk/8⌋`
+/// keys, combined pairwise, then the rest added in turn; for long rows that of the engine's
+/// `exp_shift_sum` — sixteen accumulators over the keys, then halved (`l + 8`, `l + 4`,
+/// `l + 2`, `l + 1`).
 ///
 /// # Panics
 /// As [`shift_t`].
 #[target_feature(enable = "avx2,fma")]
-pub fn sums_t(st: &[f32], nk: usize, nq: usize, max: &[f32; BLOCK], inv: &mut [f32; BLOCK]) {
+pub fn sums_t(
+    st: &[f32],
+    nk: usize,
+    nq: usize,
+    long: bool,
+    max: &[f32; BLOCK],
+    inv: &mut [f32; BLOCK],
+) {
     check("sums_t", st, nk, nq);
-    let full = nk / 8 * 8;
     for v in 0..vectors(nq) {
         // SAFETY (every load below): row j < nk of `st` is inside it (checked above), lanes
         // v·8..v·8 + 8 of `max` and `inv` are inside them.
         let row = |j: usize| unsafe { load(st, j * BLOCK + v * 8) };
-        let mut acc = [_mm256_setzero_ps(); 8];
-        for j in 0..full {
-            acc[j % 8] = _mm256_add_ps(acc[j % 8], row(j));
-        }
-        let mut tail = _mm256_set1_ps(-0.0);
-        for j in full..nk {
-            tail = _mm256_add_ps(tail, row(j));
-        }
-        let pair = |a: usize, b: usize| _mm256_add_ps(acc[a], acc[b]);
-        let sum = _mm256_add_ps(
+        let sum = if long {
+            let mut acc = [_mm256_setzero_ps(); 16];
+            for j in 0..nk {
+                acc[j % 16] = _mm256_add_ps(acc[j % 16], row(j));
+            }
+            let mut width = 8;
+            while width > 0 {
+                for l in 0..width {
+                    acc[l] = _mm256_add_ps(acc[l], acc[l + width]);
+                }
+                width /= 2;
+            }
+            acc[0]
+        } else {
+            let full = nk / 8 * 8;
+            let mut acc = [_mm256_setzero_ps(); 8];
+            for j in 0..full {
+                acc[j % 8] = _mm256_add_ps(acc[j % 8], row(j));
+            }
+            let mut tail = _mm256_set1_ps(-0.0);
+            for j in full..nk {
+                tail = _mm256_add_ps(tail, row(j));
+            }
+            let pair = |a: usize, b: usize| _mm256_add_ps(acc[a], acc[b]);
             _mm256_add_ps(
-                _mm256_add_ps(pair(0, 4), pair(1, 5)),
-                _mm256_add_ps(pair(2, 6), pair(3, 7)),
-            ),
-            tail,
-        );
+                _mm256_add_ps(
+                    _mm256_add_ps(pair(0, 4), pair(1, 5)),
+                    _mm256_add_ps(pair(2, 6), pair(3, 7)),
+                ),
+                tail,
+            )
+        };
         let m = unsafe { load(max, v * 8) };
         let none = _mm256_cmp_ps::<_CMP_EQ_OQ>(m, _mm256_set1_ps(f32::NEG_INFINITY));
         let r = _mm256_div_ps(_mm256_set1_ps(1.0), sum);

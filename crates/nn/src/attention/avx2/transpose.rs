@@ -39,6 +39,82 @@ pub fn transpose_queries(src: &[f32], nq: usize, stride: usize, out: &mut [f32; 
     }
 }
 
+/// `st[j·16 + l] += src[bases[l] + j]` for query lanes `l < nq` (`nq ≤ 16`) and keys
+/// `j < nk`: a `[nq, nk]` block of rows (a pair's bias, each query row anywhere in `src`)
+/// added to transposed scores, eight keys × eight queries per 8 × 8 transpose.
+///
+/// # Panics
+/// If `nq` is 0 or above 16, a row does not fit in `src`, or `st` is shorter than `nk` rows.
+#[target_feature(enable = "avx2,fma")]
+pub fn add_rows_t(src: &[f32], bases: &[usize; BLOCK], nq: usize, nk: usize, st: &mut [f32]) {
+    assert!(
+        (1..=BLOCK).contains(&nq)
+            && bases[..nq].iter().all(|&b| b + nk <= src.len())
+            && st.len() >= nk * BLOCK,
+        "add_rows_t: {nq} rows of {nk} in {} elements, {} outputs",
+        src.len(),
+        st.len()
+    );
+    let full = nk / 8 * 8;
+    for half in 0..vectors(nq) {
+        let l0 = half * 8;
+        for j0 in (0..full).step_by(8) {
+            // SAFETY: row l0 + l < nq holds keys j0..j0 + 8 ≤ nk at bases[l0 + l] (checked).
+            let rows: [__m256; 8] = std::array::from_fn(|l| {
+                if l0 + l < nq {
+                    unsafe { load(src, bases[l0 + l] + j0) }
+                } else {
+                    _mm256_setzero_ps()
+                }
+            });
+            for (j, v) in transpose8(rows).into_iter().enumerate() {
+                let at = (j0 + j) * BLOCK + l0;
+                // SAFETY: key j0 + j < nk, so its row of `st` is inside it (checked).
+                unsafe { store(st, at, _mm256_add_ps(load(st, at), v)) };
+            }
+        }
+    }
+    for l in 0..nq {
+        for j in full..nk {
+            st[j * BLOCK + l] += src[bases[l] + j];
+        }
+    }
+}
+
+/// `dst[l·nk + j] = st[j·16 + l]` for query lanes `l < nq` (`nq ≤ 16`) and keys `j < nk`:
+/// transposed scores (a pair's `dSᵀ`) written back as `[nq, nk]` rows, eight keys × eight
+/// queries per 8 × 8 transpose.
+///
+/// # Panics
+/// If `nq` is 0 or above 16 or a slice is too short.
+#[target_feature(enable = "avx2,fma")]
+pub fn store_rows(st: &[f32], nq: usize, nk: usize, dst: &mut [f32]) {
+    assert!(
+        (1..=BLOCK).contains(&nq) && st.len() >= nk * BLOCK && dst.len() >= nq * nk,
+        "store_rows: {nq} rows of {nk}, {} inputs, {} outputs",
+        st.len(),
+        dst.len()
+    );
+    let full = nk / 8 * 8;
+    for half in 0..vectors(nq) {
+        let l0 = half * 8;
+        for j0 in (0..full).step_by(8) {
+            // SAFETY: keys j0 + j < nk are rows of `st` (checked), lanes l0..l0 + 8 ≤ 16.
+            let keys: [__m256; 8] =
+                std::array::from_fn(|j| unsafe { load(st, (j0 + j) * BLOCK + l0) });
+            for (l, v) in transpose8(keys).into_iter().enumerate().take(nq - l0) {
+                // SAFETY: query l0 + l < nq, keys j0..j0 + 8 ≤ nk: inside `dst` (checked).
+                unsafe { store(dst, (l0 + l) * nk + j0, v) };
+            }
+        }
+    }
+    for l in 0..nq {
+        for j in full..nk {
+            dst[l * nk + j] = st[j * BLOCK + l];
+        }
+    }
+}
+
 /// The 8 × 8 transpose: `out[c]` lane `l` = `rows[l]` lane `c`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -75,6 +151,41 @@ fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
 mod tests {
     use super::super::{available, testing::values};
     use super::*;
+
+    #[test]
+    fn blocks_of_rows_go_in_and_out_of_lanes() {
+        if !available() {
+            eprintln!("skipped: no AVX2 and FMA on this CPU");
+            return;
+        }
+        for (nq, nk) in [(1, 1), (5, 8), (8, 13), (12, 64), (16, 20), (9, 3)] {
+            let src = values(40 * nq + nk, nk);
+            let bases: [usize; BLOCK] = std::array::from_fn(|l| 40 * l.min(nq - 1) + l % 3);
+            let st0 = values(nk * BLOCK, 2);
+            let mut st = st0.clone();
+            let mut back = vec![f32::NAN; nq * nk];
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            unsafe {
+                add_rows_t(&src, &bases, nq, nk, &mut st);
+                store_rows(&st, nq, nk, &mut back);
+            }
+            for l in 0..nq {
+                for j in 0..nk {
+                    let want = st0[j * BLOCK + l] + src[bases[l] + j];
+                    assert_eq!(
+                        st[j * BLOCK + l].to_bits(),
+                        want.to_bits(),
+                        "{nq}×{nk} ({l}, {j})"
+                    );
+                    assert_eq!(
+                        back[l * nk + j].to_bits(),
+                        want.to_bits(),
+                        "{nq}×{nk} ({l}, {j})"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn rows_become_lanes() {
