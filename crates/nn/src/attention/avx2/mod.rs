@@ -12,7 +12,9 @@
 //! - [`shift_t`], then the engine's own vectorised exp, then [`sums_t`]: the softmax
 //!   numerators and `1/Σ`;
 //! - [`c_rows`]: `O = α P V` (and `dQ = α dS K`), [`ct_rows`]: `dV = Pᵀ dO` and
-//!   `dK = α dSᵀ Q`, four rows of eight accumulators at a time.
+//!   `dK = α dSᵀ Q`, four rows of eight accumulators at a time;
+//! - [`add_rows_t`] / [`store_rows`]: a pair's bias into the transposed scores and its `dSᵀ`
+//!   back out as rows, through 8 × 8 transposes.
 //!
 //! **The same bits as the generic path.** Every product is the generic code's fused
 //! multiply-adds in the generic code's order (over the head width ascending for scores,
@@ -22,8 +24,8 @@
 //! trains to the same weights on this path, the generic one and the AVX-512 one (tests in
 //! `super::pair`). The caller checks [`available`] first.
 
-//! Files: `transpose.rs` (the 8 × 8 transposes), `products.rs` (the three products),
-//! `softmax.rs` (shift, sums, scaling).
+//! Files: `transpose.rs` (the 8 × 8 transposes: `Qᵀ`, the bias, `dS`), `products.rs` (the
+//! three products), `softmax.rs` (shift and exp, sums, scaling, `dS`).
 
 use std::arch::x86_64::*;
 

@@ -60,9 +60,10 @@ fn check(op: &str, st: &[f32], nk: usize, nq: usize) {
 }
 
 /// Per query lane `l < nq` of the transposed scores `st` (`nk` rows of [`BLOCK`] lanes): the
-/// maximum over the keys into `max[l]`, then every score replaced by `e^(s − max)` (by 0
-/// where the maximum is `-inf`: every key excluded). Lanes from `nq` to the next multiple
-/// of eight are computed too and hold nothing of use.
+/// maximum over the keys into `max[l]` (with `find_max`; else `max` holds the forward's,
+/// as backward recomputes the probabilities), then every score replaced by `e^(s − max)`
+/// (by 0 where the maximum is `-inf`: every key excluded). Lanes from `nq` to the next
+/// multiple of eight are computed too and hold nothing of use.
 ///
 /// # Panics
 /// If `nk` is above [`MAX_KEYS`], `nq` is 0 or above 16, or `st` is too short.
