@@ -63,8 +63,8 @@ impl<T: Float> ScratchPool<T> {
 #[inline]
 fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, stride: usize) {
     if dh == 16 {
-        // The model's head width: fixed-size copies the compiler inlines (a runtime length
-        // is a `memcpy` call a row, a tenth of the short shapes' time).
+        // The model's head width: fixed-size copies the compiler inlines (with a runtime
+        // length each row is a call to `memcpy`).
         for (j, r) in rows.chunks_exact(16).enumerate() {
             let d: &mut [T; 16] = (&mut dst[offset + j * stride..][..16]).try_into().unwrap();
             *d = r.try_into().unwrap();

@@ -82,13 +82,6 @@ pub use products::{c_rows, ct_rows, scores_t};
 pub use softmax::{grad_scores_t, scale_t, shift_t, sums_t};
 pub use transpose::{add_rows_t, store_rows};
 
-/// What the tests of every file share.
+/// The test values the AVX-512 kernels' tests use.
 #[cfg(test)]
-mod testing {
-    /// Deterministic values in `[-1, 1]`.
-    pub fn values(len: usize, seed: usize) -> Vec<f32> {
-        (0..len)
-            .map(|i| (((i + seed) * 7919) % 101) as f32 / 50.0 - 1.0)
-            .collect()
-    }
-}
+use super::avx512::testing;

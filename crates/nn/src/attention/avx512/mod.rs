@@ -54,9 +54,9 @@ pub use products::{a_bt, c_b, ct_b};
 pub use softmax::{ScoreTerms, scores_probabilities, scores_softmax};
 pub use transpose::transpose_panels;
 
-/// What the tests of every file share.
+/// What the tests of every file share (and the AVX2 kernels' tests).
 #[cfg(test)]
-mod testing {
+pub(super) mod testing {
     /// Deterministic values in `[-1, 1]`.
     pub fn values(len: usize, seed: usize) -> Vec<f32> {
         (0..len)
