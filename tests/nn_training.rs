@@ -4,7 +4,10 @@ use std::collections::BTreeMap;
 
 use autograd::{Tape, Tensor};
 use nn::optim::{AdamW, AdamWConfig, LrSchedule, clip_grad_norm};
-use nn::weights::{WeightsError, load_safetensors, read_metadata, save_safetensors};
+use nn::weights::{
+    Stored, WeightsError, load_safetensors, read_metadata, read_tensors, save_safetensors,
+    save_tensors_as,
+};
 use nn::{
     Activation, AttentionBlock, AttentionKernel, BlockArgs, BlockConfig, Mlp, Mode, ParamStore,
 };
@@ -158,6 +161,62 @@ fn mismatched_load_names_every_mismatch() {
     );
     // Nothing was overwritten.
     assert!(other.values().iter().zip(&before).all(|(a, b)| a == b));
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+    /// Half-precision files hold every value to f16's rounding: within half a unit in the
+    /// last place (relative 2⁻¹¹) for normal values, within 2⁻²⁵ absolute below them.
+    #[test]
+    fn half_precision_files_round_each_value_to_nearest(
+        values in proptest::collection::vec(-60000.0f32..60000.0, 1..40),
+        scale in proptest::prelude::prop_oneof![proptest::prelude::Just(1.0f32), proptest::prelude::Just(1e-4f32), proptest::prelude::Just(1e-7f32)],
+    ) {
+        let values: Vec<f32> = values.iter().map(|v| v * scale).collect();
+        let n = values.len();
+        let tensor = Tensor::from_vec(values.clone(), &[n]);
+        let path = temp_path(&format!("half-{n}-{}.safetensors", values[0].to_bits()));
+        let meta = BTreeMap::from([("config".to_string(), "x".to_string())]);
+        save_tensors_as(&[("w", &tensor)], &path, &meta, Stored::F16).unwrap();
+        let back = read_tensors(&path).unwrap();
+        proptest::prop_assert_eq!(&back.metadata, &meta);
+        let read = back.tensors["w"].data().to_vec();
+        for (v, r) in values.iter().zip(&read) {
+            let bound = (v.abs() * 2f32.powi(-11)).max(2f32.powi(-25));
+            proptest::prop_assert!((v - r).abs() <= bound, "{v} read back as {r}");
+        }
+        proptest::prop_assert_eq!(std::fs::metadata(&path).unwrap().len() as usize, header_len(&path) + 8 + 2 * n);
+    }
+}
+
+/// The JSON header's length of a safetensors file.
+fn header_len(path: &std::path::Path) -> usize {
+    let bytes = std::fs::read(path).unwrap();
+    u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize
+}
+
+#[test]
+fn half_precision_keeps_what_it_can_hold_exactly_and_refuses_what_it_cannot() {
+    let exact = Tensor::from_vec(vec![0.5f32, -2.0, 1024.0, 0.099_975_586, 65504.0], &[5]);
+    let path = temp_path("half-exact.safetensors");
+    save_tensors_as(&[("w", &exact)], &path, &BTreeMap::new(), Stored::F16).unwrap();
+    assert_eq!(
+        read_tensors(&path).unwrap().tensors["w"].data(),
+        exact.data()
+    );
+    let big = Tensor::from_vec(vec![1.0f32, 70000.0], &[2]);
+    let path = temp_path("half-big.safetensors");
+    let err = save_tensors_as(&[("big", &big)], &path, &BTreeMap::new(), Stored::F16)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("`big`") && err.contains("flat index 1") && err.contains("half precision"),
+        "{err}"
+    );
+    assert!(
+        !path.exists(),
+        "nothing is written when a value does not fit"
+    );
 }
 
 #[test]

@@ -16,6 +16,10 @@ pub struct StreamBenchArgs {
     /// seeded weights: the time of a forward does not depend on the weights' values).
     #[arg(long)]
     checkpoint: Option<std::path::PathBuf>,
+    /// A shipped model by name (see `models/README.md`) or a checkpoint's path, instead of
+    /// `--checkpoint`.
+    #[arg(long, conflicts_with = "checkpoint")]
+    model: Option<String>,
     /// Walkers in the scene, all present in every frame.
     #[arg(long, default_value_t = 20)]
     agents: usize,
@@ -43,7 +47,12 @@ pub fn run(args: &StreamBenchArgs) -> Result<(), String> {
     if args.agents == 0 {
         return Err("--agents must be positive".into());
     }
-    let predictor = match &args.checkpoint {
+    let named = args
+        .model
+        .as_deref()
+        .map(crate::model_data::shipped_model)
+        .transpose()?;
+    let predictor = match named.as_ref().or(args.checkpoint.as_ref()) {
         Some(p) => Predictor::load(p).map_err(|e| e.to_string())?,
         None => default_predictor(args.k)?,
     }

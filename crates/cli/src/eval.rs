@@ -20,6 +20,11 @@ pub struct EvalArgs {
     /// from the file's metadata.
     #[arg(long, conflicts_with_all = ["run", "baseline"])]
     checkpoint: Option<PathBuf>,
+    /// A shipped model by name (`eth`, `hotel`, `univ`, `zara1`, `zara2`, `sim`: see
+    /// `models/README.md`) or a checkpoint's path; unless data flags are given, it reads
+    /// the data it was trained for (ETH/UCY from `$RANKFORMER_DATA`).
+    #[arg(long, conflicts_with_all = ["checkpoint", "run", "baseline"])]
+    model: Option<String>,
     /// A run directory: its best checkpoint and, unless data flags are given, the data it
     /// trained on.
     #[arg(long, conflicts_with = "baseline")]
@@ -100,7 +105,16 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
         }
         return print_all(&reports, args.format);
     }
-    let report = match (&args.checkpoint, &args.run, args.baseline) {
+    let shipped = args
+        .model
+        .as_deref()
+        .map(crate::model_data::shipped_model)
+        .transpose()?;
+    let report = match (
+        shipped.as_ref().or(args.checkpoint.as_ref()),
+        &args.run,
+        args.baseline,
+    ) {
         (Some(ckpt), _, _) => model_report(ckpt, &args.data, false, args)?,
         (None, Some(run), _) => model_report(
             &rankformer::train::RunDir::new(run).best(),
@@ -126,7 +140,9 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
         }
         (None, None, None) => {
             return Err(
-                "eval needs --checkpoint <file>, --run <dir> or --baseline cv|linear".into(),
+                "eval needs --model <name>, --checkpoint <file>, --run <dir> or --baseline \
+                 cv|linear"
+                    .into(),
             );
         }
     };

@@ -28,6 +28,7 @@ mod demo;
 mod distributed;
 mod eval;
 mod explain;
+mod export;
 mod figures;
 mod model_data;
 mod plot;
@@ -73,6 +74,9 @@ enum Command {
     /// Draw a window with the impact of each agent on the others in a spatial attention
     /// layer (`I_ij = ||α_ij·v_j||`), as a standalone SVG (and the links as CSV).
     Explain(explain::ExplainArgs),
+    /// Write a checkpoint as a model to ship: weights only, half precision unless told, no
+    /// paths of the training machine (what `models/` holds).
+    Export(export::ExportArgs),
     /// Plot a run's training curves, or a grid of scenes from a predictions file.
     Plot(plot::PlotArgs),
     /// Evaluate a tree of runs made by `scripts/reproduce.sh` and write the results document.
@@ -111,6 +115,7 @@ fn main() {
         Command::Eval(args) => eval::run(&args),
         Command::Predict(args) => predict::run(&args),
         Command::Explain(args) => explain::run(&args),
+        Command::Export(args) => export::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Report(args) => report::run(&args),
         Command::TuneRanker(args) => tune_ranker::run(&args),

@@ -7,7 +7,7 @@ use trajdata::scene::SceneConfig;
 use trajdata::window::WindowConfig;
 
 use crate::data_args::PartArg;
-use trajdata::spec::DataSpec;
+use trajdata::spec::{DataSpec, Dataset};
 
 /// A loaded model with the data settings that fit it.
 pub struct ModelOnData {
@@ -61,6 +61,10 @@ impl ModelOnData {
 /// `explain` share.
 #[derive(clap::Args)]
 pub struct ModelSource {
+    /// A shipped model by name (`eth`, `hotel`, `univ`, `zara1`, `zara2`, `sim`: see
+    /// `models/README.md`), or a checkpoint's path.
+    #[arg(long, conflicts_with_all = ["checkpoint", "run"])]
+    pub model: Option<String>,
     /// The checkpoint to run (its config comes from the file's metadata).
     #[arg(long, conflicts_with = "run")]
     pub checkpoint: Option<PathBuf>,
@@ -78,14 +82,37 @@ impl ModelSource {
         load(&self.checkpoint_path()?, flags, self.run.is_some())
     }
 
-    /// The checkpoint named: `--checkpoint`, or the best of `--run`.
+    /// The checkpoint named: `--model`, `--checkpoint`, or the best of `--run`.
     pub fn checkpoint_path(&self) -> Result<PathBuf, String> {
-        match (&self.checkpoint, &self.run) {
-            (Some(c), _) => Ok(c.clone()),
-            (None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
-            (None, None) => Err("pass --checkpoint <file> or --run <dir>".into()),
+        match (&self.model, &self.checkpoint, &self.run) {
+            (Some(m), _, _) => shipped_model(m),
+            (None, Some(c), _) => Ok(c.clone()),
+            (None, None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
+            (None, None, None) => {
+                Err("pass --model <name>, --checkpoint <file> or --run <dir>".into())
+            }
         }
     }
+}
+
+/// The file of `--model <name|path>` ([`rankformer::shipped::resolve`]).
+pub fn shipped_model(model: &str) -> Result<PathBuf, String> {
+    rankformer::shipped::resolve(model).map_err(|e| e.to_string())
+}
+
+/// The data flags with, for ETH/UCY flags that name no split, the split the model was
+/// trained for (so `--model zara1 --data <root>` reads zara1's test part).
+fn with_model_split(flags: &DataSpec, trained_on: Option<&DataSpec>) -> DataSpec {
+    let mut flags = flags.clone();
+    if let Some(own) = trained_on
+        && flags.dataset == Dataset::EthUcy
+        && own.dataset == Dataset::EthUcy
+        && flags.split.is_none()
+        && let Some(split) = &own.split
+    {
+        flags.set_split(split);
+    }
+    flags
 }
 
 /// Loads `ckpt` and resolves the data: the flags when any are given, else the `[data]`
@@ -93,6 +120,7 @@ impl ModelSource {
 /// flags' defaults then apply). Checks that the model's frame counts fit the data's.
 pub fn load(ckpt: &Path, flags: &DataSpec, data_from_run: bool) -> Result<ModelOnData, String> {
     let loaded = load_model(ckpt).map_err(|e| e.to_string())?;
+    let trained_on: Option<DataSpec> = loaded.config.data.clone().try_into().ok();
     let data: DataSpec = if flags.is_unset() {
         if !data_from_run && loaded.config.data.is_empty() {
             return Err(format!(
@@ -107,7 +135,7 @@ pub fn load(ckpt: &Path, flags: &DataSpec, data_from_run: bool) -> Result<ModelO
             .try_into()
             .map_err(|e| format!("{}: its [data] table: {e}", ckpt.display()))?
     } else {
-        flags.clone()
+        with_model_split(flags, trained_on.as_ref())
     };
     let windows = data.config()?;
     let scene = data.scene_config()?;

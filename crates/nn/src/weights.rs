@@ -91,6 +91,16 @@ pub fn save_safetensors(
     save_tensors(&named, path, metadata)
 }
 
+/// How a file stores its tensors' values. Every value is read back as f32.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stored {
+    /// IEEE single precision: the weights exactly (checkpoints).
+    F32,
+    /// IEEE half precision, rounded to nearest even: half the bytes, about three significant
+    /// digits (the shipped models). A value beyond f16's range is an error, not infinity.
+    F16,
+}
+
 /// Saves named f32 tensors with `metadata` in the header, atomically (temp file + rename):
 /// the file on disk is always either the old one or the whole new one.
 ///
@@ -101,18 +111,43 @@ pub fn save_tensors(
     path: &Path,
     metadata: &BTreeMap<String, String>,
 ) -> Result<(), WeightsError> {
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
-        .iter()
-        .map(|(name, value)| {
-            let raw = value.data().iter().flat_map(|x| x.to_le_bytes()).collect();
-            (name.to_string(), raw, value.shape().to_vec())
-        })
-        .collect();
+    save_tensors_as(tensors, path, metadata, Stored::F32)
+}
+
+/// [`save_tensors`] with the values stored as `stored`.
+///
+/// # Errors
+/// [`WeightsError::Io`] if the file cannot be written; [`WeightsError::Format`] naming the
+/// tensor and flat index of a value that `stored` cannot hold (beyond f16's ±65504).
+pub fn save_tensors_as(
+    tensors: &[(&str, &Tensor<f32>)],
+    path: &Path,
+    metadata: &BTreeMap<String, String>,
+    stored: Stored,
+) -> Result<(), WeightsError> {
+    let mut bytes: Vec<(String, Vec<u8>, Vec<usize>)> = Vec::with_capacity(tensors.len());
+    for (name, value) in tensors {
+        let raw = match stored {
+            Stored::F32 => value.data().iter().flat_map(|x| x.to_le_bytes()).collect(),
+            Stored::F16 => half_bytes(value.data()).map_err(|at| WeightsError::Format {
+                path: path.to_path_buf(),
+                message: format!(
+                    "tensor `{name}` holds {} at flat index {at}, beyond half precision's range",
+                    value.data()[at]
+                ),
+            })?,
+        };
+        bytes.push((name.to_string(), raw, value.shape().to_vec()));
+    }
+    let dtype = match stored {
+        Stored::F32 => Dtype::F32,
+        Stored::F16 => Dtype::F16,
+    };
     let views: Vec<(String, TensorView<'_>)> = bytes
         .iter()
         .map(|(name, raw, shape)| {
-            let view = TensorView::new(Dtype::F32, shape.clone(), raw)
-                .expect("sizes agree by construction");
+            let view =
+                TensorView::new(dtype, shape.clone(), raw).expect("sizes agree by construction");
             (name.clone(), view)
         })
         .collect();
@@ -126,6 +161,20 @@ pub fn save_tensors(
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// The little-endian f16 bytes of `values` (rounded to nearest even), or the index of the
+/// first value that is not finite in f16.
+fn half_bytes(values: &[f32]) -> Result<Vec<u8>, usize> {
+    let mut raw = Vec::with_capacity(values.len() * 2);
+    for (i, &v) in values.iter().enumerate() {
+        let h = half::f16::from_f32(v);
+        if !h.is_finite() {
+            return Err(i);
+        }
+        raw.extend_from_slice(&h.to_le_bytes());
+    }
+    Ok(raw)
 }
 
 /// `safetensors::serialize` takes the metadata as a `HashMap`, whose iteration order changes
@@ -157,7 +206,8 @@ fn with_sorted_header(mut buffer: Vec<u8>) -> Vec<u8> {
     buffer
 }
 
-/// Every tensor of a safetensors file (all must be f32 and finite) and its metadata.
+/// Every tensor of a safetensors file (each f32 or f16, read as f32; all finite) and its
+/// metadata.
 ///
 /// # Errors
 /// [`WeightsError::Io`] or [`WeightsError::Format`] naming the file and, for bad values,
@@ -168,17 +218,24 @@ pub fn read_tensors(path: &Path) -> Result<TensorFile, WeightsError> {
     let metadata = metadata_of(path, &bytes)?;
     let mut tensors = BTreeMap::new();
     for (name, view) in file.tensors() {
-        if view.dtype() != Dtype::F32 {
-            return Err(WeightsError::Format {
-                path: path.to_path_buf(),
-                message: format!("tensor `{name}` is {:?}, expected F32", view.dtype()),
-            });
-        }
-        let values: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        let values: Vec<f32> = match view.dtype() {
+            Dtype::F32 => view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+            Dtype::F16 => view
+                .data()
+                .chunks_exact(2)
+                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+                .collect(),
+            other => {
+                return Err(WeightsError::Format {
+                    path: path.to_path_buf(),
+                    message: format!("tensor `{name}` is {other:?}, expected F32 or F16"),
+                });
+            }
+        };
         if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
             return Err(WeightsError::Format {
                 path: path.to_path_buf(),

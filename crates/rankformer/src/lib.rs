@@ -8,6 +8,7 @@
 //! - [`rankformer_loss`]: hard winner-takes-all with ε-greedy mixing.
 //!
 //! - [`predictor::Predictor`]: load a model once, predict from plain observed tracks.
+//! - [`shipped`]: the trained models in the repository's `models/`, by name.
 //! - [`predict`]: predictions and metrics over windows.
 //! - [`train`]: the seeded, resumable training loop, checkpoints and run directories.
 
@@ -25,6 +26,7 @@ mod neighbours;
 mod own_mlp;
 pub mod predict;
 pub mod predictor;
+pub mod shipped;
 pub mod train;
 
 pub use config::{

@@ -7,7 +7,9 @@ use std::path::Path;
 use autograd::Tensor;
 use nn::ParamStore;
 use nn::optim::{AdamW, AdamWConfig};
-use nn::weights::{TensorFile, WeightsError, load_params, read_tensors, save_tensors};
+use nn::weights::{
+    Stored, TensorFile, WeightsError, load_params, read_tensors, save_tensors, save_tensors_as,
+};
 
 use super::config::RunConfig;
 use super::state::TrainState;
@@ -68,6 +70,21 @@ pub fn save_weights(
     config: &RunConfig,
     extra: &[(&str, String)],
 ) -> Result<(), CheckpointError> {
+    save_weights_as(path, store, config, extra, Stored::F32)
+}
+
+/// [`save_weights`] with the values stored as `stored` (half precision for the shipped
+/// models); [`load_model`] reads either.
+///
+/// # Errors
+/// If the file cannot be written or a weight is beyond `stored`'s range.
+pub fn save_weights_as(
+    path: &Path,
+    store: &ParamStore<f32>,
+    config: &RunConfig,
+    extra: &[(&str, String)],
+    stored: Stored,
+) -> Result<(), CheckpointError> {
     let mut meta = BTreeMap::new();
     meta.insert(CONFIG_KEY.to_string(), config.to_toml());
     for (k, v) in extra {
@@ -75,7 +92,7 @@ pub fn save_weights(
     }
     let named: Vec<(&str, &Tensor<f32>)> =
         store.iter().map(|p| (p.name.as_str(), &p.value)).collect();
-    Ok(save_tensors(&named, path, &meta)?)
+    Ok(save_tensors_as(&named, path, &meta, stored)?)
 }
 
 /// Saves everything needed to resume: weights, optimiser moments, the averaged weights
