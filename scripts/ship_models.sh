@@ -86,12 +86,13 @@ size() { awk -v b="$(stat -c %s "models/$1.safetensors")" 'BEGIN { printf "%.2f 
     cat <<EOF
 # Shipped models
 
-Made by \`scripts/ship_models.sh\` from the reproduction of \`docs/results.md\` (commit
-\`$commit\`); do not edit by hand. Use one by name wherever a checkpoint is taken:
+Exported by \`scripts/ship_models.sh\` (at commit \`$commit\`) from the runs of
+\`scripts/reproduce.sh\` that \`docs/results.md\` reports; do not edit by hand. Use one by
+name wherever a checkpoint is taken:
 
 \`\`\`bash
 rankformer eval --model zara1                        # zara1's test part from \$RANKFORMER_DATA
-rankformer predict --model zara1 --dataset csv --data my_tracks/ --out predictions.csv
+rankformer predict --model zara1 --dataset csv --data my_tracks --out predictions.csv  # my_tracks/test/*: frame agent x y, tab-separated
 rankformer predict --model zara1 --stream < tracker_rows.csv
 rankformer eval --model sim                          # the built-in simulator: no data needed
 \`\`\`
@@ -120,7 +121,7 @@ its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision
 rounded to nearest): half the bytes of the f32 checkpoint; the last two columns say what
 that changes on the test part.
 
-| name | part | top-1 ADE/FDE | min-over-K ADE/FDE | most probable mode is the best | f32 checkpoint, test: top-1 | f32: min-over-K |
+| name | part | top-1 ADE/FDE | min-over-K ADE/FDE | share of targets whose most probable mode is the best | f32 checkpoint, test: top-1 | f32: min-over-K |
 |---|---|---|---|---|---|---|
 EOF
     for name in eth hotel univ zara1 zara2 sim; do

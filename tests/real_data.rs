@@ -3,6 +3,9 @@
 //! that it skips. A small harness of its own (`harness = false`) so the skip is printed even
 //! though libtest would capture it.
 
+#[path = "common/shipped.rs"]
+mod shipped;
+
 use std::collections::{BTreeSet, HashMap, HashSet};
 use std::path::PathBuf;
 
@@ -192,8 +195,22 @@ fn ute_pixel_fixture_loads_with_a_scale() {
     }
 }
 
+/// The shipped hotel model, evaluated from `models/` on its test part, scores what
+/// `models/figures.csv` (and so `models/README.md`) states.
+fn the_shipped_hotel_model_scores_what_its_readme_states() {
+    let Some(eth_ucy) = eth_ucy_root() else {
+        return;
+    };
+    let metrics = shipped::evaluate_shipped("hotel", Part::Test, Some(eth_ucy));
+    shipped::assert_stated("hotel", "test", &metrics);
+}
+
 fn main() {
-    let tests: [(&str, fn()); 5] = [
+    let tests: [(&str, fn()); 6] = [
+        (
+            "the_shipped_hotel_model_scores_what_its_readme_states",
+            the_shipped_hotel_model_scores_what_its_readme_states,
+        ),
         (
             "ute_pixel_fixture_loads_with_a_scale",
             ute_pixel_fixture_loads_with_a_scale,
