@@ -1,7 +1,8 @@
-//! Predicts from a file of observed tracks with a trained checkpoint, through the library
-//! entry point [`rankformer::predictor::Predictor`]:
+//! Predicts from a file of observed tracks with a shipped model or a trained checkpoint,
+//! through the library entry point [`rankformer::predictor::Predictor`]:
 //!
 //! ```text
+//! cargo run --release -p rankformer --example predict_tracks -- zara1 tracks.txt
 //! cargo run --release -p rankformer --example predict_tracks -- \
 //!     runs/zara1/best.safetensors tracks.txt
 //! ```
@@ -43,10 +44,14 @@ fn parse(path: &Path) -> Result<Vec<Observation>, String> {
 
 fn run() -> Result<(), String> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [checkpoint, tracks] = &args[..] else {
-        return Err("usage: predict_tracks <checkpoint.safetensors> <tracks.txt>".into());
+    let [model, tracks] = &args[..] else {
+        return Err(
+            "usage: predict_tracks <shipped model name | checkpoint.safetensors> <tracks.txt>"
+                .into(),
+        );
     };
-    let predictor = Predictor::load(Path::new(checkpoint)).map_err(|e| e.to_string())?;
+    let path = rankformer::shipped::resolve(model).map_err(|e| e.to_string())?;
+    let predictor = Predictor::load(&path).map_err(|e| e.to_string())?;
     let out = predictor
         .predict(&parse(Path::new(tracks))?)
         .map_err(|e| format!("{tracks}: {e}"))?;
