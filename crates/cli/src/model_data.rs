@@ -115,8 +115,8 @@ fn with_model_split(flags: &DataSpec, trained_on: Option<&DataSpec>) -> DataSpec
     flags
 }
 
-/// Loads `ckpt` and resolves the data: the flags when any are given, else the `[data]`
-/// table the run trained on (required unless `data_from_run`, which allows none: the
+/// Loads `ckpt` and resolves the data: the flags when any are given (ETH/UCY flags without
+/// `--split` take the split the model trained on), else the `[data]` table the run trained on (required unless `data_from_run`, which allows none: the
 /// flags' defaults then apply). Checks that the model's frame counts fit the data's.
 pub fn load(ckpt: &Path, flags: &DataSpec, data_from_run: bool) -> Result<ModelOnData, String> {
     let loaded = load_model(ckpt).map_err(|e| e.to_string())?;
