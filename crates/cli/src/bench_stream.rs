@@ -47,13 +47,10 @@ pub fn run(args: &StreamBenchArgs) -> Result<(), String> {
     if args.agents == 0 {
         return Err("--agents must be positive".into());
     }
-    let named = args
-        .model
-        .as_deref()
-        .map(crate::model_data::shipped_model)
-        .transpose()?;
-    let predictor = match named.as_ref().or(args.checkpoint.as_ref()) {
-        Some(p) => Predictor::load(p).map_err(|e| e.to_string())?,
+    let named =
+        crate::model_data::model_or_checkpoint(args.model.as_deref(), args.checkpoint.as_ref())?;
+    let predictor = match named {
+        Some(p) => Predictor::load(&p).map_err(|e| e.to_string())?,
         None => default_predictor(args.k)?,
     }
     .with_frame_step(10);

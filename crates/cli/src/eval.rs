@@ -105,17 +105,10 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
         }
         return print_all(&reports, args.format);
     }
-    let shipped = args
-        .model
-        .as_deref()
-        .map(crate::model_data::shipped_model)
-        .transpose()?;
-    let report = match (
-        shipped.as_ref().or(args.checkpoint.as_ref()),
-        &args.run,
-        args.baseline,
-    ) {
-        (Some(ckpt), _, _) => model_report(ckpt, &args.data, false, args)?,
+    let named =
+        crate::model_data::model_or_checkpoint(args.model.as_deref(), args.checkpoint.as_ref())?;
+    let report = match (named, &args.run, args.baseline) {
+        (Some(ckpt), _, _) => model_report(&ckpt, &args.data, false, args)?,
         (None, Some(run), _) => model_report(
             &rankformer::train::RunDir::new(run).best(),
             &args.data,

@@ -84,13 +84,13 @@ impl ModelSource {
 
     /// The checkpoint named: `--model`, `--checkpoint`, or the best of `--run`.
     pub fn checkpoint_path(&self) -> Result<PathBuf, String> {
-        match (&self.model, &self.checkpoint, &self.run) {
-            (Some(m), _, _) => shipped_model(m),
-            (None, Some(c), _) => Ok(c.clone()),
-            (None, None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
-            (None, None, None) => {
-                Err("pass --model <name>, --checkpoint <file> or --run <dir>".into())
-            }
+        match (
+            model_or_checkpoint(self.model.as_deref(), self.checkpoint.as_ref())?,
+            &self.run,
+        ) {
+            (Some(file), _) => Ok(file),
+            (None, Some(r)) => Ok(rankformer::train::RunDir::new(r).best()),
+            (None, None) => Err("pass --model <name>, --checkpoint <file> or --run <dir>".into()),
         }
     }
 }
@@ -98,6 +98,18 @@ impl ModelSource {
 /// The file of `--model <name|path>` ([`rankformer::shipped::resolve`]).
 pub fn shipped_model(model: &str) -> Result<PathBuf, String> {
     rankformer::shipped::resolve(model).map_err(|e| e.to_string())
+}
+
+/// The checkpoint of a command's `--model` or `--checkpoint` flag (clap makes them
+/// exclusive), if either is given.
+pub fn model_or_checkpoint(
+    model: Option<&str>,
+    checkpoint: Option<&PathBuf>,
+) -> Result<Option<PathBuf>, String> {
+    match model {
+        Some(m) => shipped_model(m).map(Some),
+        None => Ok(checkpoint.cloned()),
+    }
 }
 
 /// The data flags with, for ETH/UCY flags that name no split, the split the model was

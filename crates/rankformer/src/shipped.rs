@@ -30,8 +30,10 @@ pub fn names_in(dir: &Path) -> Vec<String> {
         .filter_map(Result::ok)
         .filter_map(|e| {
             let path = e.path();
-            (path.extension()? == EXTENSION && path.is_file())
-                .then(|| Some(path.file_stem()?.to_str()?.to_string()))?
+            if path.extension()? != EXTENSION || !path.is_file() {
+                return None;
+            }
+            Some(path.file_stem()?.to_str()?.to_string())
         })
         .collect();
     names.sort();
