@@ -174,6 +174,14 @@ mod gradcheck {
     }
 
     fn check_with(config: &ModelConfig, distance: rankformer::DistanceSpec) {
+        check_mixed(config, distance, 0.2.into());
+    }
+
+    fn check_mixed(
+        config: &ModelConfig,
+        distance: rankformer::DistanceSpec,
+        mixing: rankformer::Mixing,
+    ) {
         let (mut store, model) = model_of(config);
         // Biases start at zero, and zero-valued inputs (padding, the last observed position,
         // e_k − e_k) would then put ReLUs exactly on their kink, where finite differences are
@@ -223,7 +231,7 @@ mod gradcheck {
         autograd::gradcheck::check_gradients(
             |v: &[Var<f64>]| {
                 let p = Binding::from_vars(v[0].tape(), v.to_vec(), Mode::Eval);
-                rankformer_loss(&model.forward(&p, &x), &x, 0.2, 1.0, distance, None).total
+                rankformer_loss(&model.forward(&p, &x), &x, mixing, 1.0, distance, None).total
             },
             &values,
             &config,
@@ -310,6 +318,19 @@ mod gradcheck {
             rankformer::DistanceSpec {
                 kind: rankformer::TrajDistance::L2,
                 endpoint_weight: 0.7,
+            },
+        );
+    }
+
+    /// The top-1 term: the ranker's most probable mode trained on every target as well.
+    #[test]
+    fn whole_loss_with_the_top1_term() {
+        check_mixed(
+            &tiny(true),
+            rankformer::TrajDistance::L2.into(),
+            rankformer::Mixing {
+                eps: 0.2,
+                top1_weight: 0.6,
             },
         );
     }
@@ -544,5 +565,66 @@ fn endpoint_term_adds_the_last_steps_distance_to_the_winner_and_l_traj() {
     assert!(
         loss.traj > plain.traj + 1e-6,
         "the endpoint term adds to L_traj"
+    );
+}
+
+/// The top-1 term at ε = 0: `L_traj` is the mean over targets of the winner's distance plus
+/// `λ` times the distance of the mode of highest `π`, recomputed here from the outputs, and
+/// `L_prob` does not change.
+#[test]
+fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
+    let (store, model) = model_of(&tiny(true));
+    let x = input();
+    let tape = Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let lambda = 0.6;
+    let mixing = rankformer::Mixing {
+        eps: 0.0,
+        top1_weight: lambda,
+    };
+    let l2 = rankformer::TrajDistance::L2;
+    let loss = rankformer_loss(&out, &x, mixing, 1.0, l2, None);
+    let plain = rankformer_loss(&out, &x, 0.0, 1.0, l2, None);
+    let (traj, lp, future, k) = (out.traj.value(), out.log_probs.value(), &x.future, 3);
+    let pred = traj.shape()[2];
+    let (mut expected, mut targets, mut differs) = (0.0, 0, 0);
+    for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+        let ade = |m: usize| {
+            (0..pred)
+                .map(|s| {
+                    let at = |c: usize| {
+                        traj.data()[((i * k + m) * pred + s) * 2 + c]
+                            - future.data()[(i * pred + s) * 2 + c]
+                    };
+                    (at(0).powi(2) + at(1).powi(2) + 1e-6).sqrt()
+                })
+                .sum::<f64>()
+                / pred as f64
+        };
+        let best = (0..k).map(ade).fold(f64::INFINITY, f64::min);
+        let top = (0..k)
+            .max_by(|&a, &b| lp.data()[i * k + a].total_cmp(&lp.data()[i * k + b]))
+            .unwrap();
+        differs += usize::from(ade(top) > best);
+        expected += best + lambda * ade(top);
+        targets += 1;
+    }
+    expected /= targets as f64;
+    assert!(
+        (loss.traj - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        loss.traj
+    );
+    assert!(
+        differs > 0,
+        "the fixture has a target whose top-1 is not its winner"
+    );
+    assert!(
+        loss.traj > plain.traj + 1e-6,
+        "the top-1 term adds to L_traj"
+    );
+    assert_eq!(
+        loss.prob, plain.prob,
+        "the ranker's target stays the winner"
     );
 }

@@ -48,6 +48,28 @@ impl From<TrajDistance> for DistanceSpec {
     }
 }
 
+/// How the modes' distances are weighted in `L_traj`: ε-greedy mixing over the winner, and an
+/// optional term for the mode the ranker would pick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Mixing {
+    /// ε: every mode gets `ε/K` of each target's weight, the winner `1 − ε` more.
+    pub eps: f64,
+    /// Not in the paper: weight `λ` of the top-1 term. The mode of highest `π_ik` (no
+    /// gradient through the choice) gets `λ` more weight on every target, so that the single
+    /// prediction the model gives is trained on every future, not only on those it wins.
+    /// 0 is the paper's loss; at K = 1 (where that mode is the winner) the term is left out.
+    pub top1_weight: f64,
+}
+
+impl From<f64> for Mixing {
+    fn from(eps: f64) -> Self {
+        Self {
+            eps,
+            top1_weight: 0.0,
+        }
+    }
+}
+
 /// `d_ik = MSE(Ŷ_ik, Y_i)` (or the mean L2 distance, see [`TrajDistance`]) over the predicted
 /// steps and both coordinates for every target agent `i` and mode `k`; `w_i = argmin_k d_ik`
 /// (no gradient); `q = (1 − ε)·onehot(w) + ε/K`; `L_traj = mean_i Σ_k q_ik d_ik`,
@@ -56,7 +78,9 @@ impl From<TrajDistance> for DistanceSpec {
 /// gradient): the ranker then learns how close each mode comes, not only which one is
 /// closest. When the output carries `winner_paths` (anchored modes), `w_i` is the mode whose
 /// path there is nearest the future instead. With an endpoint weight `w` (see [`DistanceSpec`]), `d_ik` gains `w` times the
-/// last step's distance.
+/// last step's distance. With a top-1 weight `λ` (see [`Mixing`]), `q_ik` gains `λ` at
+/// `t_i = argmax_k π_ik` (`r` does not: the ranker's target stays the winner); at K = 1,
+/// where `t_i` is the winner, the term is left out.
 ///
 /// # Panics
 /// If the batch has no target agent, or τ is not positive.
@@ -64,12 +88,13 @@ impl From<TrajDistance> for DistanceSpec {
 pub fn rankformer_loss<T: Float>(
     out: &ModelOutput<T>,
     input: &ModelInput<T>,
-    eps: f64,
+    mixing: impl Into<Mixing>,
     alpha: f64,
     distance: impl Into<DistanceSpec>,
     ranker_temperature: Option<f64>,
 ) -> Loss<T> {
     let distance = distance.into();
+    let Mixing { eps, top1_weight } = mixing.into();
     let targets: Vec<usize> = (0..input.real_agents())
         .filter(|&i| input.target[i])
         .collect();
@@ -109,20 +134,30 @@ pub fn rankformer_loss<T: Float>(
             base
         }
     });
+    let log_probs = out.log_probs.index_select(0, &targets);
     let r = match ranker_temperature {
         None => q.clone(),
         Some(tau) => soft_target(d.value(), tau, eps),
     };
+    // At K = 1 the most probable mode is the winner: the term would only rescale `L_traj`.
+    let q = if top1_weight == 0.0 || k == 1 {
+        q
+    } else {
+        let top1 = log_probs.argmax(1);
+        let lambda = T::from_f64(top1_weight);
+        Tensor::from_fn(&[mt, k], |f| {
+            let w = q.data()[f];
+            if top1.data()[f / k] == f % k {
+                w + lambda
+            } else {
+                w
+            }
+        })
+    };
     let q = d.constant_like(q);
     let r = d.constant_like(r);
     let l_traj = d.mul(&q).sum(&[1], false).mean_all();
-    let l_prob = out
-        .log_probs
-        .index_select(0, &targets)
-        .mul(&r)
-        .sum(&[1], false)
-        .mean_all()
-        .neg();
+    let l_prob = log_probs.mul(&r).sum(&[1], false).mean_all().neg();
     let total = l_traj.add(&l_prob.mul_scalar(T::from_f64(alpha)));
     Loss {
         traj: l_traj.value().item(),

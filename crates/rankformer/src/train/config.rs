@@ -37,6 +37,9 @@ pub struct TrainConfig {
     pub eps_start: f64,
     /// Fraction of the planned steps over which ε falls linearly to 0.
     pub eps_anneal_fraction: f64,
+    /// Not in the paper: weight `λ` of the top-1 term of `L_traj` (the ranker's most probable
+    /// mode trained on every target, `loss::Mixing`); 0: the paper's loss.
+    pub top1_weight: f64,
     /// Weight α of `L_prob`.
     pub alpha: f64,
     /// How `d_ik` measures a mode against the truth (`mse`, the paper's; or `l2`).
@@ -89,6 +92,7 @@ impl Default for TrainConfig {
             clip_norm: 1.0,
             eps_start: 0.5,
             eps_anneal_fraction: 0.5,
+            top1_weight: 0.0,
             alpha: 1.0,
             traj_distance: TrajDistance::L2,
             endpoint_weight: 0.0,
@@ -171,6 +175,7 @@ impl TrainConfig {
             ("clip_norm", self.clip_norm),
             ("alpha", self.alpha),
             ("endpoint_weight", self.endpoint_weight),
+            ("top1_weight", self.top1_weight),
             ("eps_anneal_fraction", self.eps_anneal_fraction),
             ("checkpoint_seconds", self.checkpoint_seconds),
         ] {

@@ -12,7 +12,7 @@ use trajdata::window::Window;
 use super::config::TrainConfig;
 use crate::config::ModelConfig;
 use crate::input::{Decode, ModelInput};
-use crate::loss::{DistanceSpec, rankformer_loss};
+use crate::loss::{DistanceSpec, Mixing, rankformer_loss};
 use crate::model::RankFormer;
 
 /// The training input of `windows`, each moved as its [`Transform`] says, batched with the
@@ -47,8 +47,8 @@ pub(crate) enum Descend {
 /// The loss a pass computes: the run's `α`, distance and ranking temperature, at ε.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct LossSpec {
-    /// ε of the ε-greedy winner mixing.
-    pub eps: f64,
+    /// ε of the ε-greedy winner mixing, and the top-1 term's weight.
+    pub mixing: Mixing,
     /// `α`, the weight of `L_prob`.
     pub alpha: f64,
     /// How `d_ik` is measured.
@@ -63,7 +63,10 @@ impl LossSpec {
     /// The loss of `train` at `eps`, descending `descend`.
     pub(crate) fn of(train: &TrainConfig, eps: f64, descend: Descend) -> Self {
         Self {
-            eps,
+            mixing: Mixing {
+                eps,
+                top1_weight: train.top1_weight,
+            },
             alpha: train.alpha,
             distance: train.distance(),
             ranker_temperature: train.ranker_temperature,
@@ -98,7 +101,7 @@ pub(crate) fn forward_backward(
     let loss = rankformer_loss(
         &model.forward(&p, x),
         x,
-        spec.eps,
+        spec.mixing,
         spec.alpha,
         spec.distance,
         spec.ranker_temperature,
