@@ -628,3 +628,34 @@ fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
         "the ranker's target stays the winner"
     );
 }
+
+/// A negative or NaN top-1 weight is a programmer error, named by the panic.
+#[test]
+#[should_panic(expected = "top-1 weight -0.5 is not a non-negative number")]
+fn a_negative_top1_weight_panics_with_its_value() {
+    let (store, model) = model_of(&tiny(true));
+    let x = input();
+    let tape = Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let mixing = rankformer::Mixing {
+        eps: 0.0,
+        top1_weight: -0.5,
+    };
+    let _ = rankformer_loss(&out, &x, mixing, 1.0, rankformer::TrajDistance::L2, None);
+}
+
+/// A `[train]` table with a negative or NaN top-1 weight is refused, naming the field.
+#[test]
+fn a_config_with_a_negative_top1_weight_is_refused_by_name() {
+    for bad in [-0.5, f64::NAN] {
+        let train = rankformer::train::TrainConfig {
+            top1_weight: bad,
+            ..Default::default()
+        };
+        let err = train.validate().unwrap_err();
+        assert!(
+            err.contains("train.top1_weight") && err.contains("non-negative"),
+            "{err}"
+        );
+    }
+}

@@ -83,7 +83,7 @@ impl From<f64> for Mixing {
 /// where `t_i` is the winner, the term is left out.
 ///
 /// # Panics
-/// If the batch has no target agent, or τ is not positive.
+/// If the batch has no target agent, τ is not positive, or λ is negative or not finite.
 #[track_caller]
 pub fn rankformer_loss<T: Float>(
     out: &ModelOutput<T>,
@@ -95,6 +95,10 @@ pub fn rankformer_loss<T: Float>(
 ) -> Loss<T> {
     let distance = distance.into();
     let Mixing { eps, top1_weight } = mixing.into();
+    assert!(
+        top1_weight.is_finite() && top1_weight >= 0.0,
+        "rankformer_loss: top-1 weight {top1_weight} is not a non-negative number"
+    );
     let targets: Vec<usize> = (0..input.real_agents())
         .filter(|&i| input.target[i])
         .collect();
