@@ -110,6 +110,33 @@ fn model_of(config: &ModelConfig) -> (ParamStore<f64>, RankFormer) {
     (store, model)
 }
 
+/// The default tiny model's outputs on [`input`] (evaluation mode, nothing recorded for a
+/// gradient), and that input.
+fn tiny_outputs() -> (rankformer::ModelOutput<f64>, ModelInput<f64>) {
+    let (store, model) = model_of(&tiny(true));
+    let x = input();
+    let tape = Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    (out, x)
+}
+
+/// `√(‖Ŷ_ims − Y_is‖² + 10⁻⁶)`: the L2 distance `rankformer_loss` measures between mode `m`
+/// of agent `i` and its future at step `s`, recomputed from the outputs.
+fn step_l2(
+    out: &rankformer::ModelOutput<f64>,
+    x: &ModelInput<f64>,
+    i: usize,
+    m: usize,
+    s: usize,
+) -> f64 {
+    let (k, pred) = (out.traj.shape()[1], out.traj.shape()[2]);
+    let at = |c: usize| {
+        out.traj.value().data()[((i * k + m) * pred + s) * 2 + c]
+            - x.future.data()[(i * pred + s) * 2 + c]
+    };
+    (at(0).powi(2) + at(1).powi(2) + 1e-6).sqrt()
+}
+
 #[test]
 fn outputs_have_the_promised_shapes_and_distributions() {
     for spatial in [true, false] {
@@ -525,30 +552,20 @@ fn soft_ranker_target_is_the_softmax_of_negative_distances() {
 /// of the smallest such sum, recomputed here from the outputs.
 #[test]
 fn endpoint_term_adds_the_last_steps_distance_to_the_winner_and_l_traj() {
-    let (store, model) = model_of(&tiny(true));
-    let x = input();
-    let tape = Tape::no_grad();
-    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let (out, x) = tiny_outputs();
     let w = 0.7;
     let spec = rankformer::DistanceSpec {
         kind: rankformer::TrajDistance::L2,
         endpoint_weight: w,
     };
     let loss = rankformer_loss(&out, &x, 0.0, 1.0, spec, None);
-    let (traj, future, k) = (out.traj.value(), &x.future, 3);
-    let pred = traj.shape()[2];
+    let (k, pred) = (3, out.traj.value().shape()[2]);
     let mut expected = 0.0;
     let mut targets = 0;
     for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
         let best = (0..k)
             .map(|m| {
-                let step = |s: usize| {
-                    let at = |c: usize| {
-                        traj.data()[((i * k + m) * pred + s) * 2 + c]
-                            - future.data()[(i * pred + s) * 2 + c]
-                    };
-                    (at(0).powi(2) + at(1).powi(2) + 1e-6).sqrt()
-                };
+                let step = |s: usize| step_l2(&out, &x, i, m, s);
                 (0..pred).map(step).sum::<f64>() / pred as f64 + w * step(pred - 1)
             })
             .fold(f64::INFINITY, f64::min);
@@ -573,10 +590,7 @@ fn endpoint_term_adds_the_last_steps_distance_to_the_winner_and_l_traj() {
 /// `L_prob` does not change.
 #[test]
 fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
-    let (store, model) = model_of(&tiny(true));
-    let x = input();
-    let tape = Tape::no_grad();
-    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let (out, x) = tiny_outputs();
     let lambda = 0.6;
     let mixing = rankformer::Mixing {
         eps: 0.0,
@@ -585,22 +599,11 @@ fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
     let l2 = rankformer::TrajDistance::L2;
     let loss = rankformer_loss(&out, &x, mixing, 1.0, l2, None);
     let plain = rankformer_loss(&out, &x, 0.0, 1.0, l2, None);
-    let (traj, lp, future, k) = (out.traj.value(), out.log_probs.value(), &x.future, 3);
-    let pred = traj.shape()[2];
+    let (lp, k, pred) = (out.log_probs.value(), 3, out.traj.value().shape()[2]);
     let (mut expected, mut targets, mut differs) = (0.0, 0, 0);
     for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
-        let ade = |m: usize| {
-            (0..pred)
-                .map(|s| {
-                    let at = |c: usize| {
-                        traj.data()[((i * k + m) * pred + s) * 2 + c]
-                            - future.data()[(i * pred + s) * 2 + c]
-                    };
-                    (at(0).powi(2) + at(1).powi(2) + 1e-6).sqrt()
-                })
-                .sum::<f64>()
-                / pred as f64
-        };
+        let ade =
+            |m: usize| (0..pred).map(|s| step_l2(&out, &x, i, m, s)).sum::<f64>() / pred as f64;
         let best = (0..k).map(ade).fold(f64::INFINITY, f64::min);
         let top = (0..k)
             .max_by(|&a, &b| lp.data()[i * k + a].total_cmp(&lp.data()[i * k + b]))
@@ -633,10 +636,7 @@ fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
 #[test]
 #[should_panic(expected = "top-1 weight -0.5 is not a non-negative number")]
 fn a_negative_top1_weight_panics_with_its_value() {
-    let (store, model) = model_of(&tiny(true));
-    let x = input();
-    let tape = Tape::no_grad();
-    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let (out, x) = tiny_outputs();
     let mixing = rankformer::Mixing {
         eps: 0.0,
         top1_weight: -0.5,
