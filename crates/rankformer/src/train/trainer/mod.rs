@@ -16,6 +16,7 @@ use super::collective::{Collective, SingleProcess};
 use super::config::RunConfig;
 use super::error::TrainError;
 use super::run_dir::RunDir;
+use super::shard_pools::ShardPools;
 use super::state::{EpochRecord, TrainState};
 use crate::model::RankFormer;
 use crate::predict::accumulate;
@@ -71,6 +72,8 @@ struct Trainer<'a> {
     last_val_seconds: f64,
     /// Rank 0's hold on the run directory: a second training into it is refused.
     _lock: Option<nn::fs::DirLock>,
+    /// The pools a step's shards run on, one thread each.
+    shard_pools: ShardPools,
 }
 
 /// The anchors of a new run (`[K, 2·T_pred]`): the k-means centres of the training targets'
@@ -355,6 +358,7 @@ impl<'a> Trainer<'a> {
             session_start: Instant::now(),
             last_val_seconds: 0.0,
             _lock: lock,
+            shard_pools: ShardPools::default(),
         })
     }
 

@@ -5,7 +5,6 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use trajdata::batch::{augmentation, shuffled};
 use trajdata::scene::Transform;
 
@@ -148,22 +147,20 @@ impl Trainer<'_> {
                 store: &self.store,
             };
             let target_counts = &self.target_counts;
-            let results: Vec<ShardResult> = shards
-                .par_iter()
-                .enumerate()
-                .map(|(s, windows)| {
-                    let shard_targets: usize =
-                        windows.iter().map(|&at| target_counts[indices[at]]).sum();
-                    // One shard keeps the step's own seed (the numbers of earlier versions).
-                    let seed = if single {
-                        step_seed
-                    } else {
-                        mix(step_seed, s as u64)
-                    };
-                    ctx.gradients(windows, indices, &augment, eps, seed)
-                        .weighted(shard_targets as f64 / local_targets.max(1) as f64)
-                })
-                .collect();
+            // Each shard on a pool of one thread of its own (`ShardPools`): its kernels run
+            // sequentially instead of waiting for the thread busy with the other shard.
+            let results: Vec<ShardResult> = self.shard_pools.map(&shards, |s, windows| {
+                let shard_targets: usize =
+                    windows.iter().map(|&at| target_counts[indices[at]]).sum();
+                // One shard keeps the step's own seed (the numbers of earlier versions).
+                let seed = if single {
+                    step_seed
+                } else {
+                    mix(step_seed, s as u64)
+                };
+                ctx.gradients(windows, indices, &augment, eps, seed)
+                    .weighted(shard_targets as f64 / local_targets.max(1) as f64)
+            });
             let mut results = results.into_iter();
             let first = results.next().expect("at least one shard");
             let (mut grads, mut parts) = (first.grads, first.parts);
