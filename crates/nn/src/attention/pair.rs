@@ -11,7 +11,8 @@
 //! `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`
 //! and `dB = dS`. Which code computes the products is the pair's [`Path`]: in f32 at the
 //! model's head width (16) with up to 64 keys (the model's temporal, decoder and spatial
-//! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them; on a CPU
+//! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them (pairs of at
+//! most 8 keys there take the AVX2 kernels, `Path::of`); on a CPU
 //! with AVX2 and FMA but no AVX-512, pairs of at most 64 keys at that width run whole in
 //! `super::pair_avx2` (the same bits); otherwise pairs with at most `small::LANES` keys take
 //! [`small`]'s register-blocked loops and longer ones faer, whose small-matrix path spends

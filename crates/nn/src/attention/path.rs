@@ -109,9 +109,14 @@ pub fn kernel_description() -> String {
             )
         };
         match (kernel_choice(), avx512::available(), avx2::available()) {
-            (KernelChoice::Auto, true, _) => {
+            (KernelChoice::Auto, true, avx2_too) => {
+                let short = if avx2_too {
+                    format!("; up to {AVX2_KEYS_ON_AVX512} keys on the avx2 kernels")
+                } else {
+                    String::new()
+                };
                 return format!(
-                    "avx512 (f32, head width {}, up to {} keys; generic loops and faer beyond)",
+                    "avx512 (f32, head width {}, up to {} keys{short}; generic loops and faer beyond)",
                     avx512::WIDTH,
                     avx512::MAX_KEYS
                 );
@@ -134,6 +139,10 @@ pub fn kernel_description() -> String {
     }
     "generic (this CPU has neither AVX-512F nor AVX2 with FMA)".to_string()
 }
+
+/// On a CPU with AVX-512F, pairs of at most this many keys run on the AVX2 kernels
+/// ([`Path::of`]).
+pub const AVX2_KEYS_ON_AVX512: usize = 8;
 
 /// Which code computes a pair's products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -160,6 +169,17 @@ impl Path {
             && lk <= super::avx512::MAX_KEYS
             && let Some(cpu) = Avx512Cpu::detect()
         {
+            // The AVX-512 kernels lay the keys along a vector's sixteen lanes, so a pair of
+            // at most eight keys leaves half of every score vector empty; the AVX2 kernels
+            // lay the queries along the lanes and waste none (the same bits either way).
+            // Measured on a Zen 4 EPYC, `bench attention`'s temporal shape (8 keys):
+            // forward 364–389 µs against 492–614, forward+backward 1192–1780 against
+            // 1446–2257 (docs/benchmarks.md).
+            if lk <= AVX2_KEYS_ON_AVX512
+                && let Some(avx2) = Avx2Cpu::detect()
+            {
+                return Path::Avx2(avx2);
+            }
             return Path::Avx512(cpu);
         }
         #[cfg(target_arch = "x86_64")]
@@ -279,4 +299,32 @@ pub fn avx512_c_b<T: Float>(
 #[inline]
 pub fn mat<T: Float>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
     MatRef::from_row_major_slice(data, rows, cols)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn short_pairs_take_the_avx2_kernels_on_an_avx512_cpu() {
+        let (Some(_), Some(_)) = (Avx512Cpu::detect(), Avx2Cpu::detect()) else {
+            eprintln!("skipped: this CPU (or RANKFORMER_KERNELS) runs no AVX-512 kernel");
+            return;
+        };
+        for lk in 1..=AVX2_KEYS_ON_AVX512 {
+            assert!(
+                matches!(Path::of::<f32>(lk, 16), Path::Avx2(_)),
+                "{lk} keys"
+            );
+        }
+        for lk in [AVX2_KEYS_ON_AVX512 + 1, 16, 54, 64] {
+            assert!(
+                matches!(Path::of::<f32>(lk, 16), Path::Avx512(_)),
+                "{lk} keys"
+            );
+        }
+        assert_eq!(Path::of::<f32>(65, 16), Path::Faer);
+        assert_eq!(Path::of::<f64>(8, 16), Path::Small);
+        assert_eq!(Path::of::<f32>(8, 32), Path::Small);
+    }
 }
