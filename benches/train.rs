@@ -1,5 +1,6 @@
-//! One RankFormer training step (forward, loss, backward, clipping, AdamW) and one inference
-//! forward, reference config, on the fixed batch of `rankformer bench train`: 8 zara1
+//! One RankFormer training step (forward, loss, backward, clipping, AdamW; as training runs
+//! it, the batch in two shards side by side, and on one tape) and one inference forward,
+//! reference config, on the fixed batch of `rankformer bench train`: 8 zara1
 //! training windows evenly spaced in the file-sorted list (needs `RANKFORMER_DATA`; without
 //! it the batch comes from the built-in simulator, which it says).
 //!
@@ -10,7 +11,7 @@ use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rankformer::Decode;
-use rankformer::bench::{TrainBencher, bench_batch};
+use rankformer::bench::{TrainBencher, bench_batch, bench_shards};
 use trajdata::eth_ucy::{Part, read_part};
 use trajdata::scene::SceneConfig;
 use trajdata::simulator::{MergeConfig, simulate, to_recording};
@@ -32,7 +33,9 @@ fn bencher() -> TrainBencher {
             b.agent_mask.iter().filter(|&&m| m).count(),
             b.target.iter().filter(|&&t| t).count()
         );
-        TrainBencher::new(&rankformer::ModelConfig::default(), &b)
+        let config = rankformer::ModelConfig::default();
+        let shards = bench_shards(&w, 8, &SceneConfig::default(), &config, 2);
+        TrainBencher::with_shards(&config, &b, &shards)
     } else {
         eprintln!("RANKFORMER_DATA unset: benchmarking on simulator windows, not zara1");
         let sim = MergeConfig::default();
@@ -50,7 +53,8 @@ fn bencher() -> TrainBencher {
             dt: 0.5,
             ..rankformer::ModelConfig::paper()
         };
-        TrainBencher::new(&config, &bench_batch(&w, 8, &scene))
+        let shards = bench_shards(&w, 8, &scene, &config, 2);
+        TrainBencher::with_shards(&config, &bench_batch(&w, 8, &scene), &shards)
     }
 }
 
@@ -59,10 +63,13 @@ fn train_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("rankformer");
     group.sample_size(20);
     group.bench_function("train_step_targets", |bench| {
+        bench.iter(|| black_box(b.sharded_step(Decode::Targets)))
+    });
+    group.bench_function("train_step_targets_one_tape", |bench| {
         bench.iter(|| black_box(b.train_step(Decode::Targets)))
     });
     group.bench_function("train_step_all_agents", |bench| {
-        bench.iter(|| black_box(b.train_step(Decode::All)))
+        bench.iter(|| black_box(b.sharded_step(Decode::All)))
     });
     group.bench_function("inference_all_agents", |bench| {
         bench.iter(|| black_box(b.inference(Decode::All)))

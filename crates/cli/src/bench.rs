@@ -165,8 +165,17 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
         // The paper's model: the work PyTorch's model.py does.
         ..rankformer::ModelConfig::paper()
     };
-    let b = rankformer::bench::bench_batch(&windows, args.scenes, &data.scene_config()?);
-    let r = rankformer::bench::bench_train(&config, &b, args.reps);
+    let scene_config = data.scene_config()?;
+    let b = rankformer::bench::bench_batch(&windows, args.scenes, &scene_config);
+    // The step as training runs it: the batch cut into `train.shards` (default) shards.
+    let shards = rankformer::bench::bench_shards(
+        &windows,
+        args.scenes,
+        &scene_config,
+        &config,
+        rankformer::train::TrainConfig::default().shards,
+    );
+    let r = rankformer::bench::bench_train(&config, &b, &shards, args.reps);
     match args.format {
         Format::Json => say!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?),
         Format::Table => {
@@ -183,9 +192,14 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
                 r.kernels
             );
             say!(
-                "  train step  {:>8.2} ms (decoding targets)   {:>8.2} ms (decoding all agents)",
+                "  train step  {:>8.2} ms (decoding targets)   {:>8.2} ms (decoding all agents), {} shards",
                 r.train_step_ms,
-                r.train_step_all_agents_ms
+                r.train_step_all_agents_ms,
+                r.shards
+            );
+            say!(
+                "  train step  {:>8.2} ms (decoding targets, one tape)",
+                r.train_step_one_tape_ms
             );
             say!(
                 "  inference   {:>8.2} ms (decoding all agents) {:>8.2} ms (decoding targets)",

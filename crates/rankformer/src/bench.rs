@@ -16,22 +16,66 @@ use crate::config::ModelConfig;
 use crate::input::{Decode, ModelInput};
 use crate::model::RankFormer;
 use crate::train::TrainConfig;
+use crate::train::balance::{balance, window_cost};
 use crate::train::pass::{Descend, LossSpec, forward_backward};
+use crate::train::shard_pools::{ShardPools, ShardResult};
 
-/// The benchmark batch: `n` windows evenly spaced (indices `j·⌊len/n⌋`) in the file-sorted
-/// list of windows with at least one fully observed agent, unrotated, uncapped — the batch
-/// `../shared/bench/torch_ref/train.py --bench-steps` builds.
-pub fn bench_batch(windows: &[Window], n: usize, scene_config: &SceneConfig) -> Batch {
+/// The benchmark's windows: `n` evenly spaced (indices `j·⌊len/n⌋`) in the file-sorted list
+/// of windows with at least one fully observed agent.
+fn bench_windows(windows: &[Window], n: usize) -> Vec<&Window> {
     let eligible: Vec<&Window> = windows
         .iter()
         .filter(|w| w.targets().next().is_some())
         .collect();
     let step = (eligible.len() / n).max(1);
-    let scenes: Vec<_> = (0..n.min(eligible.len()))
-        .map(|j| scene(eligible[j * step], scene_config, 0.0))
-        .collect();
+    (0..n.min(eligible.len()))
+        .map(|j| eligible[j * step])
+        .collect()
+}
+
+/// The windows `chosen` as one batch, unrotated, uncapped.
+fn batch_of(chosen: &[&Window], scene_config: &SceneConfig) -> Batch {
+    let scenes: Vec<_> = chosen.iter().map(|w| scene(w, scene_config, 0.0)).collect();
     let refs: Vec<_> = scenes.iter().collect();
     batch(&refs, None)
+}
+
+/// The benchmark batch: `n` windows evenly spaced (indices `j·⌊len/n⌋`) in the file-sorted
+/// list of windows with at least one fully observed agent, unrotated, uncapped — the batch
+/// `../shared/bench/torch_ref/train.py --bench-steps` builds.
+pub fn bench_batch(windows: &[Window], n: usize, scene_config: &SceneConfig) -> Batch {
+    batch_of(&bench_windows(windows, n), scene_config)
+}
+
+/// The same windows as [`bench_batch`] cut into `shards` batches as a training step cuts its
+/// batch (`train.shards`: balanced by estimated cost, [`crate::train::balance`]), each
+/// window in batch order within its shard.
+pub fn bench_shards(
+    windows: &[Window],
+    n: usize,
+    scene_config: &SceneConfig,
+    config: &ModelConfig,
+    shards: usize,
+) -> Vec<Batch> {
+    let chosen = bench_windows(windows, n);
+    let costs: Vec<u64> = chosen
+        .iter()
+        .map(|w| window_cost(w, config, None))
+        .collect();
+    let shard_of = balance(&costs, shards.clamp(1, chosen.len().max(1)));
+    (0..shards)
+        .map(|s| {
+            let mine: Vec<&Window> = chosen
+                .iter()
+                .zip(&shard_of)
+                .filter(|&(_, &r)| r == s)
+                .map(|(w, _)| *w)
+                .collect();
+            mine
+        })
+        .filter(|mine| !mine.is_empty())
+        .map(|mine| batch_of(&mine, scene_config))
+        .collect()
 }
 
 /// Timings of one configuration on one batch (medians over the timed repetitions).
@@ -51,9 +95,15 @@ pub struct TrainBench {
     pub targets: usize,
     /// Agent slots after padding (`scenes × N_max`).
     pub padded_slots: usize,
+    /// Shards of the training step (`train.shards`' default: each its own tape, side by
+    /// side on the rayon workers, as training runs it).
+    pub shards: usize,
     /// Forward, backward, clipping and AdamW, decoding the targets only (what training
     /// does), ms.
     pub train_step_ms: f64,
+    /// The same step on one tape over the whole batch (the kernels' own parallelism only;
+    /// what `train_step_ms` measured before the step was sharded), ms.
+    pub train_step_one_tape_ms: f64,
     /// The same decoding every real agent (the PyTorch reference's work), ms.
     pub train_step_all_agents_ms: f64,
     /// Inference forward decoding every real agent (the reference's work), ms.
@@ -92,6 +142,9 @@ pub struct TrainBencher {
     optimizer: AdamW,
     targets_only: ModelInput<f32>,
     all: ModelInput<f32>,
+    /// The batch's shards (decoding targets, decoding all), when the step is sharded.
+    shards: Vec<(ModelInput<f32>, ModelInput<f32>)>,
+    pools: ShardPools,
 }
 
 impl TrainBencher {
@@ -112,20 +165,80 @@ impl TrainBencher {
             optimizer,
             targets_only: ModelInput::from_batch_decoding(b, Decode::Targets, config.agent_frame),
             all: ModelInput::from_batch_decoding(b, Decode::All, config.agent_frame),
+            shards: Vec::new(),
+            pools: ShardPools::default(),
         }
     }
 
-    /// One training step as training takes it with the default `[train]` settings (ε at
-    /// its start, `α`, the distance, clipping, the peak learning rate): forward, loss,
-    /// backward ([`crate::train::pass`]), clipping, AdamW. Returns the loss.
+    /// As [`TrainBencher::new`], with [`TrainBencher::sharded_step`] stepping on `shards`
+    /// (the same windows as `b`, [`bench_shards`]).
+    pub fn with_shards(config: &ModelConfig, b: &Batch, shards: &[Batch]) -> Self {
+        let mut bencher = Self::new(config, b);
+        bencher.shards = shards
+            .iter()
+            .map(|s| {
+                (
+                    ModelInput::from_batch_decoding(s, Decode::Targets, config.agent_frame),
+                    ModelInput::from_batch_decoding(s, Decode::All, config.agent_frame),
+                )
+            })
+            .collect();
+        bencher
+    }
+
+    /// One training step on one tape over the whole batch (training with `shards = 1`),
+    /// with the default `[train]` settings (ε at its start, `α`, the distance, clipping, the
+    /// peak learning rate): forward, loss, backward ([`crate::train::pass`]), clipping,
+    /// AdamW. Returns the loss.
     pub fn train_step(&mut self, decode: Decode) -> f32 {
+        let (loss, grads) = self.one_tape_gradients(decode);
+        self.update(grads);
+        loss
+    }
+
+    /// One training step as training takes it on sharded batches: each shard's forward,
+    /// loss and backward on its own tape, side by side ([`ShardPools`]), the gradients
+    /// weighted by each shard's share of the targets and added in shard order, then
+    /// clipping and AdamW. Without shards, [`TrainBencher::train_step`]. Returns the loss.
+    pub fn sharded_step(&mut self, decode: Decode) -> f32 {
+        let (loss, grads) = self.sharded_gradients(decode);
+        self.update(grads);
+        loss
+    }
+
+    /// The loss and its gradient on one tape over the whole batch.
+    fn one_tape_gradients(&self, decode: Decode) -> (f32, Vec<autograd::Tensor<f32>>) {
         let t = TrainConfig::default();
         let x = input_for(&self.targets_only, &self.all, decode);
         let spec = LossSpec::of(&t, t.eps_start, Descend::Total);
-        let mut pass = forward_backward(&self.model, &self.store, x, 0, spec);
-        clip_grad_norm(&mut pass.grads, t.clip_norm);
-        self.optimizer.update(&mut self.store, &pass.grads, t.lr);
-        pass.total
+        let pass = forward_backward(&self.model, &self.store, x, 0, spec);
+        (pass.total, pass.grads)
+    }
+
+    /// The loss and its gradient as the sum of the shards' (one tape without shards).
+    fn sharded_gradients(&mut self, decode: Decode) -> (f32, Vec<autograd::Tensor<f32>>) {
+        if self.shards.len() < 2 {
+            return self.one_tape_gradients(decode);
+        }
+        let t = TrainConfig::default();
+        let spec = LossSpec::of(&t, t.eps_start, Descend::Total);
+        let targets = |x: &ModelInput<f32>| x.target.iter().filter(|&&v| v).count();
+        let total: usize = self.shards.iter().map(|(x, _)| targets(x)).sum();
+        let (model, store) = (&self.model, &self.store);
+        let results = self.pools.map(&self.shards, |s, (x_targets, x_all)| {
+            let x = input_for(x_targets, x_all, decode);
+            let w = targets(x_targets) as f64 / total.max(1) as f64;
+            ShardResult::weighted(forward_backward(model, store, x, s as u64, spec), w)
+        });
+        let sum = ShardResult::sum(results);
+        (sum.parts[0] as f32, sum.grads)
+    }
+
+    /// Clipping and AdamW at the default settings.
+    fn update(&mut self, mut grads: Vec<autograd::Tensor<f32>>) {
+        let t = TrainConfig::default();
+        clip_grad_norm(&mut grads, t.clip_norm);
+        self.optimizer.update(&mut self.store, &grads, t.lr);
     }
 
     /// One inference forward without a tape. Returns the first log-probability.
@@ -153,16 +266,20 @@ fn input_for<'a>(
     }
 }
 
-/// Times training steps and inference of `config` on `b`, `reps` repetitions each after
+/// Times training steps and inference of `config` on `b` (the step on `shards`, the same
+/// windows cut as training cuts them, [`bench_shards`]), `reps` repetitions each after
 /// warm-up.
-pub fn bench_train(config: &ModelConfig, b: &Batch, reps: usize) -> TrainBench {
-    let mut bencher = TrainBencher::new(config, b);
+pub fn bench_train(config: &ModelConfig, b: &Batch, shards: &[Batch], reps: usize) -> TrainBench {
+    let mut bencher = TrainBencher::with_shards(config, b, shards);
     let warm = reps.clamp(1, 5);
     let train_step_ms = time_ms(reps, warm, || {
+        std::hint::black_box(bencher.sharded_step(Decode::Targets));
+    });
+    let train_step_one_tape_ms = time_ms(reps, warm, || {
         std::hint::black_box(bencher.train_step(Decode::Targets));
     });
     let train_step_all_agents_ms = time_ms(reps, warm, || {
-        std::hint::black_box(bencher.train_step(Decode::All));
+        std::hint::black_box(bencher.sharded_step(Decode::All));
     });
     let inference_ms = time_ms(reps, warm, || {
         std::hint::black_box(bencher.inference(Decode::All));
@@ -178,10 +295,85 @@ pub fn bench_train(config: &ModelConfig, b: &Batch, reps: usize) -> TrainBench {
         agents: b.agent_mask.iter().filter(|&&m| m).count(),
         targets: b.target.iter().filter(|&&t| t).count(),
         padded_slots: b.scenes * b.agents,
+        shards: shards.len().max(1),
         train_step_ms,
+        train_step_one_tape_ms,
         train_step_all_agents_ms,
         inference_ms,
         inference_targets_ms,
         reps,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trajdata::simulator::{MergeConfig, simulate, to_recording};
+    use trajdata::window::{WindowConfig, windows};
+
+    /// The simulator's windows and the model and scene settings that read them.
+    fn setup() -> (Vec<Window>, ModelConfig, SceneConfig) {
+        let rec = to_recording(&simulate(&MergeConfig::default()), 0.5, "merge.csv");
+        let cut = WindowConfig::vehicle_chunks(5.0, 5.0, 0.5);
+        let w = windows(&[rec], &cut).expect("simulator windows");
+        let scene = SceneConfig {
+            obs: cut.obs,
+            dt: 0.5,
+            ..SceneConfig::default()
+        };
+        let config = ModelConfig {
+            obs: cut.obs,
+            pred: cut.pred,
+            dt: 0.5,
+            d_model: 16,
+            ffn: 32,
+            ..ModelConfig::paper()
+        };
+        (w, config, scene)
+    }
+
+    /// The sharded step descends the whole batch's mean loss: the same loss and gradient as
+    /// one tape over the batch, up to f32 rounding; the shards hold every window once.
+    #[test]
+    fn the_sharded_step_is_the_one_tape_step() {
+        let (w, config, scene) = setup();
+        let whole = bench_batch(&w, 6, &scene);
+        let shards = bench_shards(&w, 6, &scene, &config, 2);
+        assert_eq!(shards.len(), 2);
+        assert_eq!(shards.iter().map(|s| s.scenes).sum::<usize>(), whole.scenes);
+        let count = |b: &Batch| b.target.iter().filter(|&&t| t).count();
+        assert_eq!(shards.iter().map(count).sum::<usize>(), count(&whole));
+        assert!(
+            shards.iter().all(|s| count(s) > 0),
+            "a shard without targets"
+        );
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("a pool");
+        let ((l1, g1), (l2, g2)) = pool.install(|| {
+            let mut sharded = TrainBencher::with_shards(&config, &whole, &shards);
+            (
+                sharded.one_tape_gradients(Decode::Targets),
+                sharded.sharded_gradients(Decode::Targets),
+            )
+        });
+        assert!(
+            (l1 - l2).abs() <= 1e-5 * l1.abs(),
+            "loss {l1} on one tape, {l2} sharded"
+        );
+        let largest = g1
+            .iter()
+            .flat_map(|g| g.data().iter())
+            .fold(0f32, |m, v| m.max(v.abs()));
+        assert!(largest > 0.0, "a zero gradient");
+        for (a, b) in g1.iter().zip(&g2) {
+            for (x, y) in a.data().iter().zip(b.data()) {
+                assert!(
+                    (x - y).abs() <= 1e-4 * largest,
+                    "gradient {x} on one tape, {y} sharded (largest {largest})"
+                );
+            }
+        }
     }
 }

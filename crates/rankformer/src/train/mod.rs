@@ -8,7 +8,7 @@ mod error;
 pub(crate) mod pass;
 mod ranker_tune;
 mod run_dir;
-mod shard_pools;
+pub(crate) mod shard_pools;
 mod state;
 mod trainer;
 

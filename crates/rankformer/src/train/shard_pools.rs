@@ -10,7 +10,60 @@
 //! which gives the same bits as its parallel one (blocks are fixed by the shapes, not the
 //! thread count): the numbers of a run do not change.
 
+use autograd::Tensor;
 use rayon::prelude::*;
+
+use super::pass::PassResult;
+
+/// One shard's gradient of its mean loss and its loss parts `[total, traj, prob]`.
+pub(crate) struct ShardResult {
+    /// One gradient per parameter.
+    pub grads: Vec<Tensor<f32>>,
+    /// `[L, L_traj, L_prob]` of the shard.
+    pub parts: [f64; 3],
+}
+
+impl ShardResult {
+    /// A pass's gradients and parts, scaled by `w` (the shard's share of the targets).
+    pub fn weighted(pass: PassResult, w: f64) -> Self {
+        let mut r = Self {
+            grads: pass.grads,
+            parts: [pass.total as f64, pass.traj as f64, pass.prob as f64],
+        };
+        if w != 1.0 {
+            let wf = w as f32;
+            for g in &mut r.grads {
+                g.data_mut().iter_mut().for_each(|x| *x *= wf);
+            }
+            r.parts = r.parts.map(|v| v * w);
+        }
+        r
+    }
+
+    /// The shards' weighted gradients and parts added in shard order (a fixed order: the
+    /// same bits whatever ran them).
+    ///
+    /// # Panics
+    /// If there is no shard.
+    pub fn sum(results: Vec<ShardResult>) -> ShardResult {
+        let mut results = results.into_iter();
+        let mut acc = results
+            .next()
+            .expect("ShardResult::sum: at least one shard");
+        for r in results {
+            for (g, h) in acc.grads.iter_mut().zip(&r.grads) {
+                g.data_mut()
+                    .iter_mut()
+                    .zip(h.data())
+                    .for_each(|(a, b)| *a += b);
+            }
+            for (a, b) in acc.parts.iter_mut().zip(r.parts) {
+                *a += b;
+            }
+        }
+        acc
+    }
+}
 
 /// One single-thread pool per shard index, made when first needed and kept for the run.
 #[derive(Default)]

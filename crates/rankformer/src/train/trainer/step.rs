@@ -12,6 +12,7 @@ use super::Trainer;
 use crate::train::balance::balance;
 use crate::train::error::{TrainError, check_blow_up, clip_checked};
 use crate::train::pass::{Descend, LossSpec, forward_backward, training_input};
+use crate::train::shard_pools::ShardResult;
 
 /// A per-step seed from the run seed (SplitMix64 finaliser).
 fn mix(seed: u64, step: u64) -> u64 {
@@ -19,26 +20,6 @@ fn mix(seed: u64, step: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
-}
-
-/// One shard's gradient of its mean loss and its loss parts `[total, traj, prob]`.
-struct ShardResult {
-    grads: Vec<autograd::Tensor<f32>>,
-    parts: [f64; 3],
-}
-
-impl ShardResult {
-    /// Scales gradients and parts by `w` (the shard's share of the targets).
-    fn weighted(mut self, w: f64) -> Self {
-        if w != 1.0 {
-            let wf = w as f32;
-            for g in &mut self.grads {
-                g.data_mut().iter_mut().for_each(|x| *x *= wf);
-            }
-            self.parts = self.parts.map(|v| v * w);
-        }
-        self
-    }
 }
 
 /// What a shard's forward and backward read (shared, read-only, by the rayon workers).
@@ -51,7 +32,7 @@ struct ShardContext<'a> {
 
 impl ShardContext<'_> {
     /// Forward and backward of the windows `at` (positions in the step's `indices`) on a
-    /// tape of their own.
+    /// tape of their own, the result scaled by `weight` (the shard's share of the targets).
     fn gradients(
         &self,
         at: &[usize],
@@ -59,6 +40,7 @@ impl ShardContext<'_> {
         augment: &[Transform],
         eps: f64,
         seed: u64,
+        weight: f64,
     ) -> ShardResult {
         let t = &self.config.train;
         let x = training_input(
@@ -75,10 +57,7 @@ impl ShardContext<'_> {
             seed,
             LossSpec::of(t, eps, Descend::Total),
         );
-        ShardResult {
-            grads: pass.grads,
-            parts: [pass.total as f64, pass.traj as f64, pass.prob as f64],
-        }
+        ShardResult::weighted(pass, weight)
     }
 }
 
@@ -158,23 +137,10 @@ impl Trainer<'_> {
                 } else {
                     mix(step_seed, s as u64)
                 };
-                ctx.gradients(windows, indices, &augment, eps, seed)
-                    .weighted(shard_targets as f64 / local_targets.max(1) as f64)
+                let weight = shard_targets as f64 / local_targets.max(1) as f64;
+                ctx.gradients(windows, indices, &augment, eps, seed, weight)
             });
-            let mut results = results.into_iter();
-            let first = results.next().expect("at least one shard");
-            let (mut grads, mut parts) = (first.grads, first.parts);
-            for r in results {
-                for (g, h) in grads.iter_mut().zip(&r.grads) {
-                    g.data_mut()
-                        .iter_mut()
-                        .zip(h.data())
-                        .for_each(|(a, b)| *a += b);
-                }
-                for (a, b) in parts.iter_mut().zip(r.parts) {
-                    *a += b;
-                }
-            }
+            let ShardResult { mut grads, parts } = ShardResult::sum(results);
             if self.group.size() > 1 {
                 let w = weight as f32;
                 for g in &mut grads {
