@@ -206,6 +206,11 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
                 r.inference_ms,
                 r.inference_targets_ms
             );
+            say!(
+                "  inference   {:>8.2} ms (decoding all agents, {} shards side by side)",
+                r.inference_sharded_ms,
+                r.shards
+            );
         }
     }
     Ok(())

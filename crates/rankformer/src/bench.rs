@@ -110,6 +110,9 @@ pub struct TrainBench {
     pub inference_ms: f64,
     /// Inference forward decoding the targets only (what evaluation does), ms.
     pub inference_targets_ms: f64,
+    /// Inference decoding every real agent with the batch in the step's shards, one
+    /// forward each side by side (as evaluation runs its batches side by side), ms.
+    pub inference_sharded_ms: f64,
     /// Timed repetitions per figure.
     pub reps: usize,
 }
@@ -251,6 +254,25 @@ impl TrainBencher {
             .value()
             .data()[0]
     }
+
+    /// One inference forward per shard, side by side ([`ShardPools`]), without a tape;
+    /// without shards, [`TrainBencher::inference`]. Returns the first log-probability.
+    pub fn sharded_inference(&mut self, decode: Decode) -> f32 {
+        if self.shards.len() < 2 {
+            return self.inference(decode);
+        }
+        let (model, store) = (&self.model, &self.store);
+        let first = self.pools.map(&self.shards, |_, (x_targets, x_all)| {
+            let tape = Tape::no_grad();
+            let p = store.bind(&tape, Mode::Eval);
+            model
+                .forward(&p, input_for(x_targets, x_all, decode))
+                .log_probs
+                .value()
+                .data()[0]
+        });
+        first[0]
+    }
 }
 
 /// The prepared input for `decode` (a free function so a step can borrow it beside the
@@ -287,6 +309,9 @@ pub fn bench_train(config: &ModelConfig, b: &Batch, shards: &[Batch], reps: usiz
     let inference_targets_ms = time_ms(reps, warm, || {
         std::hint::black_box(bencher.inference(Decode::Targets));
     });
+    let inference_sharded_ms = time_ms(reps, warm, || {
+        std::hint::black_box(bencher.sharded_inference(Decode::All));
+    });
     TrainBench {
         r#impl: "rankformer-rs".into(),
         threads: rayon::current_num_threads(),
@@ -301,6 +326,7 @@ pub fn bench_train(config: &ModelConfig, b: &Batch, shards: &[Batch], reps: usiz
         train_step_all_agents_ms,
         inference_ms,
         inference_targets_ms,
+        inference_sharded_ms,
         reps,
     }
 }
@@ -333,7 +359,8 @@ mod tests {
     }
 
     /// The sharded step descends the whole batch's mean loss: the same loss and gradient as
-    /// one tape over the batch, up to f32 rounding; the shards hold every window once.
+    /// one tape over the batch, up to f32 rounding; the shards hold every window once; the
+    /// sharded inference runs each shard's own forward.
     #[test]
     fn the_sharded_step_is_the_one_tape_step() {
         let (w, config, scene) = setup();
@@ -351,13 +378,21 @@ mod tests {
             .num_threads(2)
             .build()
             .expect("a pool");
-        let ((l1, g1), (l2, g2)) = pool.install(|| {
+        let ((l1, g1), (l2, g2), (inferred, want)) = pool.install(|| {
             let mut sharded = TrainBencher::with_shards(&config, &whole, &shards);
+            // The sharded inference's figure is shard 0's own forward.
+            let alone = TrainBencher::new(&config, &shards[0]).inference(Decode::All);
             (
                 sharded.one_tape_gradients(Decode::Targets),
                 sharded.sharded_gradients(Decode::Targets),
+                (sharded.sharded_inference(Decode::All), alone),
             )
         });
+        assert_eq!(
+            inferred.to_bits(),
+            want.to_bits(),
+            "{inferred} against {want}"
+        );
         assert!(
             (l1 - l2).abs() <= 1e-5 * l1.abs(),
             "loss {l1} on one tape, {l2} sharded"
