@@ -11,10 +11,9 @@ use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rankformer::Decode;
-use rankformer::bench::{TrainBencher, bench_batch, bench_shards};
+use rankformer::bench::{TrainBencher, bench_batch, bench_shards, simulator_windows};
 use trajdata::eth_ucy::{Part, read_part};
 use trajdata::scene::SceneConfig;
-use trajdata::simulator::{MergeConfig, simulate, to_recording};
 use trajdata::window::{WindowConfig, windows};
 
 #[global_allocator]
@@ -38,21 +37,7 @@ fn bencher() -> TrainBencher {
         TrainBencher::with_shards(&config, &b, &shards)
     } else {
         eprintln!("RANKFORMER_DATA unset: benchmarking on simulator windows, not zara1");
-        let sim = MergeConfig::default();
-        let rec = to_recording(&simulate(&sim), 0.5, "merge.csv");
-        let cut = WindowConfig::vehicle_chunks(5.0, 5.0, 0.5);
-        let w = windows(&[rec], &cut).expect("simulator windows");
-        let scene = SceneConfig {
-            obs: cut.obs,
-            dt: 0.5,
-            ..SceneConfig::default()
-        };
-        let config = rankformer::ModelConfig {
-            obs: cut.obs,
-            pred: cut.pred,
-            dt: 0.5,
-            ..rankformer::ModelConfig::paper()
-        };
+        let (w, config, scene) = simulator_windows();
         let shards = bench_shards(&w, 8, &scene, &config, 2);
         TrainBencher::with_shards(&config, &bench_batch(&w, 8, &scene), &shards)
     }

@@ -20,6 +20,29 @@ use crate::train::balance::{balance, window_cost};
 use crate::train::pass::{Descend, LossSpec, forward_backward};
 use crate::train::shard_pools::{ShardPools, ShardResult};
 
+/// Windows of the built-in simulator (5 s observed, 5 s predicted, 0.5 s steps), the paper's
+/// model and the scene settings that read them: the benchmark batch's source where no
+/// dataset is at hand.
+pub fn simulator_windows() -> (Vec<Window>, ModelConfig, SceneConfig) {
+    use trajdata::simulator::{MergeConfig, simulate, to_recording};
+    use trajdata::window::{WindowConfig, windows};
+    let rec = to_recording(&simulate(&MergeConfig::default()), 0.5, "merge.csv");
+    let cut = WindowConfig::vehicle_chunks(5.0, 5.0, 0.5);
+    let w = windows(&[rec], &cut).expect("the simulator's windows fit its own cut");
+    let scene = SceneConfig {
+        obs: cut.obs,
+        dt: 0.5,
+        ..SceneConfig::default()
+    };
+    let config = ModelConfig {
+        obs: cut.obs,
+        pred: cut.pred,
+        dt: 0.5,
+        ..ModelConfig::paper()
+    };
+    (w, config, scene)
+}
+
 /// The benchmark's windows: `n` evenly spaced (indices `j·⌊len/n⌋`) in the file-sorted list
 /// of windows with at least one fully observed agent.
 fn bench_windows(windows: &[Window], n: usize) -> Vec<&Window> {
@@ -334,26 +357,14 @@ pub fn bench_train(config: &ModelConfig, b: &Batch, shards: &[Batch], reps: usiz
 #[cfg(test)]
 mod tests {
     use super::*;
-    use trajdata::simulator::{MergeConfig, simulate, to_recording};
-    use trajdata::window::{WindowConfig, windows};
 
-    /// The simulator's windows and the model and scene settings that read them.
+    /// The simulator's windows and the paper's model, shrunk (a test-sized forward).
     fn setup() -> (Vec<Window>, ModelConfig, SceneConfig) {
-        let rec = to_recording(&simulate(&MergeConfig::default()), 0.5, "merge.csv");
-        let cut = WindowConfig::vehicle_chunks(5.0, 5.0, 0.5);
-        let w = windows(&[rec], &cut).expect("simulator windows");
-        let scene = SceneConfig {
-            obs: cut.obs,
-            dt: 0.5,
-            ..SceneConfig::default()
-        };
+        let (w, config, scene) = simulator_windows();
         let config = ModelConfig {
-            obs: cut.obs,
-            pred: cut.pred,
-            dt: 0.5,
             d_model: 16,
             ffn: 32,
-            ..ModelConfig::paper()
+            ..config
         };
         (w, config, scene)
     }

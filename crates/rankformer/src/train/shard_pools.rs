@@ -115,12 +115,16 @@ impl ShardPools {
 mod tests {
     use super::ShardPools;
 
-    #[test]
-    fn shards_run_on_one_thread_each_and_keep_their_order() {
-        let global = rayon::ThreadPoolBuilder::new()
+    fn two_threads() -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
             .num_threads(2)
             .build()
-            .expect("a pool");
+            .expect("a pool")
+    }
+
+    #[test]
+    fn shards_run_on_one_thread_each_and_keep_their_order() {
+        let global = two_threads();
         let mut pools = ShardPools::default();
         let out = global.install(|| {
             pools.map(&[10, 20, 30], |s, &v| {
@@ -144,10 +148,7 @@ mod tests {
 
     #[test]
     fn one_shard_keeps_the_callers_pool() {
-        let global = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .expect("a pool");
+        let global = two_threads();
         let mut pools = ShardPools::default();
         let out = global.install(|| pools.map(&[7], |_, &v| (v, rayon::current_num_threads())));
         assert_eq!(out, vec![(7, 2)]);
