@@ -85,16 +85,16 @@ pub fn bench_shards(
         .iter()
         .map(|w| window_cost(w, config, None))
         .collect();
-    let shard_of = balance(&costs, shards.clamp(1, chosen.len().max(1)));
-    (0..shards)
+    let count = shards.clamp(1, chosen.len().max(1));
+    let shard_of = balance(&costs, count);
+    (0..count)
         .map(|s| {
-            let mine: Vec<&Window> = chosen
+            chosen
                 .iter()
                 .zip(&shard_of)
                 .filter(|&(_, &r)| r == s)
                 .map(|(w, _)| *w)
-                .collect();
-            mine
+                .collect::<Vec<&Window>>()
         })
         .filter(|mine| !mine.is_empty())
         .map(|mine| batch_of(&mine, scene_config))
@@ -234,10 +234,8 @@ impl TrainBencher {
 
     /// The loss and its gradient on one tape over the whole batch.
     fn one_tape_gradients(&self, decode: Decode) -> (f32, Vec<autograd::Tensor<f32>>) {
-        let t = TrainConfig::default();
         let x = input_for(&self.targets_only, &self.all, decode);
-        let spec = LossSpec::of(&t, t.eps_start, Descend::Total);
-        let pass = forward_backward(&self.model, &self.store, x, 0, spec);
+        let pass = forward_backward(&self.model, &self.store, x, 0, step_loss());
         (pass.total, pass.grads)
     }
 
@@ -246,8 +244,7 @@ impl TrainBencher {
         if self.shards.len() < 2 {
             return self.one_tape_gradients(decode);
         }
-        let t = TrainConfig::default();
-        let spec = LossSpec::of(&t, t.eps_start, Descend::Total);
+        let spec = step_loss();
         let targets = |x: &ModelInput<f32>| x.target.iter().filter(|&&v| v).count();
         let total: usize = self.shards.iter().map(|(x, _)| targets(x)).sum();
         let (model, store) = (&self.model, &self.store);
@@ -296,6 +293,12 @@ impl TrainBencher {
         });
         first[0]
     }
+}
+
+/// The loss of a benchmark step: the default `[train]` settings, ε at its start.
+fn step_loss() -> LossSpec {
+    let t = TrainConfig::default();
+    LossSpec::of(&t, t.eps_start, Descend::Total)
 }
 
 /// The prepared input for `decode` (a free function so a step can borrow it beside the

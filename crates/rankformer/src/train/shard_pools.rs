@@ -3,9 +3,9 @@
 //!
 //! Inside the global pool every kernel splits its work over all the pool's threads (faer's
 //! parallel GEMM waits for its parts at a barrier). With two shards on two threads, each
-//! shard's kernels would then wait for the thread busy with the other shard: measured on a
-//! 2-vCPU AMD EPYC (Zen 4), a training step on 2 threads took 0.57–0.63 of its time on 1,
-//! with `sched_yield`, futex waits and faer's barrier ≈ 7% of the samples. On a pool of one
+//! shard's kernels would then wait for the thread busy with the other shard (the waiting
+//! itself — `sched_yield`, futex waits and faer's barrier — was ≈ 7% of the samples of the
+//! one-tape step on a 2-vCPU AMD EPYC, Zen 4; docs/benchmarks.md, item 25). On a pool of one
 //! thread, `rayon::current_num_threads()` is 1, so every kernel takes its sequential path,
 //! which gives the same bits as its parallel one (blocks are fixed by the shapes, not the
 //! thread count): the numbers of a run do not change.
