@@ -389,29 +389,49 @@ struct RunConfigView {
     metrics: Vec<String>,
 }
 
-/// In-process data parallelism: with `train.shards = 2` a run on 1 thread and on 2 threads
-/// writes byte-identical checkpoints and the same metrics (the shards, not the threads, fix
-/// the numbers), and the shards are real: one shard gives other weights.
+/// The tiny config with six windows a step (so that four shards are four) cut into `shards`.
+fn six_window_steps(dir: &Path, shards: usize) -> PathBuf {
+    let train = TRAIN.replace("batch_scenes = 2", "batch_scenes = 6");
+    assert_ne!(train, TRAIN, "the step's batch is set");
+    let path = dir.join(format!("shards{shards}.toml"));
+    std::fs::write(&path, format!("{TINY_MODEL}{train}shards = {shards}\n")).unwrap();
+    path
+}
+
+/// In-process data parallelism: with `train.shards = 2` (as many shards as threads) and 4
+/// (more: the workers take the next shard as they are free) a run on 1 thread and on 2
+/// threads writes byte-identical checkpoints and the same metrics, validation included (the
+/// shards, not the threads, fix the numbers), and the shards are real: one shard gives other
+/// weights.
 #[test]
 fn shards_give_the_same_run_on_one_and_two_threads() {
     let dir = scratch("shards");
-    let two = config_file(&dir, "shards = 2\n");
-    let mut runs = Vec::new();
-    for threads in ["1", "2"] {
-        let out = dir.join(format!("threads{threads}"));
-        let (code, _, err) = run(train_cmd(&two, &out).env("RAYON_NUM_THREADS", threads));
-        assert_eq!(code, 0, "{err}");
-        runs.push(out);
+    let mut two_shards = Vec::new();
+    for shards in [2, 4] {
+        let config = six_window_steps(&dir, shards);
+        let mut runs = Vec::new();
+        for threads in ["1", "2"] {
+            let out = dir.join(format!("shards{shards}-threads{threads}"));
+            let (code, _, err) = run(train_cmd(&config, &out).env("RAYON_NUM_THREADS", threads));
+            assert_eq!(code, 0, "{err}");
+            runs.push(out);
+        }
+        assert_eq!(
+            std::fs::read(runs[0].join("best.safetensors")).unwrap(),
+            std::fs::read(runs[1].join("best.safetensors")).unwrap(),
+            "shards = {shards}"
+        );
+        assert_eq!(
+            metrics_without_time(&runs[0]),
+            metrics_without_time(&runs[1]),
+            "shards = {shards}"
+        );
+        if shards == 2 {
+            two_shards = runs;
+        }
     }
-    assert_eq!(
-        std::fs::read(runs[0].join("best.safetensors")).unwrap(),
-        std::fs::read(runs[1].join("best.safetensors")).unwrap()
-    );
-    assert_eq!(
-        metrics_without_time(&runs[0]),
-        metrics_without_time(&runs[1])
-    );
-    let one = config_file(&dir, "shards = 1\n");
+    let runs = two_shards;
+    let one = six_window_steps(&dir, 1);
     let out = dir.join("one-shard");
     let (code, _, err) = run(train_cmd(&one, &out).env("RAYON_NUM_THREADS", "2"));
     assert_eq!(code, 0, "{err}");

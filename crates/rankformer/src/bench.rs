@@ -170,6 +170,9 @@ pub struct TrainBencher {
     all: ModelInput<f32>,
     /// The batch's shards (decoding targets, decoding all), when the step is sharded.
     shards: Vec<(ModelInput<f32>, ModelInput<f32>)>,
+    /// Each shard's estimated work (its agent slots and decoded targets): the order in which
+    /// the workers take them.
+    shard_costs: Vec<u64>,
     pools: ShardPools,
 }
 
@@ -192,6 +195,7 @@ impl TrainBencher {
             targets_only: ModelInput::from_batch_decoding(b, Decode::Targets, config.agent_frame),
             all: ModelInput::from_batch_decoding(b, Decode::All, config.agent_frame),
             shards: Vec::new(),
+            shard_costs: Vec::new(),
             pools: ShardPools::default(),
         }
     }
@@ -208,6 +212,10 @@ impl TrainBencher {
                     ModelInput::from_batch_decoding(s, Decode::All, config.agent_frame),
                 )
             })
+            .collect();
+        bencher.shard_costs = shards
+            .iter()
+            .map(|s| (s.scenes * s.agents + s.target.iter().filter(|&&t| t).count()) as u64)
             .collect();
         bencher
     }
@@ -248,11 +256,13 @@ impl TrainBencher {
         let targets = |x: &ModelInput<f32>| x.target.iter().filter(|&&v| v).count();
         let total: usize = self.shards.iter().map(|(x, _)| targets(x)).sum();
         let (model, store) = (&self.model, &self.store);
-        let results = self.pools.map(&self.shards, |s, (x_targets, x_all)| {
-            let x = input_for(x_targets, x_all, decode);
-            let w = targets(x_targets) as f64 / total.max(1) as f64;
-            ShardResult::weighted(forward_backward(model, store, x, s as u64, spec), w)
-        });
+        let results = self
+            .pools
+            .map(&self.shards, &self.shard_costs, |s, (x_targets, x_all)| {
+                let x = input_for(x_targets, x_all, decode);
+                let w = targets(x_targets) as f64 / total.max(1) as f64;
+                ShardResult::weighted(forward_backward(model, store, x, s as u64, spec), w)
+            });
         let sum = ShardResult::sum(results);
         (sum.parts[0] as f32, sum.grads)
     }
@@ -282,15 +292,17 @@ impl TrainBencher {
             return self.inference(decode);
         }
         let (model, store) = (&self.model, &self.store);
-        let first = self.pools.map(&self.shards, |_, (x_targets, x_all)| {
-            let tape = Tape::no_grad();
-            let p = store.bind(&tape, Mode::Eval);
-            model
-                .forward(&p, input_for(x_targets, x_all, decode))
-                .log_probs
-                .value()
-                .data()[0]
-        });
+        let first = self
+            .pools
+            .map(&self.shards, &self.shard_costs, |_, (x_targets, x_all)| {
+                let tape = Tape::no_grad();
+                let p = store.bind(&tape, Mode::Eval);
+                model
+                    .forward(&p, input_for(x_targets, x_all, decode))
+                    .log_probs
+                    .value()
+                    .data()[0]
+            });
         first[0]
     }
 }

@@ -2,7 +2,6 @@
 
 use autograd::{Tape, Tensor};
 use nn::{Mode, ParamStore};
-use rayon::prelude::*;
 use trajdata::batch::{Batch, batch};
 use trajdata::metrics::{AgentPrediction, Metrics, MetricsAccumulator};
 use trajdata::scene::{SceneConfig, Transform, scene_transformed};
@@ -11,6 +10,7 @@ use trajdata::window::Window;
 use crate::input::{Decode, ModelInput};
 use crate::mirror_average;
 use crate::model::RankFormer;
+use crate::train::shard_pools::ShardPools;
 
 /// The predictions for one window's decoded agents, in the agents' local frames.
 #[derive(Clone, Debug, Default)]
@@ -124,9 +124,11 @@ pub fn predict_windows(
 }
 
 /// One forward pass over every window, each reflected (`y → −y` about its reference) first
-/// when `mirror`. The batches of `batch_scenes` windows run in parallel on the rayon workers
-/// (each on its own tape; a batch's numbers do not depend on what runs beside it) and come
-/// back in window order, so the result is the same on any number of threads.
+/// when `mirror`. The batches of `batch_scenes` windows run on the rayon workers, one
+/// worker per thread each on a one-thread pool of its own (`ShardPools`: a batch's kernels
+/// run sequentially, and give the bits they give on any number of threads), each batch on
+/// its own tape, and come back in window order, so the result is the same on any number of
+/// threads.
 fn forward_windows(
     model: &RankFormer,
     store: &ParamStore<f32>,
@@ -136,26 +138,29 @@ fn forward_windows(
     decode: Decode,
     mirror: bool,
 ) -> Vec<WindowPrediction> {
-    let per_batch: Vec<Vec<WindowPrediction>> = windows
-        .par_chunks(batch_scenes.max(1))
-        .map(|chunk| {
-            let scenes: Vec<_> = chunk
-                .iter()
-                .map(|w| scene_transformed(w, scene_config, &Transform::mirror(mirror)))
-                .collect();
-            let refs: Vec<_> = scenes.iter().collect();
-            let b = batch(&refs, None);
-            let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
-            if x.real_agents() > 0 {
-                let tape = Tape::no_grad();
-                let p = store.bind(&tape, Mode::Eval);
-                let y = model.forward(&p, &x);
-                unpack(&b, &x, y.traj.value(), y.log_probs.value())
-            } else {
-                vec![WindowPrediction::default(); chunk.len()]
-            }
-        })
+    let chunks: Vec<&[Window]> = windows.chunks(batch_scenes.max(1)).collect();
+    // A padded batch's work: its windows times its largest window's agents.
+    let costs: Vec<u64> = chunks
+        .iter()
+        .map(|c| (c.len() * c.iter().map(|w| w.agents.len()).max().unwrap_or(0)) as u64)
         .collect();
+    let per_batch = ShardPools::default().map(&chunks, &costs, |_, chunk| {
+        let scenes: Vec<_> = chunk
+            .iter()
+            .map(|w| scene_transformed(w, scene_config, &Transform::mirror(mirror)))
+            .collect();
+        let refs: Vec<_> = scenes.iter().collect();
+        let b = batch(&refs, None);
+        let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
+        if x.real_agents() > 0 {
+            let tape = Tape::no_grad();
+            let p = store.bind(&tape, Mode::Eval);
+            let y = model.forward(&p, &x);
+            unpack(&b, &x, y.traj.value(), y.log_probs.value())
+        } else {
+            vec![WindowPrediction::default(); chunk.len()]
+        }
+    });
     per_batch.into_iter().flatten().collect()
 }
 

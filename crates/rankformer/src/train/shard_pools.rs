@@ -1,5 +1,6 @@
-//! Where a step's shards run: each on a rayon pool of one thread of its own, so that a
-//! shard's kernels run sequentially while the shards run side by side.
+//! Where a step's shards run: one worker per thread, each on a rayon pool of one thread of
+//! its own, so that a shard's kernels run sequentially while the workers run side by side,
+//! each taking the next shard until none is left.
 //!
 //! Inside the global pool every kernel splits its work over all the pool's threads (faer's
 //! parallel GEMM waits for its parts at a barrier). With two shards on two threads, each
@@ -9,6 +10,9 @@
 //! thread, `rayon::current_num_threads()` is 1, so every kernel takes its sequential path,
 //! which gives the same bits as its parallel one (blocks are fixed by the shapes, not the
 //! thread count): the numbers of a run do not change.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use autograd::Tensor;
 use rayon::prelude::*;
@@ -65,26 +69,40 @@ impl ShardResult {
     }
 }
 
-/// One single-thread pool per shard index, made when first needed and kept for the run.
+/// One single-thread pool per worker (as many as the caller's pool has threads), made when
+/// first needed and kept for the run.
 #[derive(Default)]
 pub struct ShardPools {
     pools: Vec<rayon::ThreadPool>,
 }
 
 impl ShardPools {
-    /// `f(s, &items[s])` for every shard `s`, results in shard order. With one shard, or on a
-    /// pool of one thread, on the rayon workers as they are (a single shard keeps the
-    /// kernels' own parallelism); else side by side on the rayon workers, each shard on its
-    /// own pool.
+    /// `f(s, &items[s])` for every shard `s`, results in shard order.
+    ///
+    /// With one shard, or on a pool of one thread, on the rayon workers as they are (a single
+    /// shard keeps the kernels' own parallelism). Else one worker per thread of the caller's
+    /// pool, each on a one-thread pool of its own, takes the next shard in order of `costs`
+    /// (costliest first, ties in shard order) until none is left: more shards than threads
+    /// even out unequal shards. Which worker ran a shard does not change its result.
     ///
     /// # Panics
-    /// If a pool's thread cannot be started (the operating system refused a thread).
+    /// If `costs` and `items` differ in length, or a pool's thread cannot be started (the
+    /// operating system refused a thread).
     pub fn map<T: Sync, R: Send>(
         &mut self,
         items: &[T],
+        costs: &[u64],
         f: impl Fn(usize, &T) -> R + Sync,
     ) -> Vec<R> {
-        if items.len() <= 1 || rayon::current_num_threads() <= 1 {
+        assert_eq!(
+            items.len(),
+            costs.len(),
+            "ShardPools::map: {} shards, {} costs",
+            items.len(),
+            costs.len()
+        );
+        let threads = rayon::current_num_threads();
+        if items.len() <= 1 || threads <= 1 {
             // Still on a worker of the caller's pool: kernels called from outside a pool
             // would hand every parallel loop to the pool and wait for it.
             return items
@@ -93,20 +111,39 @@ impl ShardPools {
                 .map(|(s, it)| f(s, it))
                 .collect();
         }
-        while self.pools.len() < items.len() {
+        let workers = threads.min(items.len());
+        while self.pools.len() < workers {
             let index = self.pools.len();
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
                 .thread_name(move |_| format!("rankformer-shard-{index}"))
                 .build()
-                .unwrap_or_else(|e| panic!("ShardPools: cannot start shard {index}'s thread: {e}"));
+                .unwrap_or_else(|e| {
+                    panic!("ShardPools: cannot start worker {index}'s thread: {e}")
+                });
             self.pools.push(pool);
         }
-        let pools = &self.pools;
-        items
-            .par_iter()
+        let mut order: Vec<usize> = (0..items.len()).collect();
+        order.sort_by_key(|&s| (std::cmp::Reverse(costs[s]), s));
+        let next = AtomicUsize::new(0);
+        let slots: Vec<Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
+        let pools = &self.pools[..workers];
+        pools.par_iter().for_each(|pool| {
+            pool.install(|| {
+                while let Some(&s) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let r = f(s, &items[s]);
+                    *slots[s].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+                }
+            })
+        });
+        slots
+            .into_iter()
             .enumerate()
-            .map(|(s, it)| pools[s].install(|| f(s, it)))
+            .map(|(s, m)| {
+                m.into_inner()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .unwrap_or_else(|| panic!("ShardPools::map: shard {s} did not run"))
+            })
             .collect()
     }
 }
@@ -126,31 +163,73 @@ mod tests {
     fn shards_run_on_one_thread_each_and_keep_their_order() {
         let global = two_threads();
         let mut pools = ShardPools::default();
+        let items = [10, 20, 30, 40, 50];
         let out = global.install(|| {
-            pools.map(&[10, 20, 30], |s, &v| {
+            pools.map(&items, &[1, 5, 5, 2, 3], |s, &v| {
                 (
                     s,
-                    v,
+                    v * 2,
                     rayon::current_num_threads(),
                     std::thread::current().name().map(String::from),
                 )
             })
         });
         let got: Vec<(usize, i32, usize)> = out.iter().map(|&(s, v, n, _)| (s, v, n)).collect();
-        assert_eq!(got, vec![(0, 10, 1), (1, 20, 1), (2, 30, 1)]);
-        for (s, (.., name)) in out.iter().enumerate() {
-            assert_eq!(
-                name.as_deref(),
-                Some(format!("rankformer-shard-{s}").as_str())
+        let want: Vec<(usize, i32, usize)> = (0..5).map(|s| (s, items[s] * 2, 1)).collect();
+        assert_eq!(
+            got, want,
+            "every shard once, in shard order, on a one-thread pool"
+        );
+        let mut names: Vec<String> = out.iter().filter_map(|(.., n)| n.clone()).collect();
+        names.sort();
+        names.dedup();
+        // Two workers for two threads, whatever the number of shards.
+        assert!(pools.pools.len() == 2, "{} pools", pools.pools.len());
+        for name in &names {
+            assert!(
+                name == "rankformer-shard-0" || name == "rankformer-shard-1",
+                "{name}"
             );
         }
+    }
+
+    #[test]
+    fn a_worker_takes_the_next_shard_when_it_is_free() {
+        // One costly shard and four cheap ones on two workers: the costly shard starts
+        // first and does not finish until the cheap ones have, so the other worker must run
+        // all four meanwhile (a schedule fixed in advance would leave some behind it).
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let global = two_threads();
+        let mut pools = ShardPools::default();
+        let cheap_done = AtomicUsize::new(0);
+        let out = global.install(|| {
+            pools.map(&[0u64, 1, 2, 3, 4], &[1, 1, 100, 1, 1], |s, _| {
+                if s == 2 {
+                    let give_up = std::time::Instant::now() + std::time::Duration::from_secs(60);
+                    while cheap_done.load(Ordering::SeqCst) < 4
+                        && std::time::Instant::now() < give_up
+                    {
+                        std::thread::yield_now();
+                    }
+                    cheap_done.load(Ordering::SeqCst)
+                } else {
+                    cheap_done.fetch_add(1, Ordering::SeqCst);
+                    0
+                }
+            })
+        });
+        assert_eq!(
+            out[2], 4,
+            "the cheap shards ran while the costly one was running"
+        );
     }
 
     #[test]
     fn one_shard_keeps_the_callers_pool() {
         let global = two_threads();
         let mut pools = ShardPools::default();
-        let out = global.install(|| pools.map(&[7], |_, &v| (v, rayon::current_num_threads())));
+        let out =
+            global.install(|| pools.map(&[7], &[1], |_, &v| (v, rayon::current_num_threads())));
         assert_eq!(out, vec![(7, 2)]);
         assert!(pools.pools.is_empty(), "no pool made for a single shard");
     }

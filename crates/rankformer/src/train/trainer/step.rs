@@ -118,6 +118,10 @@ impl Trainer<'_> {
                 })
                 .filter(|v: &Vec<usize>| !v.is_empty())
                 .collect();
+            let shard_costs: Vec<u64> = shards
+                .iter()
+                .map(|shard| shard.iter().map(|&at| costs[at]).sum())
+                .collect();
             let single = shards.len() == 1;
             let ctx = ShardContext {
                 config: &self.config,
@@ -126,20 +130,22 @@ impl Trainer<'_> {
                 store: &self.store,
             };
             let target_counts = &self.target_counts;
-            // Each shard on a pool of one thread of its own (`ShardPools`): its kernels run
-            // sequentially instead of waiting for the thread busy with the other shard.
-            let results: Vec<ShardResult> = self.shard_pools.map(&shards, |s, windows| {
-                let shard_targets: usize =
-                    windows.iter().map(|&at| target_counts[indices[at]]).sum();
-                // One shard keeps the step's own seed (the numbers of earlier versions).
-                let seed = if single {
-                    step_seed
-                } else {
-                    mix(step_seed, s as u64)
-                };
-                let weight = shard_targets as f64 / local_targets.max(1) as f64;
-                ctx.gradients(windows, indices, &augment, eps, seed, weight)
-            });
+            // One worker per thread, each on a pool of one thread of its own (`ShardPools`),
+            // takes the next shard, costliest first: a shard's kernels run sequentially
+            // instead of waiting for the thread busy with another shard.
+            let results: Vec<ShardResult> =
+                self.shard_pools.map(&shards, &shard_costs, |s, windows| {
+                    let shard_targets: usize =
+                        windows.iter().map(|&at| target_counts[indices[at]]).sum();
+                    // One shard keeps the step's own seed (the numbers of earlier versions).
+                    let seed = if single {
+                        step_seed
+                    } else {
+                        mix(step_seed, s as u64)
+                    };
+                    let weight = shard_targets as f64 / local_targets.max(1) as f64;
+                    ctx.gradients(windows, indices, &augment, eps, seed, weight)
+                });
             let ShardResult { mut grads, parts } = ShardResult::sum(results);
             if self.group.size() > 1 {
                 let w = weight as f32;
