@@ -45,9 +45,11 @@ pub fn layer_norm<T: Float>(
     let inv_d = T::ONE / T::from_usize(d);
     let row = |y: &mut [T], xh: &mut [T], x: &[T]| -> T {
         let (mean, rs) = moments(x, inv_d, eps);
-        for j in 0..d {
-            xh[j] = (x[j] - mean) * rs;
-            y[j] = xh[j] * g[j] + b[j];
+        // Zipped (no bounds checks) so that the row vectorises; the same operations in the
+        // same order as an indexed loop, so the same bits.
+        for ((((y, xh), &x), &g), &b) in y.iter_mut().zip(xh.iter_mut()).zip(x).zip(g).zip(b) {
+            *xh = (x - mean) * rs;
+            *y = *xh * g + b;
         }
         rs
     };
@@ -115,8 +117,8 @@ pub fn layer_norm_inference<T: Float>(
         let x = &src[c * block..][..y.len()];
         for (y, x) in y.chunks_mut(d).zip(x.chunks(d)) {
             let (mean, rs) = moments(x, inv_d, eps);
-            for j in 0..d {
-                y[j] = (x[j] - mean) * rs * g[j] + b[j];
+            for (((y, &x), &g), &b) in y.iter_mut().zip(x).zip(g).zip(b) {
+                *y = (x - mean) * rs * g + b;
             }
         }
     });
@@ -172,8 +174,8 @@ pub fn layer_norm_backward<T: Float>(
     let row = |dx: &mut [T], xh: &[T], gr: &[T], rs: T| {
         let (sum_g, sum_gx) = gain_sums(gr, gm, xh);
         let (mean_g, mean_gx) = (sum_g * inv_d, sum_gx * inv_d);
-        for j in 0..d {
-            dx[j] = rs * (gr[j] * gm[j] - mean_g - xh[j] * mean_gx);
+        for (((dx, &g), &gamma), &xh) in dx.iter_mut().zip(gr).zip(gm).zip(xh) {
+            *dx = rs * (g * gamma - mean_g - xh * mean_gx);
         }
     };
     if g.numel() >= PARALLEL_MIN_ELEMENTS {
@@ -192,9 +194,9 @@ pub fn layer_norm_backward<T: Float>(
         let mut dg = vec![T::ZERO; d];
         let mut db = vec![T::ZERO; d];
         for (xr, grr) in xh.chunks(d).zip(gr.chunks(d)) {
-            for j in 0..d {
-                dg[j] += grr[j] * xr[j];
-                db[j] += grr[j];
+            for (((dg, db), &g), &x) in dg.iter_mut().zip(db.iter_mut()).zip(grr).zip(xr) {
+                *dg += g * x;
+                *db += g;
             }
         }
         (dg, db)
@@ -236,6 +238,7 @@ fn sum_squared_deviations<T: Float>(x: &[T], mean: T) -> T {
     let mut acc = [T::ZERO; 8];
     let mut chunks = x.chunks_exact(8);
     for c in &mut chunks {
+        let c: &[T; 8] = c.try_into().expect("chunks_exact(8) yields 8 values");
         for l in 0..8 {
             let v = c[l] - mean;
             acc[l] += v * v;
@@ -258,6 +261,12 @@ fn gain_sums<T: Float>(g: &[T], gamma: &[T], xhat: &[T]) -> (T, T) {
         xhat.chunks_exact(8),
     );
     for ((gs, ms), xs) in (&mut gc).zip(&mut mc).zip(&mut xc) {
+        let lanes = "chunks_exact(8) yields 8 values";
+        let (gs, ms, xs): (&[T; 8], &[T; 8], &[T; 8]) = (
+            gs.try_into().expect(lanes),
+            ms.try_into().expect(lanes),
+            xs.try_into().expect(lanes),
+        );
         for l in 0..8 {
             let gh = gs[l] * ms[l];
             a[l] += gh;

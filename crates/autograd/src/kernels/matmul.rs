@@ -125,7 +125,7 @@ pub fn matmul<T: Float>(a: &Tensor<T>, b: &Tensor<T>, ta: bool, tb: bool) -> Ten
 }
 
 /// Rows of a [`linear`] output computed together (one sequential GEMM per block).
-const LINEAR_BLOCK_ROWS: usize = 128;
+const LINEAR_BLOCK_ROWS: usize = 512;
 
 /// `x Wᵀ + b` for `x` `[rows, in]`, `W` `[out, in]`, `b` `[out]`: each block of
 /// [`LINEAR_BLOCK_ROWS`] output rows is initialised with the bias and then accumulated into
@@ -188,7 +188,7 @@ mod tests {
 
     #[test]
     fn linear_is_x_w_transposed_plus_bias() {
-        for rows in [1, 5, 300] {
+        for rows in [1, 5, 300, 1100] {
             let x = Tensor::<f64>::from_fn(&[rows, 7], |i| (i % 13) as f64 - 6.0);
             let w = Tensor::from_fn(&[4, 7], |i| (i % 5) as f64 * 0.5 - 1.0);
             let b = Tensor::from_fn(&[4], |i| i as f64);

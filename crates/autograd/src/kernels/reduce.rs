@@ -28,8 +28,10 @@ pub fn sum_slice<T: Float>(x: &[T]) -> T {
     let mut acc = [T::ZERO; 8];
     let mut chunks = x.chunks_exact(8);
     for c in &mut chunks {
-        for (a, &v) in acc.iter_mut().zip(c) {
-            *a += v;
+        // A fixed-size lane array (no bounds checks): one vector add per chunk.
+        let c: &[T; 8] = c.try_into().expect("chunks_exact(8) yields 8 values");
+        for l in 0..8 {
+            acc[l] += c[l];
         }
     }
     let tail: T = chunks.remainder().iter().copied().sum();
