@@ -211,6 +211,26 @@ mod tests {
         assert_eq!(rows, [1.0, 2.0, 3.0].repeat(4));
     }
 
+    /// Every row of a tiled chunk is the pattern, for short and long patterns and chunks of
+    /// one row to many.
+    #[test]
+    fn tiled_chunks_repeat_the_pattern_in_every_row() {
+        for p in [2, 7, 64, 1500] {
+            let pattern: Vec<f32> = (0..p).map(|j| j as f32 * 0.5 - 3.0).collect();
+            for rows in [1, 3, 300] {
+                let mut out = Output::<f32>::new(p * rows);
+                out.chunks(p * rows, 1).for_each(|chunk| {
+                    chunk.tiled(&pattern);
+                });
+                assert_eq!(
+                    out.into_vec(),
+                    pattern.repeat(rows),
+                    "pattern {p}, rows {rows}"
+                );
+            }
+        }
+    }
+
     #[test]
     #[should_panic(expected = "never initialised")]
     fn an_untouched_chunk_is_caught() {
