@@ -125,7 +125,7 @@ pub fn matmul<T: Float>(a: &Tensor<T>, b: &Tensor<T>, ta: bool, tb: bool) -> Ten
 }
 
 /// Rows of a [`linear`] output computed together (one sequential GEMM per block).
-const LINEAR_BLOCK_ROWS: usize = 512;
+const LINEAR_BLOCK_ROWS: usize = 128;
 
 /// `x Wᵀ + b` for `x` `[rows, in]`, `W` `[out, in]`, `b` `[out]`: each block of
 /// [`LINEAR_BLOCK_ROWS`] output rows is initialised with the bias and then accumulated into
