@@ -28,7 +28,7 @@ pub fn sum_slice<T: Float>(x: &[T]) -> T {
     let mut acc = [T::ZERO; 8];
     let mut chunks = x.chunks_exact(8);
     for c in &mut chunks {
-        // A fixed-size lane array (no bounds checks): one vector add per chunk.
+        // A fixed-size lane array: no bounds checks, so the eight lanes vectorise.
         let c: &[T; 8] = c.try_into().expect("chunks_exact(8) yields 8 values");
         for l in 0..8 {
             acc[l] += c[l];
