@@ -7,17 +7,17 @@
 #                        [--only <group>/<variant>]
 #
 # <root> holds eth_ucy/ and vtp_tl/ (default: $RANKFORMER_DATA, else ../shared/data).
-# Runs: per ETH/UCY split, the full model (scripts/eth_ucy.toml) at K=6 with seeds 0, 1, 2
-# and K=1 and K=6 without inter-agent paths, at K=20 with speed residuals, an output
-# layer per mode, neighbour-token dropout and speed augmentation (scripts/eth_ucy_k20.toml), the
-# paper's model (scripts/paper.toml)
-# at K=6, and the own-states MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone
-# simulator with spatial attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at
-# once, each on one thread (RAYON_NUM_THREADS=1; two single-threaded runs use 2 cores better
-# than one run on two). Epochs per run are fixed (not minutes), so the same seed gives the
-# same numbers on any machine; the budget is stated in docs/results.md. Each config file says
-# what it changes from the defaults, and why. A finished run is kept; an interrupted one
-# resumes exactly from its last checkpoint.
+# Runs: per ETH/UCY split, the full model (scripts/eth_ucy.toml) at K=6 with seeds 0, 1, 2 and
+# K=1 and K=6 without inter-agent paths, at K=20 with speed residuals, an output layer per
+# mode, neighbour-token dropout, speed augmentation and an endpoint term
+# (scripts/eth_ucy_k20.toml), the paper's model (scripts/paper.toml) at K=6, and the own-states
+# MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
+# attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at once,
+# each on one thread (RAYON_NUM_THREADS=1; two single-threaded runs use 2 cores better than one
+# run on two). Epochs per run are fixed (not minutes), so the same seed gives the same numbers
+# on any machine; the budget is stated in docs/results.md. Each config file says what it
+# changes from the defaults, and why. A finished run is kept; an interrupted one resumes
+# exactly from its last checkpoint.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
