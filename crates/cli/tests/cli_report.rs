@@ -90,6 +90,11 @@ fn report_tables_carry_each_runs_eval_figures() {
             &[&ped[..], &["--k", "3", "--seed", seed]].concat(),
         );
     }
+    train(
+        &config,
+        &runs.join("zara1/k20"),
+        &[&ped[..], &["--k", "4", "--select", "min-ade"]].concat(),
+    );
     let mlp_config = dir.join("tiny_mlp.toml");
     std::fs::write(
         &mlp_config,
@@ -179,6 +184,22 @@ fn report_tables_carry_each_runs_eval_figures() {
     );
     assert!(doc.contains(&ranker), "{doc}\nwanted {ranker}");
     assert!(doc.contains("(uniform: ln 3 = 1.099)"));
+    // Table (c′): the K=20 run's ranker, one run, its own eval figures.
+    let k20 = eval_json(&runs.join("zara1/k20"));
+    let f = |name: &str| k20[name].as_f64().unwrap();
+    let ranker20 = format!(
+        "| zara1 | {:.1}% | {:.1}% | {:.3} | {:.1}% |",
+        100.0 * f("top1_hit_rate"),
+        100.0 * f("best_fixed_hit_rate"),
+        f("ranker_nll"),
+        100.0 * f("top1_mode_share")
+    );
+    let c20 = doc
+        .split("### (c′) What the ranker knows (full model K=4, one run, test part)")
+        .nth(1)
+        .expect("table (c′)");
+    assert!(c20.contains(&ranker20), "{c20}\nwanted {ranker20}");
+    assert!(c20.contains("(uniform: ln 4 = 1.386)"));
 
     // Vehicle table: the K=3 run's top-1 and oracle rows.
     let k3 = eval_json(&runs.join("sim/k3"));
@@ -226,7 +247,7 @@ fn report_tables_carry_each_runs_eval_figures() {
                 || l.starts_with("| zara1 | mlp")
                 || l.starts_with("| sim | k"))
             .count(),
-        6
+        7
     );
 
     // The hand-written notes come last, verbatim, marked as not made by the command.

@@ -419,7 +419,8 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
     );
     if !groups.is_empty() {
         pedestrian_tables(&mut doc, &groups, pedestrian::Part::Test);
-        ranker::ranker_table(&mut doc, &groups);
+        ranker::ranker_table(&mut doc, &groups, &SEEDS, "(c)");
+        ranker::ranker_table(&mut doc, &groups, &["k20"], "(c′)");
         pedestrian_tables(&mut doc, &groups, pedestrian::Part::Val);
     }
     let mut all: Vec<(&str, Group)> = groups;

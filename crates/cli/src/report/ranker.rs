@@ -1,17 +1,25 @@
-//! Table (c) of the results document: what the full model's ranker knows, per split.
+//! Tables (c) and (c′) of the results document: what the full model's ranker knows, per
+//! split, at K=6 (over its seeds) and at K=20.
 
 use std::fmt::Write as _;
 
-use super::{Group, SEEDS, mean_sd};
+use super::{Group, mean_sd};
 
-/// Per split, over the full K=6 model's seeds: how often the most probable mode is the best,
-/// the mean `−ln π` of the best mode against a uniform ranker's `ln K`, and how often the
-/// most probable mode is the one mode index chosen most often (100%: a constant choice).
-pub(super) fn ranker_table(doc: &mut String, groups: &[(&str, Group)]) {
+/// Per split, over the runs named `variants` (a model's seeds): how often the most probable
+/// mode is the best, the mean `−ln π` of the best mode against a uniform ranker's `ln K`, and
+/// how often the most probable mode is the one mode index chosen most often (100%: a constant
+/// choice). `title` heads the table (`### {title} What the ranker knows (...)`); nothing is
+/// written when no split has such a run.
+pub(super) fn ranker_table(
+    doc: &mut String,
+    groups: &[(&str, Group)],
+    variants: &[&str],
+    title: &str,
+) {
     let rows: Vec<(&str, [f64; 4], usize, usize)> = groups
         .iter()
         .filter_map(|(split, g)| {
-            let runs: Vec<_> = SEEDS.iter().filter_map(|s| g.runs.get(*s)).collect();
+            let runs: Vec<_> = variants.iter().filter_map(|s| g.runs.get(*s)).collect();
             let k = runs.first()?.metrics.k;
             let mean = |f: fn(&trajdata::metrics::Metrics) -> f64| {
                 mean_sd(&runs.iter().map(|r| f(&r.metrics)).collect::<Vec<_>>()).0
@@ -32,9 +40,14 @@ pub(super) fn ranker_table(doc: &mut String, groups: &[(&str, Group)]) {
     let Some(&(_, _, k, seeds)) = rows.first() else {
         return;
     };
+    let over = if seeds == 1 {
+        "one run".to_string()
+    } else {
+        format!("mean over {seeds} seeds")
+    };
     let _ = writeln!(
         doc,
-        "### (c) What the ranker knows (full model K={k}, mean over {seeds} seeds, test part)\n"
+        "### {title} What the ranker knows (full model K={k}, {over}, test part)\n"
     );
     let _ = writeln!(
         doc,
