@@ -221,6 +221,7 @@ fn training_sets_the_anchors_from_the_data_and_keeps_them_frozen() {
     let _ = std::fs::remove_dir_all(&dir);
     let data = TrainData {
         train: train_windows.clone(),
+        train_reversed: Vec::new(),
         val,
         scene: scene_cfg,
     };

@@ -97,6 +97,47 @@ fn window_and_target_counts_match_an_independent_count_on_every_split() {
     }
 }
 
+fn every_training_window_has_a_reversed_partner_on_every_split() {
+    use trajdata::reversal::reversed_partners;
+    let Some(root) = eth_ucy_root() else { return };
+    let config = WindowConfig::default();
+    for split in SPLITS {
+        let recordings = read_part(&root, split, Part::Train).unwrap();
+        let forward = windows(&recordings, &config).unwrap();
+        let back = reversed_partners(&forward, &recordings, &config).unwrap();
+        let mut extra_context = 0;
+        for (f, b) in forward.iter().zip(&back) {
+            // The targets' tracks run backwards, position for position.
+            for (ft, bt) in f.targets().zip(b.targets()) {
+                let mut reversed = ft.positions.clone();
+                reversed.reverse();
+                assert_eq!(
+                    reversed,
+                    bt.positions,
+                    "{split}: {}@{}",
+                    f.file,
+                    f.start_frame()
+                );
+            }
+            // Every context agent of a reversed window is seen in its observed frames.
+            for a in &b.agents {
+                assert!(a.positions[..8].iter().any(Option::is_some), "{split}");
+            }
+            extra_context += b
+                .agents
+                .iter()
+                .filter(|a| !f.agents.iter().any(|g| g.id == a.id))
+                .count();
+        }
+        // Some reversed windows see agents the forward window leaves out (first seen in its
+        // future): the reversal is cut from the recording, not from the forward window.
+        assert!(
+            extra_context > 0,
+            "{split}: no reversed window gained a context agent"
+        );
+    }
+}
+
 fn constant_velocity_on_zara1_is_the_published_figure() {
     let Some(root) = eth_ucy_root() else { return };
     let recordings = read_part(&root, "zara1", Part::Test).unwrap();
@@ -206,7 +247,11 @@ fn the_shipped_hotel_model_scores_what_its_readme_states() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 6] = [
+    let tests: [(&str, fn()); 7] = [
+        (
+            "every_training_window_has_a_reversed_partner_on_every_split",
+            every_training_window_has_a_reversed_partner_on_every_split,
+        ),
         (
             "the_shipped_hotel_model_scores_what_its_readme_states",
             the_shipped_hotel_model_scores_what_its_readme_states,

@@ -292,8 +292,15 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     };
     let (config, data_args) = resolve(args, &out)?;
     let load = Instant::now();
+    let train = data_args.windows(Part::Train)?;
+    let train_reversed = if config.train.reverse_augment > 0.0 {
+        data_args.reversed_windows(Part::Train, &train)?
+    } else {
+        Vec::new()
+    };
     let data = TrainData {
-        train: data_args.windows(Part::Train)?,
+        train,
+        train_reversed,
         val: data_args.windows(Part::Val)?,
         scene: data_args.scene_config()?,
     };

@@ -67,6 +67,8 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
         .unwrap_or_else(|| dir.root().join("ranker_tuned.safetensors"));
     let data = TrainData {
         train: source.data.windows(Part::Train)?,
+        // The ranker's tuning does not play windows backwards.
+        train_reversed: Vec::new(),
         val: source.data.windows(Part::Val)?,
         scene: source.scene,
     };

@@ -77,6 +77,37 @@ fn a_run_with_averaged_weights_resumes_to_the_same_numbers() {
     killed_run_resumes_exactly("resume-ema", "ema_decay = 0.9\n");
 }
 
+/// Windows played backwards (`train.reverse_augment`) are drawn from the step's seed: a kill
+/// must not change which are.
+#[test]
+fn a_run_with_time_reversal_resumes_to_the_same_numbers() {
+    killed_run_resumes_exactly("resume-reverse", "reverse_augment = 0.5\n");
+}
+
+/// Time reversal trains on other windows: the same seed gives another run with it on.
+#[test]
+fn time_reversal_changes_what_is_trained() {
+    let dir = scratch("reverse-differs");
+    let runs: Vec<Vec<String>> = ["", "reverse_augment = 1.0\n"]
+        .iter()
+        .enumerate()
+        .map(|(i, extra)| {
+            let config = config_file(&dir, extra);
+            let out = dir.join(format!("run{i}"));
+            let (code, o, err) = run(&mut train_cmd(&config, &out));
+            assert_eq!(code, 0, "{o}{err}");
+            metrics_without_time(&out)
+        })
+        .collect();
+    assert_eq!(runs[0].len(), runs[1].len());
+    assert_ne!(
+        runs[0][1..],
+        runs[1][1..],
+        "reversal left every epoch's figures unchanged"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Trains one run whole and one killed mid-epoch and resumed, `train_extra` added to the
 /// `[train]` table, and compares their metrics and checkpoints bit for bit.
 fn killed_run_resumes_exactly(name: &str, train_extra: &str) {
@@ -214,6 +245,13 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run4")));
     assert_ne!(code, 0);
     assert!(err.contains("training diverged"), "{err}");
+    let config = config_file(&dir, "reverse_augment = 1.5\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run5")));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("train.reverse_augment: must lie in [0, 1]"),
+        "{err}"
+    );
     let config = config_file(&dir, "ranker_temperature = 0.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run3")));
     assert_eq!(code, 2);

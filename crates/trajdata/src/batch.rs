@@ -131,6 +131,13 @@ pub fn augmentation(rng: &mut ChaCha8Rng, rotate: bool, mirror: bool, max_scale:
     }
 }
 
+/// Whether one training window is played backwards ([`crate::reversal`]): a coin of
+/// probability `p` from the seeded stream, drawn only when `p > 0` (so a run without time
+/// reversal draws what it drew before the option existed).
+pub fn reversal(rng: &mut ChaCha8Rng, p: f64) -> bool {
+    p > 0.0 && rng.random_bool(p.min(1.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,6 +15,7 @@
 //!   (backward differences), agent- or scene-centric; [`batch`]: padded
 //!   `[scenes, agents, frames, features]` arrays with masks, an agent cap that drops context
 //!   and never targets, seeded shuffles and rotation angles.
+//! - [`reversal`]: windows played backwards in time (a training augmentation).
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
 //! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
@@ -28,6 +29,7 @@ pub mod csv_reader;
 mod error;
 pub mod eth_ucy;
 pub mod metrics;
+pub mod reversal;
 pub mod scene;
 pub mod simulator;
 pub mod spec;

@@ -498,6 +498,19 @@ impl DataSpec {
         cached_windows(cache, &files, &settings, compute).map(|(w, _)| w)
     }
 
+    /// The windows of `part` played backwards in time, one per window of `forward` (the
+    /// part's [`windows`](Self::windows)), in its order ([`crate::reversal`]).
+    ///
+    /// # Errors
+    /// As [`load`](Self::load), and [`DataError::Invalid`] if `forward` is not this part's.
+    pub fn reversed_windows(
+        &self,
+        part: Part,
+        forward: &[Window],
+    ) -> Result<Vec<Window>, DataError> {
+        crate::reversal::reversed_partners(forward, &self.load(part)?, &self.config()?)
+    }
+
     fn dataset_name(&self) -> &'static str {
         match self.dataset {
             Dataset::EthUcy => "eth-ucy",

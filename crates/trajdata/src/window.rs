@@ -134,11 +134,24 @@ impl Window {
 
 /// Cuts one recording into windows.
 pub fn windows_of(recording: &Recording, config: &WindowConfig) -> Vec<Window> {
+    cut(recording, config, false)
+}
+
+/// The windows of [`windows_of`], or with `reversed` the same frame spans (same order, same
+/// targets) cut from the time-reversed recording ([`crate::reversal`]).
+pub(crate) fn cut(recording: &Recording, config: &WindowConfig, reversed: bool) -> Vec<Window> {
     let len = config.len();
-    let frames = recording.frames();
-    if len == 0 || frames.len() < len {
+    if len == 0 || recording.frames().len() < len {
         return Vec::new();
     }
+    let flipped;
+    let recording = if reversed {
+        flipped = crate::reversal::time_reversed(recording);
+        &flipped
+    } else {
+        recording
+    };
+    let frames = recording.frames();
     let step = recording.frame_step().unwrap_or(1);
     // Row ranges per distinct frame (rows are sorted by frame).
     let mut starts = Vec::with_capacity(frames.len() + 1);
@@ -152,7 +165,13 @@ pub fn windows_of(recording: &Recording, config: &WindowConfig) -> Vec<Window> {
     starts.push(recording.rows.len());
     let name = recording.name();
     let mut out = Vec::new();
-    for k in (0..=frames.len() - len).step_by(config.stride.max(1)) {
+    for forward_k in (0..=frames.len() - len).step_by(config.stride.max(1)) {
+        // Reversed, the span over the forward window's frames starts at the mirrored index.
+        let k = if reversed {
+            frames.len() - len - forward_k
+        } else {
+            forward_k
+        };
         let span = &frames[k..k + len];
         if config.protocol == Protocol::Strict && span[len - 1] - span[0] != (len as i64 - 1) * step
         {
@@ -182,7 +201,12 @@ pub fn windows_of(recording: &Recording, config: &WindowConfig) -> Vec<Window> {
         if agents.iter().filter(|a| a.target).count() >= config.min_targets.max(1) {
             out.push(Window {
                 file: name.clone(),
-                frames: span.to_vec(),
+                // Reversed frame ids are negated; the window lists the original ids, in the
+                // order they are played.
+                frames: span
+                    .iter()
+                    .map(|&f| if reversed { -f } else { f })
+                    .collect(),
                 agents,
             });
         }

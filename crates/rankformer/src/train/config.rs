@@ -60,6 +60,10 @@ pub struct TrainConfig {
     /// speed and acceleration times the factor: the same scene walked faster or slower).
     /// 1 (the default): no scaling.
     pub scale_augment: f64,
+    /// Not in the paper: the probability that a training window is played backwards in time
+    /// (`trajdata::reversal`: the same frames with the future as the past, cut from the
+    /// time-reversed recording). 0 (the default): never.
+    pub reverse_augment: f64,
     /// The validation figure that picks `best.safetensors`.
     pub select: Selection,
     /// Shards of each training batch, each with its own forward and backward on its own
@@ -100,6 +104,7 @@ impl Default for TrainConfig {
             rotate: false,
             mirror: false,
             scale_augment: 1.0,
+            reverse_augment: 0.0,
             select: Selection::Top1Ade,
             shards: 2,
             eval_batch_scenes: 32,
@@ -193,6 +198,12 @@ impl TrainConfig {
             return bad(
                 "scale_augment",
                 "must lie in [1, 10] (1: no scaling; 1.5 draws factors between 1/1.5 and 1.5)",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.reverse_augment) {
+            return bad(
+                "reverse_augment",
+                "must lie in [0, 1] (the probability that a training window is played backwards)",
             );
         }
         if self.clip_norm == 0.0 {

@@ -32,6 +32,9 @@ pub use events::{Event, TrainSummary};
 pub struct TrainData {
     /// Training windows.
     pub train: Vec<Window>,
+    /// `train` played backwards, window for window (`DataSpec::reversed_windows`), when
+    /// `train.reverse_augment > 0`; else empty.
+    pub train_reversed: Vec<Window>,
     /// Validation windows (best-checkpoint selection).
     pub val: Vec<Window>,
     /// How windows become scenes.
@@ -174,6 +177,15 @@ pub fn train_on(
         return Err(TrainError::EmptySplit(
             "the validation part has no window to validate on".into(),
         ));
+    }
+    if config.train.reverse_augment > 0.0 && data.train_reversed.len() != data.train.len() {
+        return Err(TrainError::Config(format!(
+            "train.reverse_augment = {} needs each of the {} training windows played backwards \
+             (got {})",
+            config.train.reverse_augment,
+            data.train.len(),
+            data.train_reversed.len()
+        )));
     }
     let (obs, pred) = (config.model.obs, config.model.pred);
     if data.scene.obs != obs {

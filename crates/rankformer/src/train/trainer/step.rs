@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trajdata::batch::{augmentation, shuffled};
+use trajdata::batch::{augmentation, reversal, shuffled};
 use trajdata::scene::Transform;
 
 use super::Trainer;
@@ -37,15 +37,22 @@ impl ShardContext<'_> {
         &self,
         at: &[usize],
         indices: &[usize],
-        augment: &[Transform],
+        augment: &[(Transform, bool)],
         eps: f64,
         seed: u64,
         weight: f64,
     ) -> ShardResult {
         let t = &self.config.train;
         let x = training_input(
-            at.iter()
-                .map(|&i| (&self.data.train[indices[i]], augment[i])),
+            at.iter().map(|&i| {
+                let (transform, reversed) = augment[i];
+                let windows = if reversed {
+                    &self.data.train_reversed
+                } else {
+                    &self.data.train
+                };
+                (&windows[indices[i]], transform)
+            }),
             &self.data.scene,
             t,
             &self.config.model,
@@ -74,9 +81,12 @@ impl Trainer<'_> {
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
         // Transforms are drawn for the whole batch, in order, so a rank's share sees the
         // transforms one process would give it.
-        let augment: Vec<Transform> = indices
+        let augment: Vec<(Transform, bool)> = indices
             .iter()
-            .map(|_| augmentation(&mut rng, t.rotate, t.mirror, t.scale_augment))
+            .map(|_| {
+                let transform = augmentation(&mut rng, t.rotate, t.mirror, t.scale_augment);
+                (transform, reversal(&mut rng, t.reverse_augment))
+            })
             .collect();
         // This rank's windows of the batch (in batch order), balanced by estimated cost.
         let costs: Vec<u64> = indices.iter().map(|&i| self.train_costs[i]).collect();
