@@ -222,6 +222,7 @@ mod gradcheck {
             activation: Activation::Gelu,
             kernel,
             cross,
+            dropout: 0.0,
         }
     }
 
@@ -271,6 +272,19 @@ mod gradcheck {
             let mut store = ParamStore::new();
             let block = AttentionBlock::new(&mut store, "blk", block_config(false, AttentionKernel::Fused), &mut rng(seed));
             check_layer(&store, x, Mode::Eval, |p, x| block.forward(p, x, axis, BlockArgs::default()).out)?;
+        }
+
+        /// Residual dropout in training: the pass's seed fixes the masks, so the block is a
+        /// smooth function of its inputs for that seed.
+        #[test]
+        fn block_with_residual_dropout_in_training(
+            x in (1..3usize, 2..4usize).prop_flat_map(|(n, t)| tensor_in(vec![n, t, 8], -1.5, 1.5)),
+            seed in 0..1000u64,
+        ) {
+            let mut store = ParamStore::new();
+            let config = BlockConfig { dropout: 0.3, ..block_config(false, AttentionKernel::Fused) };
+            let block = AttentionBlock::new(&mut store, "blk", config, &mut rng(seed));
+            check_layer(&store, x, Mode::Train { seed }, |p, x| block.forward(p, x, 1, BlockArgs::default()).out)?;
         }
 
         #[test]

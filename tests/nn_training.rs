@@ -24,6 +24,7 @@ fn block_model(seed: u64) -> (ParamStore<f32>, Vec<AttentionBlock>) {
         activation: Activation::Relu,
         kernel: AttentionKernel::Fused,
         cross: false,
+        dropout: 0.0,
     };
     let blocks = (0..2)
         .map(|i| {

@@ -5,6 +5,7 @@ use autograd::{Float, Tensor, Var};
 use rand::Rng;
 
 use crate::attention::AttentionKernel;
+use crate::dropout::dropout;
 use crate::mha::{AttentionArgs, GridAttentionOutput, MultiHeadAttention, TokenGrid};
 use crate::mlp::{Activation, FeedForward, feed_forward};
 use crate::norm::LayerNorm;
@@ -25,9 +26,14 @@ pub struct BlockConfig {
     pub kernel: AttentionKernel,
     /// Whether the block also cross-attends to a memory.
     pub cross: bool,
+    /// Residual dropout: the rate at which each sub-layer's output (attention, cross-attention,
+    /// feed-forward) is dropped before it is added to the stream, in training only
+    /// ([`crate::dropout::dropout`]). 0: none.
+    pub dropout: f64,
 }
 
-/// `x += MHA(LN(x)); [x += CrossMHA(LN(x), memory);] x += FFN(LN(x))`.
+/// `x += D(MHA(LN(x))); [x += D(CrossMHA(LN(x), memory));] x += D(FFN(LN(x)))`, `D` the
+/// residual dropout of [`BlockConfig::dropout`] (the identity outside training).
 ///
 /// Parameters: `{name}.ln1`, `{name}.attn`, (`{name}.lnc`, `{name}.cattn`), `{name}.ln2`,
 /// `{name}.ffn`.
@@ -38,6 +44,7 @@ pub struct AttentionBlock {
     cross: Option<(LayerNorm, MultiHeadAttention)>,
     ln2: LayerNorm,
     ffn: FeedForward,
+    dropout: f64,
 }
 
 /// The optional inputs of a block, in the flattened `[N, L, ..]` layout of the attended axis.
@@ -80,7 +87,12 @@ impl AttentionBlock {
             activation,
             kernel,
             cross,
+            dropout,
         } = config;
+        assert!(
+            (0.0..1.0).contains(&dropout),
+            "AttentionBlock {name}: dropout {dropout} is not in [0, 1)"
+        );
         Self {
             ln1: LayerNorm::new(store, &format!("{name}.ln1"), dim),
             attn: MultiHeadAttention::new(store, &format!("{name}.attn"), dim, heads, kernel, rng),
@@ -99,6 +111,7 @@ impl AttentionBlock {
             }),
             ln2: LayerNorm::new(store, &format!("{name}.ln2"), dim),
             ffn: feed_forward(store, &format!("{name}.ffn"), dim, ffn, activation, rng),
+            dropout,
         }
     }
 
@@ -150,7 +163,7 @@ impl AttentionBlock {
                 return_weights: args.return_weights,
             },
         );
-        let mut h = h.add(&attended.out);
+        let mut h = h.add(&dropout(p, &attended.out, self.dropout));
         if let Some((lnc, cattn)) = &self.cross {
             let Some(memory) = args.memory else {
                 panic!("AttentionBlock: a cross-attention block needs a memory")
@@ -165,9 +178,10 @@ impl AttentionBlock {
                     return_weights: false,
                 },
             );
-            h = h.add(&crossed.out);
+            h = h.add(&dropout(p, &crossed.out, self.dropout));
         }
-        let h = h.add(&self.ffn.forward(p, &self.ln2.forward(p, &h)));
+        let fed = self.ffn.forward(p, &self.ln2.forward(p, &h));
+        let h = h.add(&dropout(p, &fed, self.dropout));
         let inverse = autograd::kernels::layout::inverse_permutation(&perm);
         BlockOutput {
             out: h.reshape(&moved_shape).permute(&inverse),
@@ -198,10 +212,70 @@ impl AttentionBlock {
         let attended =
             self.attn
                 .forward_grid(p, &self.ln1.forward(p, x), grid, bias, key_padding, trace);
-        let h = x.add(&attended.out);
+        let h = x.add(&dropout(p, &attended.out, self.dropout));
+        let fed = self.ffn.forward(p, &self.ln2.forward(p, &h));
         GridAttentionOutput {
-            out: h.add(&self.ffn.forward(p, &self.ln2.forward(p, &h))),
+            out: h.add(&dropout(p, &fed, self.dropout)),
             trace: attended.trace,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Mode;
+    use autograd::Tape;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn run(dropout: f64, mode: Mode) -> Vec<f32> {
+        let mut store = ParamStore::<f32>::new();
+        let config = BlockConfig {
+            dim: 8,
+            heads: 2,
+            ffn: 16,
+            activation: crate::Activation::Relu,
+            kernel: AttentionKernel::Fused,
+            cross: false,
+            dropout,
+        };
+        let block = AttentionBlock::new(&mut store, "b", config, &mut ChaCha8Rng::seed_from_u64(3));
+        let tape = Tape::new();
+        let p = store.bind(&tape, mode);
+        let x = tape.leaf(Tensor::from_fn(&[2, 5, 8], |i| (i as f32 * 0.37).sin()));
+        block
+            .forward(&p, &x, 1, BlockArgs::default())
+            .out
+            .value()
+            .data()
+            .to_vec()
+    }
+
+    #[test]
+    fn residual_dropout_acts_in_training_only_and_follows_the_seed() {
+        let plain = run(0.0, Mode::Eval);
+        assert_eq!(
+            run(0.5, Mode::Eval),
+            plain,
+            "dropout changed an inference pass"
+        );
+        assert_eq!(
+            run(0.0, Mode::Train { seed: 1 }),
+            plain,
+            "rate 0 changed training"
+        );
+        let dropped = run(0.5, Mode::Train { seed: 1 });
+        assert_ne!(dropped, plain, "rate 0.5 left training unchanged");
+        assert_eq!(
+            run(0.5, Mode::Train { seed: 1 }),
+            dropped,
+            "same seed, other masks"
+        );
+        assert_ne!(
+            run(0.5, Mode::Train { seed: 2 }),
+            dropped,
+            "other seed, same masks"
+        );
     }
 }

@@ -72,6 +72,10 @@ pub struct ModelConfig {
     /// the pass's seeded generator), so that the decoder cannot lean on the neighbours of
     /// the training crowds alone. 0 (the default): no dropout. Inference never drops.
     pub neighbour_dropout: f64,
+    /// Not in the paper: residual dropout in every attention block (encoder, decoder,
+    /// ranker): in training only, each sub-layer's output is dropped at this rate before it
+    /// is added to the stream (`nn::BlockConfig::dropout`). 0 (the default): none.
+    pub dropout: f64,
     /// What each decoded agent's query tokens start from (before `e_k` is added).
     pub decoder_query: DecoderQuery,
     /// Not in the paper: whether each mode is a residual to a k-means prototype of the
@@ -179,6 +183,12 @@ impl ModelConfig {
                     "{} is not a probability in [0, 1) (0: no dropout)",
                     self.neighbour_dropout
                 ),
+            );
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return bad(
+                "dropout",
+                format!("{} is not a rate in [0, 1) (0: no dropout)", self.dropout),
             );
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
@@ -318,6 +328,7 @@ impl Default for ModelConfig {
             mirror_average: false,
             speed_residuals: false,
             neighbour_dropout: 0.0,
+            dropout: 0.0,
             mode_heads: false,
         }
     }
@@ -370,6 +381,7 @@ mod tests {
         );
         assert!(error(|c| c.neighbour_dropout = 1.0).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
+        assert!(error(|c| c.dropout = 1.0).starts_with("model.dropout:"));
         assert!(
             error(|c| {
                 c.mode_heads = true;

@@ -74,6 +74,7 @@ impl Transformer {
             activation: config.activation,
             kernel: config.kernel,
             cross,
+            dropout: config.dropout,
         };
         let mlp =
             |store: &mut ParamStore<T>, name: &str, i: usize, h: usize, o: usize, rng: &mut R| {
