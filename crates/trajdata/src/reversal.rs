@@ -15,14 +15,16 @@ use crate::track::{Recording, Row};
 use crate::window::windows_of;
 use crate::window::{Window, WindowConfig, cut};
 
-/// `recording` with time running backwards: frame `f` becomes `−f`, rows ordered by the new
-/// frame then agent (the [`Recording`] order).
+/// `recording` with time running backwards: frame `f` becomes `−f` (saturating: a frame id
+/// of `i64::MIN` cannot be negated, and [`reversed_partners`] then refuses the pairing
+/// rather than train on a wrong order), rows ordered by the new frame then agent (the
+/// [`Recording`] order).
 pub fn time_reversed(recording: &Recording) -> Recording {
     let mut rows: Vec<Row> = recording
         .rows
         .iter()
         .map(|r| Row {
-            frame: -r.frame,
+            frame: r.frame.saturating_neg(),
             ..*r
         })
         .collect();

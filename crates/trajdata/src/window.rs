@@ -205,7 +205,7 @@ pub(crate) fn cut(recording: &Recording, config: &WindowConfig, reversed: bool) 
                 // order they are played.
                 frames: span
                     .iter()
-                    .map(|&f| if reversed { -f } else { f })
+                    .map(|&f| if reversed { f.saturating_neg() } else { f })
                     .collect(),
                 agents,
             });
