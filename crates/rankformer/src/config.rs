@@ -74,7 +74,9 @@ pub struct ModelConfig {
     pub neighbour_dropout: f64,
     /// Not in the paper: residual dropout in every attention block (encoder, decoder,
     /// ranker): in training only, each sub-layer's output is dropped at this rate before it
-    /// is added to the stream (`nn::BlockConfig::dropout`). 0 (the default): none.
+    /// is added to the stream (`nn::BlockConfig::dropout`). 0 (the default): none. The
+    /// step-memory estimate (`crate::memory`) does not count its masks (one per sub-layer
+    /// output), so with it on a step needs somewhat more than the estimate says.
     pub dropout: f64,
     /// What each decoded agent's query tokens start from (before `e_k` is added).
     pub decoder_query: DecoderQuery,
