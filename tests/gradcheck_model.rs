@@ -357,7 +357,23 @@ mod gradcheck {
             rankformer::TrajDistance::L2.into(),
             rankformer::Mixing {
                 eps: 0.2,
+                nearest: None,
                 top1_weight: 0.6,
+            },
+        );
+    }
+
+    /// Evolving winner-takes-all: the two modes nearest each target share `L_traj` (K = 3,
+    /// `round(3^0.63) = 2`), the ranker's target the ε-greedy winner.
+    #[test]
+    fn whole_loss_with_the_nearest_modes_sharing_l_traj() {
+        check_mixed(
+            &tiny(true),
+            rankformer::TrajDistance::L2.into(),
+            rankformer::Mixing {
+                eps: 0.2,
+                nearest: Some(0.63),
+                top1_weight: 0.0,
             },
         );
     }
@@ -594,6 +610,7 @@ fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
     let lambda = 0.6;
     let mixing = rankformer::Mixing {
         eps: 0.0,
+        nearest: None,
         top1_weight: lambda,
     };
     let l2 = rankformer::TrajDistance::L2;
@@ -632,6 +649,101 @@ fn top1_term_adds_the_most_probable_modes_distance_to_l_traj() {
     );
 }
 
+/// Evolving winner-takes-all: with `n = round(K^f)` nearest modes, `L_traj` is the mean over
+/// targets of the mean distance of each target's `n` nearest modes, recomputed here from the
+/// outputs for n = 1, 2, 3 (K = 3); `L_prob` does not change; n = 1 equals the hard winner.
+#[test]
+fn the_nearest_modes_share_l_traj_equally() {
+    let (out, x) = tiny_outputs();
+    let l2 = rankformer::TrajDistance::L2;
+    let (k, pred) = (3, out.traj.value().shape()[2]);
+    let eps = 0.3;
+    let plain = rankformer_loss(&out, &x, eps, 1.0, l2, None);
+    let mut seen = Vec::new();
+    for (fraction, n) in [(0.0, 1), (0.5, 2), (0.7, 2), (1.0, 3)] {
+        assert_eq!(rankformer::nearest_count(k, fraction), n);
+        let mixing = rankformer::Mixing {
+            eps,
+            nearest: Some(fraction),
+            top1_weight: 0.0,
+        };
+        let loss = rankformer_loss(&out, &x, mixing, 1.0, l2, None);
+        let (mut expected, mut targets) = (0.0, 0);
+        for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+            let mut ade: Vec<f64> = (0..k)
+                .map(|m| (0..pred).map(|s| step_l2(&out, &x, i, m, s)).sum::<f64>() / pred as f64)
+                .collect();
+            ade.sort_by(f64::total_cmp);
+            expected += ade[..n].iter().sum::<f64>() / n as f64;
+            targets += 1;
+        }
+        expected /= targets as f64;
+        assert!(
+            (loss.traj - expected).abs() < 1e-12,
+            "n = {n}: {} vs {expected}",
+            loss.traj
+        );
+        assert_eq!(loss.prob, plain.prob, "the ranker's target stays ε-greedy");
+        seen.push(loss.traj);
+    }
+    let hard = rankformer_loss(&out, &x, 0.0, 1.0, l2, None);
+    assert!(
+        (seen[0] - hard.traj).abs() < 1e-12,
+        "n = 1 is the winner alone"
+    );
+    assert!(
+        seen[0] < seen[1] && seen[1] <= seen[2] && seen[2] < seen[3],
+        "sharing with farther modes adds to L_traj: {seen:?}"
+    );
+}
+
+/// A nearest-modes fraction outside [0, 1] is a programmer error, named by the panic.
+#[test]
+#[should_panic(expected = "nearest-modes fraction 1.5 is not in [0, 1]")]
+fn a_nearest_fraction_above_one_panics_with_its_value() {
+    let (out, x) = tiny_outputs();
+    let mixing = rankformer::Mixing {
+        eps: 0.0,
+        nearest: Some(1.5),
+        top1_weight: 0.0,
+    };
+    let _ = rankformer_loss(&out, &x, mixing, 1.0, rankformer::TrajDistance::L2, None);
+}
+
+/// The trainer's mixing under `winner_mixing = "evolving"`: the fraction is `ε/ε_start`, so
+/// all K modes share at the start and the winner alone once ε is 0; the paper's mix has none.
+#[test]
+fn evolving_mixing_follows_the_eps_schedule() {
+    use rankformer::train::{TrainConfig, WinnerMixing};
+    let train = TrainConfig {
+        winner_mixing: WinnerMixing::Evolving,
+        eps_start: 0.5,
+        ..Default::default()
+    };
+    let (start, end) = (train.eps_at(0, 100), train.eps_at(60, 100));
+    assert_eq!(train.mixing_at(start).nearest, Some(1.0));
+    assert_eq!(train.mixing_at(0.25).nearest, Some(0.5));
+    assert_eq!(train.mixing_at(end).nearest, Some(0.0));
+    assert_eq!(rankformer::nearest_count(20, 1.0), 20);
+    assert_eq!(rankformer::nearest_count(20, 0.5), 4);
+    assert_eq!(rankformer::nearest_count(20, 0.0), 1);
+    assert_eq!(TrainConfig::default().mixing_at(0.3).nearest, None);
+    let no_eps = TrainConfig {
+        eps_start: 0.0,
+        ..train.clone()
+    };
+    assert_eq!(no_eps.mixing_at(0.0).nearest, Some(0.0));
+    let parsed =
+        rankformer::train::RunConfig::from_toml("[train]\nwinner_mixing = \"evolving\"\n").unwrap();
+    assert_eq!(parsed.train.winner_mixing, WinnerMixing::Evolving);
+    let err =
+        rankformer::train::RunConfig::from_toml("[train]\nwinner_mixing = \"soft\"\n").unwrap_err();
+    assert!(
+        err.contains("winner_mixing") || err.contains("unknown variant"),
+        "{err}"
+    );
+}
+
 /// A negative or NaN top-1 weight is a programmer error, named by the panic.
 #[test]
 #[should_panic(expected = "top-1 weight -0.5 is not a non-negative number")]
@@ -639,6 +751,7 @@ fn a_negative_top1_weight_panics_with_its_value() {
     let (out, x) = tiny_outputs();
     let mixing = rankformer::Mixing {
         eps: 0.0,
+        nearest: None,
         top1_weight: -0.5,
     };
     let _ = rankformer_loss(&out, &x, mixing, 1.0, rankformer::TrajDistance::L2, None);

@@ -87,8 +87,20 @@ fn a_run_with_time_reversal_resumes_to_the_same_numbers() {
 /// Time reversal trains on other windows: the same seed gives another run with it on.
 #[test]
 fn time_reversal_changes_what_is_trained() {
-    let dir = scratch("reverse-differs");
-    let runs: Vec<Vec<String>> = ["", "reverse_augment = 1.0\n"]
+    option_changes_what_is_trained("reverse-differs", "reverse_augment = 1.0\n");
+}
+
+/// Evolving winner-takes-all weights the modes otherwise: the same seed gives another run.
+#[test]
+fn evolving_winner_mixing_changes_what_is_trained() {
+    option_changes_what_is_trained("evolving-differs", "winner_mixing = \"evolving\"\n");
+}
+
+/// Trains the same seed without and with `train_extra` in the `[train]` table and asserts
+/// that some epoch's figures differ.
+fn option_changes_what_is_trained(name: &str, train_extra: &str) {
+    let dir = scratch(name);
+    let runs: Vec<Vec<String>> = ["", train_extra]
         .iter()
         .enumerate()
         .map(|(i, extra)| {
@@ -103,7 +115,7 @@ fn time_reversal_changes_what_is_trained() {
     assert_ne!(
         runs[0][1..],
         runs[1][1..],
-        "reversal left every epoch's figures unchanged"
+        "`{train_extra}` left every epoch's figures unchanged"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -256,6 +268,13 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run3")));
     assert_eq!(code, 2);
     assert!(err.contains("train.ranker_temperature"), "{err}");
+    let config = config_file(&dir, "winner_mixing = \"softest\"\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run6")));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("winner_mixing") && err.contains("evolving"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

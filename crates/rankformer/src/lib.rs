@@ -33,5 +33,5 @@ pub use config::{
     Architecture, DecoderKind, DecoderQuery, MAX_MODES, MAX_PARAMETERS, ModelConfig, TrajectoryBase,
 };
 pub use input::{AgentFrame, Decode, MIN_ALIGN_SPEED, MIN_SCALE_SPEED, ModelInput, observed_speed};
-pub use loss::{DistanceSpec, Loss, Mixing, TrajDistance, rankformer_loss};
+pub use loss::{DistanceSpec, Loss, Mixing, TrajDistance, nearest_count, rankformer_loss};
 pub use model::{ModelOutput, RankFormer, SpatialLayer, SpatialTrace};

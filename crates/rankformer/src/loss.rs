@@ -48,12 +48,18 @@ impl From<TrajDistance> for DistanceSpec {
     }
 }
 
-/// How the modes' distances are weighted in `L_traj`: ε-greedy mixing over the winner, and an
-/// optional term for the mode the ranker would pick.
+/// How the modes' distances are weighted in `L_traj`: ε-greedy mixing over the winner (or
+/// the nearest modes sharing it), and an optional term for the mode the ranker would pick.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Mixing {
-    /// ε: every mode gets `ε/K` of each target's weight, the winner `1 − ε` more.
+    /// ε: every mode gets `ε/K` of each target's weight, the winner `1 − ε` more (in `L_prob`
+    /// always; in `L_traj` unless `nearest` is set).
     pub eps: f64,
+    /// Not in the paper: evolving winner-takes-all (Makansi et al., CVPR 2019). `Some(f)`,
+    /// `f ∈ [0, 1]`: in `L_traj` the `n = round(K^f)` modes nearest each target share its
+    /// weight equally (`1/n` each; ties by mode index), instead of the ε-greedy mix: all K
+    /// modes at `f = 1`, the winner alone at `f = 0`. `None`: the ε-greedy mix.
+    pub nearest: Option<f64>,
     /// Not in the paper: weight `λ` of the top-1 term. The mode of highest `π_ik` (no
     /// gradient through the choice) gets `λ` more weight on every target, so that the single
     /// prediction the model gives is trained on every future, not only on those it wins.
@@ -65,6 +71,7 @@ impl From<f64> for Mixing {
     fn from(eps: f64) -> Self {
         Self {
             eps,
+            nearest: None,
             top1_weight: 0.0,
         }
     }
@@ -78,12 +85,14 @@ impl From<f64> for Mixing {
 /// gradient): the ranker then learns how close each mode comes, not only which one is
 /// closest. When the output carries `winner_paths` (anchored modes), `w_i` is the mode whose
 /// path there is nearest the future instead. With an endpoint weight `w` (see [`DistanceSpec`]), `d_ik` gains `w` times the
-/// last step's distance. With a top-1 weight `λ` (see [`Mixing`]), `q_ik` gains `λ` at
+/// last step's distance. With `nearest` (see [`Mixing`]), `L_traj`'s `q_ik` is `1/n` on the `n`
+/// modes of smallest `d_ik` and 0 elsewhere (`r` stays the ε-greedy winner target). With a top-1 weight `λ` (see [`Mixing`]), `q_ik` gains `λ` at
 /// `t_i = argmax_k π_ik` (`r` does not: the ranker's target stays the winner); at K = 1,
 /// where `t_i` is the winner, the term is left out.
 ///
 /// # Panics
-/// If the batch has no target agent, τ is not positive, or λ is negative or not finite.
+/// If the batch has no target agent, τ is not positive, λ is negative or not finite, or the
+/// `nearest` fraction is outside `[0, 1]`.
 #[track_caller]
 pub fn rankformer_loss<T: Float>(
     out: &ModelOutput<T>,
@@ -94,11 +103,21 @@ pub fn rankformer_loss<T: Float>(
     ranker_temperature: Option<f64>,
 ) -> Loss<T> {
     let distance = distance.into();
-    let Mixing { eps, top1_weight } = mixing.into();
+    let Mixing {
+        eps,
+        nearest,
+        top1_weight,
+    } = mixing.into();
     assert!(
         top1_weight.is_finite() && top1_weight >= 0.0,
         "rankformer_loss: top-1 weight {top1_weight} is not a non-negative number"
     );
+    if let Some(f) = nearest {
+        assert!(
+            (0.0..=1.0).contains(&f),
+            "rankformer_loss: nearest-modes fraction {f} is not in [0, 1]"
+        );
+    }
     let targets: Vec<usize> = (0..input.real_agents())
         .filter(|&i| input.target[i])
         .collect();
@@ -142,6 +161,10 @@ pub fn rankformer_loss<T: Float>(
     let r = match ranker_temperature {
         None => q.clone(),
         Some(tau) => soft_target(d.value(), tau, eps),
+    };
+    let q = match nearest {
+        None => q,
+        Some(f) => nearest_share(d.value(), nearest_count(k, f)),
     };
     // At K = 1 the most probable mode is the winner: the term would only rescale `L_traj`.
     let q = if top1_weight == 0.0 || k == 1 {
@@ -201,6 +224,28 @@ fn reference_winners<T: Float>(
         })
         .collect();
     Tensor::from_vec(best, &[targets.len()])
+}
+
+/// How many modes share a target's weight under evolving winner-takes-all: `round(K^f)`,
+/// between 1 and `K`.
+pub fn nearest_count(k: usize, fraction: f64) -> usize {
+    ((k as f64).powf(fraction).round() as usize).clamp(1, k.max(1))
+}
+
+/// `1/n` on the `n` smallest entries of each row of `d` (`[M, K]`; ties to the lower mode
+/// index), 0 elsewhere.
+fn nearest_share<T: Float>(d: &Tensor<T>, n: usize) -> Tensor<T> {
+    let k = d.shape()[1];
+    let share = T::from_f64(1.0 / n as f64);
+    let mut out = vec![T::ZERO; d.numel()];
+    for (row, w) in d.data().chunks(k).zip(out.chunks_mut(k)) {
+        let mut order: Vec<usize> = (0..k).collect();
+        order.sort_by(|&a, &b| row[a].to_f64().total_cmp(&row[b].to_f64()).then(a.cmp(&b)));
+        for &m in &order[..n] {
+            w[m] = share;
+        }
+    }
+    Tensor::from_vec(out, d.shape())
 }
 
 /// `(1 − ε)·softmax_k(−d_ik/τ) + ε/K` per row of `d` (`[M, K]`).

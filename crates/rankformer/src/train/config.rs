@@ -37,6 +37,9 @@ pub struct TrainConfig {
     pub eps_start: f64,
     /// Fraction of the planned steps over which ε falls linearly to 0.
     pub eps_anneal_fraction: f64,
+    /// How `L_traj` spreads each target's weight over the modes while ε falls: the paper's
+    /// ε-greedy mix, or (not in the paper) evolving winner-takes-all.
+    pub winner_mixing: WinnerMixing,
     /// Not in the paper: weight `λ` of the top-1 term of `L_traj` (the ranker's most probable
     /// mode trained on every target, `loss::Mixing`); 0: the paper's loss.
     pub top1_weight: f64,
@@ -96,6 +99,7 @@ impl Default for TrainConfig {
             clip_norm: 1.0,
             eps_start: 0.5,
             eps_anneal_fraction: 0.5,
+            winner_mixing: WinnerMixing::EpsGreedy,
             top1_weight: 0.0,
             alpha: 1.0,
             traj_distance: TrajDistance::L2,
@@ -120,6 +124,24 @@ impl TrainConfig {
         crate::loss::DistanceSpec {
             kind: self.traj_distance,
             endpoint_weight: self.endpoint_weight,
+        }
+    }
+
+    /// The loss's mixing at ε (the ε schedule's value at a step): ε, the top-1 weight and,
+    /// under [`WinnerMixing::Evolving`], the fraction `ε/ε_start` whose `round(K^f)`
+    /// nearest modes share `L_traj` (0, the winner alone, when `eps_start` is 0).
+    pub fn mixing_at(&self, eps: f64) -> crate::loss::Mixing {
+        let nearest = match self.winner_mixing {
+            WinnerMixing::EpsGreedy => None,
+            WinnerMixing::Evolving if self.eps_start > 0.0 => {
+                Some((eps / self.eps_start).clamp(0.0, 1.0))
+            }
+            WinnerMixing::Evolving => Some(0.0),
+        };
+        crate::loss::Mixing {
+            eps,
+            nearest,
+            top1_weight: self.top1_weight,
         }
     }
 
@@ -215,6 +237,20 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// How `L_traj` weights the modes of each target while ε anneals.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WinnerMixing {
+    /// The paper's: the winner `1 − ε + ε/K`, every other mode `ε/K`.
+    #[default]
+    EpsGreedy,
+    /// Evolving winner-takes-all (Makansi et al., CVPR 2019): the `round(K^(ε/ε_start))`
+    /// modes nearest the target share its weight equally, all K at the start, the winner
+    /// alone once ε reaches 0, halving at equal intervals in between. The ranker's target
+    /// stays the ε-greedy winner.
+    Evolving,
 }
 
 /// Which validation figure picks the best checkpoint (lower is better for both).

@@ -13,7 +13,7 @@ mod state;
 mod trainer;
 
 pub use collective::{Collective, SingleProcess};
-pub use config::{RunConfig, Selection, TrainConfig};
+pub use config::{RunConfig, Selection, TrainConfig, WinnerMixing};
 pub use error::{BLOW_UP_FACTOR, TrainError};
 pub use ranker_tune::{
     RANKER_PREFIX, RankerSelect, RankerTuneConfig, RankerTuneEpoch, RankerTuned, tune_ranker,

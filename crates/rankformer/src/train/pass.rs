@@ -63,10 +63,7 @@ impl LossSpec {
     /// The loss of `train` at `eps`, descending `descend`.
     pub(crate) fn of(train: &TrainConfig, eps: f64, descend: Descend) -> Self {
         Self {
-            mixing: Mixing {
-                eps,
-                top1_weight: train.top1_weight,
-            },
+            mixing: train.mixing_at(eps),
             alpha: train.alpha,
             distance: train.distance(),
             ranker_temperature: train.ranker_temperature,
