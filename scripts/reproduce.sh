@@ -9,7 +9,7 @@
 # <root> holds eth_ucy/ and vtp_tl/ (default: $RANKFORMER_DATA, else ../shared/data).
 # Runs: per ETH/UCY split, the full model (scripts/eth_ucy.toml) at K=6 with seeds 0, 1, 2 and
 # K=1 and K=6 without inter-agent paths, at K=20 with speed residuals, an output layer per
-# mode, neighbour-token dropout, speed augmentation and an endpoint term
+# mode, neighbour-token dropout, speed augmentation, an endpoint term and residual dropout
 # (scripts/eth_ucy_k20.toml), the paper's model (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
 # attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at once,

@@ -6,9 +6,11 @@
 #
 # <dir>: the reproduction's runs (default runs/reproduce); <root> holds eth_ucy/ (default:
 # $RANKFORMER_DATA, else ../shared/data).
-# Per ETH/UCY split the model is the full K=6 run (scripts/eth_ucy.toml) whose selected epoch
-# has the lowest validation top-1 ADE of the three seeds (chosen on validation, never on the
-# test part); `sim` is the merge-zone simulator's full K=5 run. Each is exported in half
+# Per ETH/UCY split the model `<split>` is the full K=6 run (scripts/eth_ucy.toml) whose
+# selected epoch has the lowest validation top-1 ADE of the three seeds (chosen on validation,
+# never on the test part), and `<split>-k20` the split's K=20 run (scripts/eth_ucy_k20.toml,
+# its epoch selected on validation minADE₂₀: the best-of-20 model); `sim` is the merge-zone
+# simulator's full K=5 run. Each is exported in half
 # precision (`rankformer export`) and evaluated again from the shipped file on its test and
 # validation parts; the exact f32 checkpoint's test figures stand beside them, so that what
 # half precision changes is stated.
@@ -63,9 +65,13 @@ for split in eth hotel univ zara1 zara2; do
     done
     chosen[$split]="$split/k6-seed$seed"
 done
+for split in eth hotel univ zara1 zara2; do
+    chosen[$split-k20]="$split/k20"
+done
 chosen[sim]="sim/k5"
+names="eth hotel univ zara1 zara2 eth-k20 hotel-k20 univ-k20 zara1-k20 zara2-k20 sim"
 
-for name in eth hotel univ zara1 zara2 sim; do
+for name in $names; do
     run="$runs/${chosen[$name]}"
     "$bin" export --run "$run" --out "models/$name.safetensors" \
         --note "scripts/reproduce.sh run ${chosen[$name]} at $commit, exported by scripts/ship_models.sh"
@@ -92,6 +98,7 @@ name wherever a checkpoint is taken:
 
 \`\`\`bash
 rankformer eval --model zara1                        # zara1's test part from \$RANKFORMER_DATA
+rankformer eval --model zara1-k20                    # the same with the best-of-20 model
 rankformer predict --model zara1 --dataset csv --data my_tracks --out predictions.csv  # my_tracks/test/*: frame agent x y, tab-separated
 rankformer predict --model zara1 --stream < tracker_rows.csv
 rankformer eval --model sim                          # the built-in simulator: no data needed
@@ -103,18 +110,21 @@ found through \`\$RANKFORMER_MODELS\`, else this one (where the binary was built
 | name | trained on (leave-one-out: tested on the scene left out) | run of the reproduction | file | weights |
 |---|---|---|---|---|
 EOF
-    for name in eth hotel univ zara1 zara2 sim; do
+    for name in $names; do
         case $name in
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
+            *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
             *) what="ETH/UCY without $name (\`scripts/eth_ucy.toml\`, K=6, 8 epochs)" ;;
         esac
         echo "| \`$name\` | $what | \`${chosen[$name]}\` | \`$name.safetensors\` | $(size $name), f16 |"
     done
     cat <<EOF
 
-Each ETH/UCY model is the full K=6 run of its split whose selected epoch has the lowest
-validation top-1 ADE of the reproduction's three seeds (the validation part: held-out frames
-of the training scenes; the test part is never used to choose). Protocol: \`sgan\`
+Each ETH/UCY model \`<split>\` is the full K=6 run of its split whose selected epoch has the
+lowest validation top-1 ADE of the reproduction's three seeds (the validation part: held-out
+frames of the training scenes; the test part is never used to choose); \`<split>-k20\` is the
+split's one K=20 run, its epoch selected on validation minADE₂₀: the best-of-20 model, the
+figure ETH/UCY papers usually report. Protocol: \`sgan\`
 (Social-GAN's leave-one-out windows: 8 observed + 12 predicted frames at 0.4 s, targets in all
 20 frames, windows with ≥ 2 targets), metres, per-agent minimum; the simulator's test part is
 its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision (IEEE f16,
@@ -124,7 +134,7 @@ that changes on the test part.
 | name | part | top-1 ADE/FDE | min-over-K ADE/FDE | share of targets whose most probable mode is the best | f32 checkpoint, test: top-1 | f32: min-over-K |
 |---|---|---|---|---|---|---|
 EOF
-    for name in eth hotel univ zara1 zara2 sim; do
+    for name in $names; do
         for part in test val; do
             f32a="" f32m=""
             if [ $part = test ]; then

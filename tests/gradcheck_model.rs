@@ -668,16 +668,15 @@ fn the_nearest_modes_share_l_traj_equally() {
             top1_weight: 0.0,
         };
         let loss = rankformer_loss(&out, &x, mixing, 1.0, l2, None);
-        let (mut expected, mut targets) = (0.0, 0);
-        for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+        let nearest_mean = |i: usize| {
             let mut ade: Vec<f64> = (0..k)
                 .map(|m| (0..pred).map(|s| step_l2(&out, &x, i, m, s)).sum::<f64>() / pred as f64)
                 .collect();
             ade.sort_by(f64::total_cmp);
-            expected += ade[..n].iter().sum::<f64>() / n as f64;
-            targets += 1;
-        }
-        expected /= targets as f64;
+            ade[..n].iter().sum::<f64>() / n as f64
+        };
+        let targets: Vec<usize> = (0..x.real_agents()).filter(|&i| x.target[i]).collect();
+        let expected = targets.iter().map(|&i| nearest_mean(i)).sum::<f64>() / targets.len() as f64;
         assert!(
             (loss.traj - expected).abs() < 1e-12,
             "n = {n}: {} vs {expected}",
@@ -701,11 +700,17 @@ fn the_nearest_modes_share_l_traj_equally() {
 #[test]
 #[should_panic(expected = "nearest-modes fraction 1.5 is not in [0, 1]")]
 fn a_nearest_fraction_above_one_panics_with_its_value() {
+    loss_of_tiny_outputs_at_eps_0(Some(1.5), 0.0);
+}
+
+/// `rankformer_loss` of the tiny model's outputs at ε = 0 with the L2 distance, the given
+/// nearest-modes fraction and top-1 weight (for the tests of what it refuses).
+fn loss_of_tiny_outputs_at_eps_0(nearest: Option<f64>, top1_weight: f64) {
     let (out, x) = tiny_outputs();
     let mixing = rankformer::Mixing {
         eps: 0.0,
-        nearest: Some(1.5),
-        top1_weight: 0.0,
+        nearest,
+        top1_weight,
     };
     let _ = rankformer_loss(&out, &x, mixing, 1.0, rankformer::TrajDistance::L2, None);
 }
@@ -748,13 +753,7 @@ fn evolving_mixing_follows_the_eps_schedule() {
 #[test]
 #[should_panic(expected = "top-1 weight -0.5 is not a non-negative number")]
 fn a_negative_top1_weight_panics_with_its_value() {
-    let (out, x) = tiny_outputs();
-    let mixing = rankformer::Mixing {
-        eps: 0.0,
-        nearest: None,
-        top1_weight: -0.5,
-    };
-    let _ = rankformer_loss(&out, &x, mixing, 1.0, rankformer::TrajDistance::L2, None);
+    loss_of_tiny_outputs_at_eps_0(None, -0.5);
 }
 
 /// A `[train]` table with a negative or NaN top-1 weight is refused, naming the field.

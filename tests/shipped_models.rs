@@ -28,10 +28,24 @@ fn every_shipped_file_has_the_digest_that_sha256sums_lists() {
     let names = rankformer::shipped::names_in(&models_dir());
     assert_eq!(
         names,
-        ["eth", "hotel", "sim", "univ", "zara1", "zara2"],
+        [
+            "eth",
+            "eth-k20",
+            "hotel",
+            "hotel-k20",
+            "sim",
+            "univ",
+            "univ-k20",
+            "zara1",
+            "zara1-k20",
+            "zara2",
+            "zara2-k20"
+        ],
         "the models README.md describes"
     );
-    let files: Vec<String> = names.iter().map(|n| format!("{n}.safetensors")).collect();
+    // Sorted as file names (`eth-k20.safetensors` before `eth.safetensors`), as the map is.
+    let mut files: Vec<String> = names.iter().map(|n| format!("{n}.safetensors")).collect();
+    files.sort();
     assert_eq!(listed.keys().cloned().collect::<Vec<_>>(), files);
     for (file, digest) in &listed {
         let bytes = std::fs::read(models_dir().join(file)).expect("the file");
@@ -56,7 +70,11 @@ fn every_shipped_model_loads_in_half_precision_and_is_resolved_by_name() {
             "{name}: every tensor f16"
         );
         let loaded = rankformer::train::checkpoint::load_model(&path).expect("loads");
-        let k = if name == "sim" { 5 } else { 6 };
+        let k = match name.as_str() {
+            "sim" => 5,
+            n if n.ends_with("-k20") => 20,
+            _ => 6,
+        };
         assert_eq!(loaded.config.model.k, k, "{name}");
         assert!(
             !loaded.config.data.contains_key("data"),

@@ -58,7 +58,9 @@ pub struct Mixing {
     /// Not in the paper: evolving winner-takes-all (Makansi et al., CVPR 2019). `Some(f)`,
     /// `f ∈ [0, 1]`: in `L_traj` the `n = round(K^f)` modes nearest each target share its
     /// weight equally (`1/n` each; ties by mode index), instead of the ε-greedy mix: all K
-    /// modes at `f = 1`, the winner alone at `f = 0`. `None`: the ε-greedy mix.
+    /// modes at `f = 1`, the mode of smallest `d_ik` alone at `f = 0` (nearness is by
+    /// `d_ik`, the modes' own paths, also where anchored modes pick the ranker's winner by
+    /// their anchors). `None`: the ε-greedy mix.
     pub nearest: Option<f64>,
     /// Not in the paper: weight `λ` of the top-1 term. The mode of highest `π_ik` (no
     /// gradient through the choice) gets `λ` more weight on every target, so that the single

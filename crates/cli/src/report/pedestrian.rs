@@ -232,7 +232,7 @@ pub(super) fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)], part
         "own-states MLP K=20",
         "ours K=6 w/o inter.",
         "ours K=6 full (mean ± sd over seeds)",
-        "ours K=20 full (speed residuals, per-mode heads, neighbour dropout, speed augmentation, endpoint term)",
+        "ours K=20 full (speed residuals, per-mode heads, neighbour dropout, speed augmentation, endpoint term, residual dropout)",
         "paper's model K=6 (ours)",
     ];
     if test {
