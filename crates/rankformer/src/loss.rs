@@ -86,11 +86,12 @@ impl From<f64> for Mixing {
 /// `ranker_temperature` τ, the soft target `r = (1 − ε)·softmax_k(−d_ik/τ) + ε/K` (no
 /// gradient): the ranker then learns how close each mode comes, not only which one is
 /// closest. When the output carries `winner_paths` (anchored modes), `w_i` is the mode whose
-/// path there is nearest the future instead. With an endpoint weight `w` (see [`DistanceSpec`]), `d_ik` gains `w` times the
-/// last step's distance. With `nearest` (see [`Mixing`]), `L_traj`'s `q_ik` is `1/n` on the `n`
-/// modes of smallest `d_ik` and 0 elsewhere (`r` stays the ε-greedy winner target). With a top-1 weight `λ` (see [`Mixing`]), `q_ik` gains `λ` at
-/// `t_i = argmax_k π_ik` (`r` does not: the ranker's target stays the winner); at K = 1,
-/// where `t_i` is the winner, the term is left out.
+/// path there is nearest the future instead. With an endpoint weight `w` (see
+/// [`DistanceSpec`]), `d_ik` gains `w` times the last step's distance. With `nearest` (see
+/// [`Mixing`]), `L_traj`'s `q_ik` is `1/n` on the `n` modes of smallest `d_ik` and 0 elsewhere
+/// (`r` stays the ε-greedy winner target). With a top-1 weight `λ` (see [`Mixing`]), `q_ik`
+/// gains `λ` at `t_i = argmax_k π_ik` (`r` does not: the ranker's target stays the winner); at
+/// K = 1, where `t_i` is the winner, the term is left out.
 ///
 /// # Panics
 /// If the batch has no target agent, τ is not positive, λ is negative or not finite, or the
