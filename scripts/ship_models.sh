@@ -64,8 +64,6 @@ for split in eth hotel univ zara1 zara2; do
         fi
     done
     chosen[$split]="$split/k6-seed$seed"
-done
-for split in eth hotel univ zara1 zara2; do
     chosen[$split-k20]="$split/k20"
 done
 chosen[sim]="sim/k5"
