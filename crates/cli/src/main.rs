@@ -107,7 +107,36 @@ fn main() {
         eprintln!("error: {message}");
         std::process::exit(2);
     }
-    let result = match cli.command {
+    let result = on_a_pool_worker(move || run(cli));
+    if let Err(message) = result {
+        eprintln!("error: {message}");
+        std::process::exit(2);
+    }
+}
+
+/// The stack of each rayon worker: a command runs on one (below), so it gets what a main
+/// thread usually has (8 MiB) rather than a spawned thread's default of 2 MiB.
+const WORKER_STACK_BYTES: usize = 8 << 20;
+
+/// Runs `f` on a worker of rayon's global pool (of `RAYON_NUM_THREADS` threads) and waits
+/// for it. Called from the main thread, every parallel loop of the kernels would be handed
+/// to the pool and the main thread put to sleep until it is done: a context switch per
+/// operation, about 290 a forward of the benchmark batch at one thread (`perf stat`,
+/// docs/benchmarks.md, session 25), which a loaded machine turns into milliseconds each.
+/// On a worker the loops start where they are called. Which thread runs what never changes
+/// a result (the kernels split work independently of the thread count).
+fn on_a_pool_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    // Nothing has used rayon yet, so this builds the pool; were it built already, its
+    // defaults would serve as well.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .stack_size(WORKER_STACK_BYTES)
+        .build_global();
+    rayon::scope(|_| f())
+}
+
+/// The command of `cli`, run.
+fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Bench(args) => bench::run(&args),
@@ -119,10 +148,6 @@ fn main() {
         Command::Plot(args) => plot::run(&args),
         Command::Report(args) => report::run(&args),
         Command::TuneRanker(args) => tune_ranker::run(&args),
-    };
-    if let Err(message) = result {
-        eprintln!("error: {message}");
-        std::process::exit(2);
     }
 }
 
@@ -135,5 +160,15 @@ mod tests {
     fn the_command_line_is_well_formed() {
         use clap::CommandFactory;
         super::Cli::command().debug_assert();
+    }
+
+    /// A command runs on a worker of the global pool, not on the thread that called it (the
+    /// test's thread is no worker), and gets its result back.
+    #[test]
+    fn a_command_runs_on_a_worker_of_the_global_pool() {
+        assert_eq!(rayon::current_thread_index(), None);
+        let index = super::on_a_pool_worker(rayon::current_thread_index);
+        assert!(index.is_some_and(|i| i < rayon::current_num_threads()));
+        assert_eq!(super::on_a_pool_worker(|| 6 * 7), 42);
     }
 }
