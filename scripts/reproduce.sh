@@ -6,11 +6,15 @@
 #   scripts/reproduce.sh [--data <root>] [--runs <dir>] [--out <file.md>] [--jobs N]
 #                        [--only <group>/<variant>]
 #
+# `--only` takes a grep pattern of run names: `--only zara1/k20` remakes that one run,
+# `--only '.*/k6-min'` that variant on every split (no report either way).
+#
 # <root> holds eth_ucy/ and vtp_tl/ (default: $RANKFORMER_DATA, else ../shared/data).
 # Runs: per ETH/UCY split, the full model (scripts/eth_ucy.toml) at K=6 with seeds 0, 1, 2 and
 # K=1 and K=6 without inter-agent paths, at K=20 with speed residuals, an output layer per
 # mode, neighbour-token dropout, speed augmentation, an endpoint term and residual dropout
-# (scripts/eth_ucy_k20.toml), the paper's model (scripts/paper.toml) at K=6, and the own-states
+# (scripts/eth_ucy_k20.toml; the same config at K=6, chosen on validation minADE, is the
+# best-of-6 model `k6-min`), the paper's model (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
 # attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at once,
 # each on one thread (RAYON_NUM_THREADS=1; two single-threaded runs use 2 cores better than one
@@ -67,6 +71,7 @@ for split in $splits; do
         echo "$split/k6-seed$seed $full --k 6 --seed $seed" >> "$list"
     done
     echo "$split/k20 $d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 20 --select min-ade" >> "$list"
+    echo "$split/k6-min $d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 6 --select min-ade" >> "$list"
     echo "$split/paper-k6 $d --config scripts/paper.toml --epochs $e_paper --k 6" >> "$list"
     mlp="$d --config scripts/mlp.toml --epochs $e_mlp"
     echo "$split/mlp-k1 $mlp --k 1" >> "$list"
@@ -81,7 +86,7 @@ echo "sim/k5 $sim --k 5" >> "$list"
 if [ -d "$data/vtp_tl/train" ]; then
     echo "vtp/k5 --dataset csv --data $data/vtp_tl --config scripts/vehicles.toml --k 5 --epochs $e_vtp" >> "$list"
 fi
-# `--only <group>/<variant>`: that one run by itself (same command, same numbers), no report.
+# `--only <pattern>`: the runs it names by themselves (same commands, same numbers), no report.
 if [ -n "$only" ]; then
     grep -q "^$only " "$list" || { echo "error: no run $only in $list" >&2; exit 2; }
     grep "^$only " "$list" > "$list.only"

@@ -9,7 +9,9 @@
 # Per ETH/UCY split the model `<split>` is the full K=6 run (scripts/eth_ucy.toml) whose
 # selected epoch has the lowest validation top-1 ADE of the three seeds (chosen on validation,
 # never on the test part), and `<split>-k20` the split's K=20 run (scripts/eth_ucy_k20.toml,
-# its epoch selected on validation minADE₂₀: the best-of-20 model); `sim` is the merge-zone
+# its epoch selected on validation minADE₂₀: the best-of-20 model), `<split>-k6-min` the
+# split's best-of-6 run (the same config at K=6, its epoch selected on validation minADE₆);
+# `sim` is the merge-zone
 # simulator's full K=5 run. Each is exported in half
 # precision (`rankformer export`) and evaluated again from the shipped file on its test and
 # validation parts; the exact f32 checkpoint's test figures stand beside them, so that what
@@ -65,9 +67,11 @@ for split in eth hotel univ zara1 zara2; do
     done
     chosen[$split]="$split/k6-seed$seed"
     chosen[$split-k20]="$split/k20"
+    chosen[$split-k6-min]="$split/k6-min"
 done
 chosen[sim]="sim/k5"
-names="eth hotel univ zara1 zara2 eth-k20 hotel-k20 univ-k20 zara1-k20 zara2-k20 sim"
+names="eth hotel univ zara1 zara2 eth-k20 hotel-k20 univ-k20 zara1-k20 zara2-k20"
+names="$names eth-k6-min hotel-k6-min univ-k6-min zara1-k6-min zara2-k6-min sim"
 
 for name in $names; do
     run="$runs/${chosen[$name]}"
@@ -97,6 +101,7 @@ name wherever a checkpoint is taken:
 \`\`\`bash
 rankformer eval --model zara1                        # zara1's test part from \$RANKFORMER_DATA
 rankformer eval --model zara1-k20                    # the same with the best-of-20 model
+rankformer eval --model zara1-k6-min                 # the same with the best-of-6 model
 rankformer predict --model zara1 --dataset csv --data my_tracks --out predictions.csv  # my_tracks/test/*: frame agent x y, tab-separated
 rankformer predict --model zara1 --stream < tracker_rows.csv
 rankformer eval --model sim                          # the built-in simulator: no data needed
@@ -112,6 +117,7 @@ EOF
         case $name in
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
             *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
+            *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k20.toml\`, K=6, 8 epochs)" ;;
             *) what="ETH/UCY without $name (\`scripts/eth_ucy.toml\`, K=6, 8 epochs)" ;;
         esac
         echo "| \`$name\` | $what | \`${chosen[$name]}\` | \`$name.safetensors\` | $(size $name), f16 |"
@@ -122,7 +128,9 @@ Each ETH/UCY model \`<split>\` is the full K=6 run of its split whose selected e
 lowest validation top-1 ADE of the reproduction's three seeds (the validation part: held-out
 frames of the training scenes; the test part is never used to choose); \`<split>-k20\` is the
 split's one K=20 run, its epoch selected on validation minADE₂₀: the best-of-20 model, the
-figure ETH/UCY papers usually report. Protocol: \`sgan\`
+figure ETH/UCY papers usually report; \`<split>-k6-min\` is the same recipe at K=6, its epoch
+selected on validation minADE₆: the best-of-6 model (for one prediction, \`<split>\` is the
+better model). Protocol: \`sgan\`
 (Social-GAN's leave-one-out windows: 8 observed + 12 predicted frames at 0.4 s, targets in all
 20 frames, windows with ≥ 2 targets), metres, per-agent minimum; the simulator's test part is
 its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision (IEEE f16,

@@ -31,15 +31,20 @@ fn every_shipped_file_has_the_digest_that_sha256sums_lists() {
         [
             "eth",
             "eth-k20",
+            "eth-k6-min",
             "hotel",
             "hotel-k20",
+            "hotel-k6-min",
             "sim",
             "univ",
             "univ-k20",
+            "univ-k6-min",
             "zara1",
             "zara1-k20",
+            "zara1-k6-min",
             "zara2",
-            "zara2-k20"
+            "zara2-k20",
+            "zara2-k6-min"
         ],
         "the models README.md describes"
     );

@@ -95,6 +95,11 @@ fn report_tables_carry_each_runs_eval_figures() {
         &runs.join("zara1/k20"),
         &[&ped[..], &["--k", "4", "--select", "min-ade"]].concat(),
     );
+    train(
+        &config,
+        &runs.join("zara1/k6-min"),
+        &[&ped[..], &["--k", "3", "--select", "min-ade"]].concat(),
+    );
     let mlp_config = dir.join("tiny_mlp.toml");
     std::fs::write(
         &mlp_config,
@@ -201,6 +206,37 @@ fn report_tables_carry_each_runs_eval_figures() {
     assert!(c20.contains(&ranker20), "{c20}\nwanted {ranker20}");
     assert!(c20.contains("(uniform: ln 4 = 1.386)"));
 
+    // Table (b): the best-of-6 model's min-over-K beside the seeds' column, and in the
+    // averages' line below the table.
+    let best = eval_json(&runs.join("zara1/k6-min"));
+    let min_row = doc
+        .split("min-over-K ADE/FDE")
+        .nth(1)
+        .and_then(|t| t.lines().find(|l| l.starts_with("| zara1 |")))
+        .expect("a zara1 row of table (b)");
+    let seeds_then_best = format!("(n=2) | {} |", cell(&best, "min_ade", "min_fde"));
+    assert!(
+        min_row.contains(&seeds_then_best),
+        "{min_row}\nwanted {seeds_then_best}"
+    );
+    let c6 = doc
+        .split("### (c″) What the ranker knows (best-of-6 model, the K=20 recipe at K=3, one run, test part)")
+        .nth(1)
+        .expect("table (c″)");
+    let ranker_best = format!(
+        "| zara1 | {:.1}% | {:.1}% | {:.3} | {:.1}% |",
+        100.0 * best["top1_hit_rate"].as_f64().unwrap(),
+        100.0 * best["best_fixed_hit_rate"].as_f64().unwrap(),
+        best["ranker_nll"].as_f64().unwrap(),
+        100.0 * best["top1_mode_share"].as_f64().unwrap()
+    );
+    assert!(c6.contains(&ranker_best), "{c6}\nwanted {ranker_best}");
+    let best_avg = format!(
+        "the best-of-6 model's {},",
+        cell(&best, "min_ade", "min_fde")
+    );
+    assert!(doc.contains(&best_avg), "wanted {best_avg}");
+
     // Vehicle table: the K=3 run's top-1 and oracle rows.
     let k3 = eval_json(&runs.join("sim/k3"));
     let top1 = format!(
@@ -247,7 +283,7 @@ fn report_tables_carry_each_runs_eval_figures() {
                 || l.starts_with("| zara1 | mlp")
                 || l.starts_with("| sim | k"))
             .count(),
-        7
+        8
     );
 
     // The hand-written notes come last, verbatim, marked as not made by the command.

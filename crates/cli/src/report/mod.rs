@@ -419,8 +419,15 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
     );
     if !groups.is_empty() {
         pedestrian_tables(&mut doc, &groups, pedestrian::Part::Test);
-        ranker::ranker_table(&mut doc, &groups, &SEEDS, "(c)");
-        ranker::ranker_table(&mut doc, &groups, &["k20"], "(c′)");
+        ranker::ranker_table(&mut doc, &groups, &SEEDS, "(c)", "full model");
+        ranker::ranker_table(&mut doc, &groups, &["k20"], "(c′)", "full model");
+        ranker::ranker_table(
+            &mut doc,
+            &groups,
+            &["k6-min"],
+            "(c″)",
+            "best-of-6 model, the K=20 recipe at",
+        );
         pedestrian_tables(&mut doc, &groups, pedestrian::Part::Val);
     }
     let mut all: Vec<(&str, Group)> = groups;

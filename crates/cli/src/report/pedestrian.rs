@@ -157,7 +157,8 @@ pub(super) fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)], part
         doc,
         "## ETH/UCY, leave-one-out (protocol `{}`: 8 observed + 12 predicted frames at 0.4 s, \
          targets present in all 20 frames, windows with ≥ 2 targets; metres; {title}; K ≤ 6 \
-         runs selected on validation top-1 ADE, K=20 runs on validation minADE)\n",
+         runs selected on validation top-1 ADE, the best-of-6 model and K=20 runs on \
+         validation minADE)\n",
         first.protocol
     );
     let _ = writeln!(
@@ -232,6 +233,7 @@ pub(super) fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)], part
         "own-states MLP K=20",
         "ours K=6 w/o inter.",
         "ours K=6 full (mean ± sd over seeds)",
+        "ours K=6, best-of-6 model (the K=20 recipe at K=6)",
         "ours K=20 full (speed residuals, per-mode heads, neighbour dropout, speed augmentation, endpoint term, residual dropout)",
         "paper's model K=6 (ours)",
     ];
@@ -245,6 +247,7 @@ pub(super) fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)], part
             plain(cell(g, "mlp-k20", true, part)),
             plain(cell(g, "k6-nospatial", true, part)),
             seeded(seeds_cell(g, true, part)),
+            plain(cell(g, "k6-min", true, part)),
             plain(cell(g, "k20", true, part)),
             plain(cell(g, "paper-k6", true, part)),
         ];
@@ -260,12 +263,16 @@ pub(super) fn pedestrian_tables(doc: &mut String, groups: &[(&str, Group)], part
         cells.push(plain(joint));
         cells
     });
-    if test && let (Some(full), Some(k20)) = (avg.mean(3), avg.mean(4)) {
+    if test && let (Some(full), Some(k20)) = (avg.mean(3), avg.mean(5)) {
+        let best_of_6 = avg
+            .mean(4)
+            .map(|m| format!(", the best-of-6 model's {}", pair(m[0], m[1])))
+            .unwrap_or_default();
         let _ = writeln!(
             doc,
-            "Five-split averages: full model min₆ {}, min₂₀ {}. Leak-free published best-of-20 \
-             (their papers): SingularTrajectory 0.21/0.32, EigenTrajectory 0.21/0.34, AgentFormer \
-             0.23/0.39; Social-STGCNN 0.44/0.75.\n",
+            "Five-split averages: full model min₆ {}{best_of_6}, min₂₀ {}. Leak-free published \
+             best-of-20 (their papers): SingularTrajectory 0.21/0.32, EigenTrajectory 0.21/0.34, \
+             AgentFormer 0.23/0.39; Social-STGCNN 0.44/0.75.\n",
             pair(full[0], full[1]),
             pair(k20[0], k20[1]),
         );

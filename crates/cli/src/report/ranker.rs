@@ -1,5 +1,5 @@
-//! Tables (c) and (c′) of the results document: what the full model's ranker knows, per
-//! split, at K=6 (over its seeds) and at K=20.
+//! Tables (c), (c′) and (c″) of the results document: what the ranker knows, per split, for
+//! the full model at K=6 (over its seeds) and K=20, and for the best-of-6 model.
 
 use std::fmt::Write as _;
 
@@ -8,13 +8,14 @@ use super::{Group, mean_sd};
 /// Per split, over the runs named `variants` (a model's seeds): how often the most probable
 /// mode is the best, the mean `−ln π` of the best mode against a uniform ranker's `ln K`, and
 /// how often the most probable mode is the one mode index chosen most often (100%: a constant
-/// choice). `title` heads the table (`### {title} What the ranker knows (...)`); nothing is
-/// written when no split has such a run.
+/// choice). `title` heads the table (`### {title} What the ranker knows ({model} K=…, …)`);
+/// nothing is written when no split has such a run.
 pub(super) fn ranker_table(
     doc: &mut String,
     groups: &[(&str, Group)],
     variants: &[&str],
     title: &str,
+    model: &str,
 ) {
     let rows: Vec<(&str, [f64; 4], usize, usize)> = groups
         .iter()
@@ -47,7 +48,7 @@ pub(super) fn ranker_table(
     };
     let _ = writeln!(
         doc,
-        "### {title} What the ranker knows (full model K={k}, {over}, test part)\n"
+        "### {title} What the ranker knows ({model} K={k}, {over}, test part)\n"
     );
     let _ = writeln!(
         doc,
