@@ -11,9 +11,8 @@
 # never on the test part), and `<split>-k20` the split's K=20 run (scripts/eth_ucy_k20.toml,
 # its epoch selected on validation minADE₂₀: the best-of-20 model), `<split>-k6-min` the
 # split's best-of-6 run (the same config at K=6, its epoch selected on validation minADE₆);
-# `sim` is the merge-zone
-# simulator's full K=5 run. Each is exported in half
-# precision (`rankformer export`) and evaluated again from the shipped file on its test and
+# `sim` is the merge-zone simulator's full K=5 run. Each is exported in half precision
+# (`rankformer export`) and evaluated again from the shipped file on its test and
 # validation parts; the exact f32 checkpoint's test figures stand beside them, so that what
 # half precision changes is stated.
 set -euo pipefail

@@ -1,8 +1,8 @@
 //! The shipped models: trained checkpoints in the repository's `models/` folder, named by
 //! what they were trained for (`eth`, `hotel`, `univ`, `zara1`, `zara2` at K=6, the same
 //! with `-k6-min` for the best-of-6 models and `-k20` for the best-of-20 models, and `sim`),
-//! so that a user can predict without training. `models/README.md` says how each was made and what it scores;
-//! `models/SHA256SUMS` holds each file's digest.
+//! so that a user can predict without training. `models/README.md` says how each was made
+//! and what it scores; `models/SHA256SUMS` holds each file's digest.
 
 use std::path::{Path, PathBuf};
 
