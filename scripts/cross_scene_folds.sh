@@ -12,6 +12,14 @@
 # hotel (biwi_hotel), zara (crowds_zara*), univ (students*, uni_examples). No file of a
 # split's test part is read: every fold of split <s> is made from <s>'s train/ and val/ only.
 # The folds are symbolic links to the original files (nothing is copied).
+#
+# A choice made on the folds of split <s> is clean for <s> only. Each scene's `_val` file is
+# the last fifth of the recording that is another split's test file: `biwi_eth_val.txt`
+# (what the folds `<s>.eth` validate on) holds the last frames of `biwi_eth.txt`, the eth
+# split's test part. So a recipe chosen on the folds `hotel.eth`, `univ.eth`, `zara1.eth`
+# and `zara2.eth` is chosen on frames of the eth split's test part when it is applied to
+# the eth split; for that split, judge it on its own folds `eth.hotel`, `eth.univ` and
+# `eth.zara` (docs/results-tried.md, session 26).
 set -euo pipefail
 [ $# -eq 2 ] || { echo "usage: $0 <data-root> <out-root>" >&2; exit 2; }
 root=$(cd "$1" && pwd)/eth_ucy

@@ -14,7 +14,9 @@
 # K=1 and K=6 without inter-agent paths, at K=20 with speed residuals, an output layer per
 # mode, neighbour-token dropout, speed augmentation, an endpoint term and residual dropout
 # (scripts/eth_ucy_k20.toml; the same config at K=6, chosen on validation minADE, is the
-# best-of-6 model `k6-min`), the paper's model (scripts/paper.toml) at K=6, and the own-states
+# best-of-6 model `k6-min`; on the eth split the K=20 runs use scripts/eth_ucy_k20_eth.toml and
+# `k6-min` is the K=6 model, what that split's own data chose: see below), the paper's model
+# (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
 # attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at once,
 # each on one thread (RAYON_NUM_THREADS=1; two single-threaded runs use 2 cores better than one
@@ -70,8 +72,19 @@ for split in $splits; do
     for seed in 0 1 2; do
         echo "$split/k6-seed$seed $full --k 6 --seed $seed" >> "$list"
     done
-    echo "$split/k20 $d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 20 --select min-ade" >> "$list"
-    echo "$split/k6-min $d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 6 --select min-ade" >> "$list"
+    k20="$d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 20 --select min-ade"
+    k6min="$d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 6 --select min-ade"
+    if [ "$split" = eth ]; then
+        # The eth split's own rule (docs/results-tried.md, session 26): the folds that chose
+        # three of the K=20 recipe's changes and the best-of-6 model validate on
+        # biwi_eth_val.txt, frames of this split's test part. Judged on data of this split
+        # only, they were not kept: its K=20 runs use scripts/eth_ucy_k20_eth.toml, and its
+        # best-of-6 figure is the K=6 model's (k6-seed0's command).
+        k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
+        k6min="$full --k 6"
+    fi
+    echo "$split/k20 $k20" >> "$list"
+    echo "$split/k6-min $k6min" >> "$list"
     echo "$split/paper-k6 $d --config scripts/paper.toml --epochs $e_paper --k 6" >> "$list"
     mlp="$d --config scripts/mlp.toml --epochs $e_mlp"
     echo "$split/mlp-k1 $mlp --k 1" >> "$list"

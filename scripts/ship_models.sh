@@ -10,7 +10,8 @@
 # selected epoch has the lowest validation top-1 ADE of the three seeds (chosen on validation,
 # never on the test part), and `<split>-k20` the split's K=20 run (scripts/eth_ucy_k20.toml,
 # its epoch selected on validation minADE₂₀: the best-of-20 model), `<split>-k6-min` the
-# split's best-of-6 run (the same config at K=6, its epoch selected on validation minADE₆);
+# split's best-of-6 run (the same config at K=6, its epoch selected on validation minADE₆;
+# the eth split's two runs follow its own rule, scripts/reproduce.sh);
 # `sim` is the merge-zone simulator's full K=5 run. Each is exported in half precision
 # (`rankformer export`) and evaluated again from the shipped file on its test and
 # validation parts; the exact f32 checkpoint's test figures stand beside them, so that what
@@ -115,6 +116,8 @@ EOF
     for name in $names; do
         case $name in
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
+            eth-k20) what="ETH/UCY without eth (\`scripts/eth_ucy_k20_eth.toml\`, K=20, 8 epochs)" ;;
+            eth-k6-min) what="ETH/UCY without eth (\`scripts/eth_ucy.toml\`, K=6, 8 epochs, seed 0: the eth split's own data kept the K=6 model)" ;;
             *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
             *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k20.toml\`, K=6, 8 epochs)" ;;
             *) what="ETH/UCY without $name (\`scripts/eth_ucy.toml\`, K=6, 8 epochs)" ;;
@@ -129,7 +132,9 @@ frames of the training scenes; the test part is never used to choose); \`<split>
 split's one K=20 run, its epoch selected on validation minADE₂₀: the best-of-20 model, the
 figure ETH/UCY papers usually report; \`<split>-k6-min\` is the same recipe at K=6, its epoch
 selected on validation minADE₆: the best-of-6 model (for one prediction, \`<split>\` is the
-better model). Protocol: \`sgan\`
+better model). The eth split's two are what its own data chose (\`docs/results-tried.md\`,
+session 26): \`eth-k20\` leaves out three of the recipe's changes, and \`eth-k6-min\` is the
+K=6 model of seed 0. Protocol: \`sgan\`
 (Social-GAN's leave-one-out windows: 8 observed + 12 predicted frames at 0.4 s, targets in all
 20 frames, windows with ≥ 2 targets), metres, per-agent minimum; the simulator's test part is
 its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision (IEEE f16,

@@ -17,6 +17,7 @@ use trajdata::spec::DataSpec;
 mod pedestrian;
 mod published;
 mod ranker;
+mod recipes;
 mod records;
 
 use pedestrian::pedestrian_tables;
@@ -61,6 +62,8 @@ struct RunResult {
     peak_mib: Option<f64>,
     threads: u64,
     seed: u64,
+    /// The run's `[model]` and `[train]` settings, `section.key` → value.
+    recipe: BTreeMap<String, String>,
 }
 
 /// A group's runs by variant, with the baselines on the same windows.
@@ -135,6 +138,7 @@ fn evaluate_run(
             peak_mib: res["peak_rss_mib"].as_f64(),
             threads: res["threads"].as_u64().unwrap_or(0),
             seed: m.loaded.config.train.seed,
+            recipe: recipes::settings(&m.loaded.config),
         },
         m.data,
         windows,
@@ -419,6 +423,7 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
     );
     if !groups.is_empty() {
         pedestrian_tables(&mut doc, &groups, pedestrian::Part::Test);
+        recipes::per_split_recipes(&mut doc, &groups);
         ranker::ranker_table(&mut doc, &groups, &SEEDS, "(c)", "full model");
         ranker::ranker_table(&mut doc, &groups, &["k20"], "(c′)", "full model");
         ranker::ranker_table(

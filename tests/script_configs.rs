@@ -1,0 +1,64 @@
+//! The run configs under `scripts/`: each one parses and validates, and the eth split's
+//! best-of-20 config is the pedestrian K=20 recipe without exactly the three changes its
+//! header names (`docs/results-tried.md`, session 26).
+
+use std::path::Path;
+
+use rankformer::train::RunConfig;
+
+fn load(name: &str) -> RunConfig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts")
+        .join(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+    RunConfig::from_toml(&text).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+#[test]
+fn every_script_config_parses_and_validates() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts");
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".toml"))
+        .collect();
+    names.sort();
+    assert!(names.len() >= 6, "{names:?}");
+    for name in &names {
+        let c = load(name);
+        c.model
+            .validate()
+            .unwrap_or_else(|e| panic!("{name} [model]: {e}"));
+        c.train
+            .validate()
+            .unwrap_or_else(|e| panic!("{name} [train]: {e}"));
+    }
+}
+
+#[test]
+fn the_eth_k20_config_drops_exactly_the_three_fold_chosen_changes() {
+    let all = load("eth_ucy_k20.toml");
+    let eth = load("eth_ucy_k20_eth.toml");
+    assert_eq!(
+        (
+            all.model.neighbour_dropout,
+            all.model.dropout,
+            all.train.scale_augment
+        ),
+        (0.5, 0.1, 1.6)
+    );
+    assert_eq!(
+        (
+            eth.model.neighbour_dropout,
+            eth.model.dropout,
+            eth.train.scale_augment
+        ),
+        (0.0, 0.0, 1.0)
+    );
+    let mut back = eth.clone();
+    back.model.neighbour_dropout = all.model.neighbour_dropout;
+    back.model.dropout = all.model.dropout;
+    back.train.scale_augment = all.train.scale_augment;
+    assert_eq!(back, all, "anything else differs");
+}
