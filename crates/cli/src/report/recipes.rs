@@ -9,6 +9,9 @@ use rankformer::train::RunConfig;
 
 use super::Group;
 
+/// A run's settings, `section.key` → value.
+type Settings = BTreeMap<String, String>;
+
 /// A run's `[model]` and `[train]` settings as `section.key` → value (TOML text).
 pub(super) fn settings(config: &RunConfig) -> Settings {
     let mut out = BTreeMap::new();
@@ -17,8 +20,8 @@ pub(super) fn settings(config: &RunConfig) -> Settings {
         ("train", toml::Value::try_from(&config.train)),
     ];
     for (name, value) in sections {
-        // Both sections are plain structs of scalars and enums: serialisation cannot fail;
-        // were it to, the section is left out and nothing is claimed about it.
+        // Both sections are plain structs of scalars and enums, so serialisation does not
+        // fail; were it to, the section would be missing and its settings listed as unset.
         if let Ok(toml::Value::Table(table)) = value {
             for (key, v) in table {
                 out.insert(format!("{name}.{key}"), v.to_string());
@@ -27,9 +30,6 @@ pub(super) fn settings(config: &RunConfig) -> Settings {
     }
     out
 }
-
-/// A run's settings, `section.key` → value.
-type Settings = BTreeMap<String, String>;
 
 /// A run's settings: `(split, variant, settings)`.
 type Recipe<'a> = (&'a str, &'a str, &'a Settings);
