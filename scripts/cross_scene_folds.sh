@@ -14,7 +14,7 @@
 # The folds are symbolic links to the original files (nothing is copied).
 #
 # A choice made on the folds of split <s> is clean for <s> only. Each scene's `_val` file is
-# the last fifth of the recording that is another split's test file: `biwi_eth_val.txt`
+# the last frames of the recording that is another split's test file: `biwi_eth_val.txt`
 # (what the folds `<s>.eth` validate on) holds the last frames of `biwi_eth.txt`, the eth
 # split's test part. So a recipe chosen on the folds `hotel.eth`, `univ.eth`, `zara1.eth`
 # and `zara2.eth` is chosen on frames of the eth split's test part when it is applied to
