@@ -63,7 +63,7 @@ struct RunResult {
     threads: u64,
     seed: u64,
     /// The run's `[model]` and `[train]` settings, `section.key` → value.
-    recipe: BTreeMap<String, String>,
+    recipe: recipes::Settings,
 }
 
 /// A group's runs by variant, with the baselines on the same windows.

@@ -10,7 +10,7 @@ use rankformer::train::RunConfig;
 use super::Group;
 
 /// A run's settings, `section.key` → value.
-type Settings = BTreeMap<String, String>;
+pub(super) type Settings = BTreeMap<String, String>;
 
 /// A run's `[model]` and `[train]` settings as `section.key` → value (TOML text).
 pub(super) fn settings(config: &RunConfig) -> Settings {
@@ -105,7 +105,7 @@ pub(super) fn per_split_recipes(doc: &mut String, groups: &[(&str, Group)]) {
 mod tests {
     use super::*;
 
-    fn recipe(pairs: &[(&str, &str)]) -> BTreeMap<String, String> {
+    fn recipe(pairs: &[(&str, &str)]) -> Settings {
         pairs
             .iter()
             .map(|(k, v)| (k.to_string(), v.to_string()))
