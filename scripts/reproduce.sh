@@ -121,7 +121,9 @@ run_one() {
     fi
     mkdir -p "$(dirname "$dir")"
     local start=$SECONDS
-    if RAYON_NUM_THREADS=1 "$bin" train "$@" --out "$dir" --quiet \
+    # One tape a step (`--shards 1`): the numbers of every run so far, and with two one-thread
+    # jobs at once there is no second core for a run's shards to use.
+    if RAYON_NUM_THREADS=1 "$bin" train "$@" --shards 1 --out "$dir" --quiet \
         "${resume[@]}" > "$dir.log" 2>&1; then
         echo "done   $name ($((SECONDS - start)) s)"
     else

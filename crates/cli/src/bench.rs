@@ -37,6 +37,9 @@ struct TrainBenchArgs {
     /// Windows in the batch.
     #[arg(long, default_value_t = 8)]
     scenes: usize,
+    /// Shards of the timed step (`train.shards`; default: training's default).
+    #[arg(long)]
+    shards: Option<usize>,
 }
 
 /// Output format.
@@ -146,8 +149,8 @@ fn attention(args: &AttentionArgs) -> Result<(), String> {
 }
 
 fn train(args: &TrainBenchArgs) -> Result<(), String> {
-    if args.reps == 0 || args.scenes == 0 {
-        return Err("--reps and --scenes must be positive".into());
+    if args.reps == 0 || args.scenes == 0 || args.shards == Some(0) {
+        return Err("--reps, --scenes and --shards must be positive".into());
     }
     let mut data = args.data.clone();
     data.default_split("zara1");
@@ -173,7 +176,8 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
         args.scenes,
         &scene_config,
         &config,
-        rankformer::train::TrainConfig::default().shards,
+        args.shards
+            .unwrap_or(rankformer::train::TrainConfig::default().shards),
     );
     let r = rankformer::bench::bench_train(&config, &b, &shards, args.reps);
     match args.format {
@@ -210,6 +214,15 @@ fn train(args: &TrainBenchArgs) -> Result<(), String> {
                 "  inference   {:>8.2} ms (decoding all agents, {} shards side by side)",
                 r.inference_sharded_ms,
                 r.shards
+            );
+            let mib = |v: Option<f64>| v.map_or("n/a".to_string(), |m| format!("{m:.0} MiB"));
+            say!(
+                "  peak memory {} (step), {} (step decoding all agents), {} (one-tape step), \
+                 {} (inference)",
+                mib(r.train_step_peak_mib),
+                mib(r.train_step_all_agents_peak_mib),
+                mib(r.train_step_one_tape_peak_mib),
+                mib(r.inference_peak_mib)
             );
         }
     }

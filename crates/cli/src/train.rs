@@ -30,6 +30,10 @@ pub struct TrainArgs {
     /// Windows per optimiser step.
     #[arg(long)]
     batch_scenes: Option<usize>,
+    /// Fixed shards of each step, each on its own tape, side by side on the threads
+    /// (`train.shards`; the numbers depend on it, not on the thread count).
+    #[arg(long)]
+    shards: Option<usize>,
     /// Peak learning rate.
     #[arg(long)]
     lr: Option<f64>,
@@ -113,6 +117,9 @@ fn resolve(args: &TrainArgs, out: &Path) -> Result<(RunConfig, DataSpec), String
     }
     if let Some(v) = args.batch_scenes {
         t.batch_scenes = v;
+    }
+    if let Some(v) = args.shards {
+        t.shards = v;
     }
     if let Some(v) = args.lr {
         t.lr = v;
@@ -416,7 +423,7 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
         "seconds": summary.seconds,
         "threads": rayon::current_num_threads(),
         "ranks": group.size(),
-        "peak_rss_mib": peak_rss_mib(),
+        "peak_rss_mib": rankformer::peak_memory::peak_rss_mib(),
         "session_steps": summary.session_steps,
         "step_seconds": summary.step_seconds,
         "allreduce_seconds": summary.reduce_seconds,
@@ -428,12 +435,4 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     }
     log(format!("evaluate: rankformer eval --run {}", out.display()));
     Ok(())
-}
-
-/// This process's peak resident memory in MiB (`VmHWM`; Linux only, else `None`).
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
 }

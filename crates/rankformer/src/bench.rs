@@ -15,8 +15,9 @@ use trajdata::window::Window;
 use crate::config::ModelConfig;
 use crate::input::{Decode, ModelInput};
 use crate::model::RankFormer;
+use crate::peak_memory::peak_of;
 use crate::train::TrainConfig;
-use crate::train::balance::{balance, window_cost};
+use crate::train::balance::{WindowSize, padded_shards};
 use crate::train::pass::{Descend, LossSpec, forward_backward};
 use crate::train::shard_pools::{ShardPools, ShardResult};
 
@@ -71,7 +72,8 @@ pub fn bench_batch(windows: &[Window], n: usize, scene_config: &SceneConfig) -> 
 }
 
 /// The same windows as [`bench_batch`] cut into `shards` batches as a training step cuts its
-/// batch (`train.shards`: balanced by estimated cost, [`crate::train::balance`]), each
+/// batch (`train.shards`: even estimated times, padding counted,
+/// [`crate::train::balance::padded_shards`]), each
 /// window in batch order within its shard.
 pub fn bench_shards(
     windows: &[Window],
@@ -81,12 +83,9 @@ pub fn bench_shards(
     shards: usize,
 ) -> Vec<Batch> {
     let chosen = bench_windows(windows, n);
-    let costs: Vec<u64> = chosen
-        .iter()
-        .map(|w| window_cost(w, config, None))
-        .collect();
+    let sizes: Vec<WindowSize> = chosen.iter().map(|w| WindowSize::of(w, None)).collect();
     let count = shards.clamp(1, chosen.len().max(1));
-    let shard_of = balance(&costs, count);
+    let shard_of = padded_shards(&sizes, count, config);
     (0..count)
         .map(|s| {
             chosen
@@ -136,6 +135,15 @@ pub struct TrainBench {
     /// Inference decoding every real agent with the batch in the step's shards, one
     /// forward each side by side (as evaluation runs its batches side by side), ms.
     pub inference_sharded_ms: f64,
+    /// Peak resident memory of the process while it timed `train_step_ms` (the peak reset
+    /// just before; the process's own data and model included), MiB; `None` off Linux.
+    pub train_step_peak_mib: Option<f64>,
+    /// The same while it timed `train_step_one_tape_ms`, MiB.
+    pub train_step_one_tape_peak_mib: Option<f64>,
+    /// The same while it timed `train_step_all_agents_ms`, MiB.
+    pub train_step_all_agents_peak_mib: Option<f64>,
+    /// The same while it timed `inference_ms`, MiB.
+    pub inference_peak_mib: Option<f64>,
     /// Timed repetitions per figure.
     pub reps: usize,
 }
@@ -332,23 +340,36 @@ fn input_for<'a>(
 pub fn bench_train(config: &ModelConfig, b: &Batch, shards: &[Batch], reps: usize) -> TrainBench {
     let mut bencher = TrainBencher::with_shards(config, b, shards);
     let warm = reps.clamp(1, 5);
-    let train_step_ms = time_ms(reps, warm, || {
-        std::hint::black_box(bencher.sharded_step(Decode::Targets));
+    // Each phase's peak resident memory is reset before it: what the step as training runs
+    // it needs, not the one-tape step's larger tapes. (Memory a phase frees stays with the
+    // allocator, so a phase's peak includes what the phases before it held at most.)
+    let (train_step_ms, train_step_peak_mib) = peak_of(|| {
+        time_ms(reps, warm, || {
+            std::hint::black_box(bencher.sharded_step(Decode::Targets));
+        })
     });
-    let train_step_one_tape_ms = time_ms(reps, warm, || {
-        std::hint::black_box(bencher.train_step(Decode::Targets));
+    let (train_step_all_agents_ms, train_step_all_agents_peak_mib) = peak_of(|| {
+        time_ms(reps, warm, || {
+            std::hint::black_box(bencher.sharded_step(Decode::All));
+        })
     });
-    let train_step_all_agents_ms = time_ms(reps, warm, || {
-        std::hint::black_box(bencher.sharded_step(Decode::All));
-    });
-    let inference_ms = time_ms(reps, warm, || {
-        std::hint::black_box(bencher.inference(Decode::All));
+    let (inference_ms, inference_peak_mib) = peak_of(|| {
+        time_ms(reps, warm, || {
+            std::hint::black_box(bencher.inference(Decode::All));
+        })
     });
     let inference_targets_ms = time_ms(reps, warm, || {
         std::hint::black_box(bencher.inference(Decode::Targets));
     });
     let inference_sharded_ms = time_ms(reps, warm, || {
         std::hint::black_box(bencher.sharded_inference(Decode::All));
+    });
+    // Last: its one tape over the whole batch is the largest, and the allocator keeps what a
+    // phase freed, so a later phase's peak would start from it.
+    let (train_step_one_tape_ms, train_step_one_tape_peak_mib) = peak_of(|| {
+        time_ms(reps, warm, || {
+            std::hint::black_box(bencher.train_step(Decode::Targets));
+        })
     });
     TrainBench {
         r#impl: "rankformer-rs".into(),
@@ -365,6 +386,10 @@ pub fn bench_train(config: &ModelConfig, b: &Batch, shards: &[Batch], reps: usiz
         inference_ms,
         inference_targets_ms,
         inference_sharded_ms,
+        train_step_peak_mib,
+        train_step_one_tape_peak_mib,
+        train_step_all_agents_peak_mib,
+        inference_peak_mib,
         reps,
     }
 }

@@ -24,6 +24,7 @@ pub mod mirror_average;
 mod model;
 mod neighbours;
 mod own_mlp;
+pub mod peak_memory;
 pub mod predict;
 pub mod predictor;
 pub mod shipped;

@@ -71,7 +71,9 @@ pub struct TrainConfig {
     pub select: Selection,
     /// Shards of each training batch, each with its own forward and backward on its own
     /// tape, run in parallel on the rayon workers and added in shard order: the shards, not
-    /// the thread count, fix the numbers (1 or 2 threads give the same run).
+    /// the thread count, fix the numbers (1 or 2 threads give the same run). Default 4:
+    /// more shards than threads even out unequal shards, and smaller tapes run faster even
+    /// on one thread (`docs/benchmarks.md`, session 27).
     pub shards: usize,
     /// Windows per forward pass in validation and evaluation.
     pub eval_batch_scenes: usize,
@@ -110,7 +112,7 @@ impl Default for TrainConfig {
             scale_augment: 1.0,
             reverse_augment: 0.0,
             select: Selection::Top1Ade,
-            shards: 2,
+            shards: 4,
             eval_batch_scenes: 32,
             checkpoint_seconds: 60.0,
             ema_decay: 0.0,

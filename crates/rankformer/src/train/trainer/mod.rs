@@ -10,7 +10,7 @@ use trajdata::metrics::Metrics;
 use trajdata::scene::SceneConfig;
 use trajdata::window::Window;
 
-use super::balance::{contiguous_share, window_cost};
+use super::balance::{WindowSize, contiguous_share, window_cost};
 use super::checkpoint::{load_resumable, save_resumable, save_weights};
 use super::collective::{Collective, SingleProcess};
 use super::config::RunConfig;
@@ -51,6 +51,9 @@ struct Trainer<'a> {
     target_counts: Vec<usize>,
     /// Estimated work of each training window (a batch is split among ranks by it).
     train_costs: Vec<u64>,
+    /// Agents and targets of each training window (a rank's share is cut into shards of
+    /// windows of similar size by them).
+    train_sizes: Vec<WindowSize>,
     /// Estimated work of each validation window (validation is split by it).
     val_costs: Vec<u64>,
     step_seconds: f64,
@@ -344,6 +347,11 @@ impl<'a> Trainer<'a> {
                 .train
                 .iter()
                 .map(|w| window_cost(w, &config.model, config.train.max_agents))
+                .collect(),
+            train_sizes: data
+                .train
+                .iter()
+                .map(|w| WindowSize::of(w, config.train.max_agents))
                 .collect(),
             val_costs: data
                 .val

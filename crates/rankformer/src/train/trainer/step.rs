@@ -9,7 +9,7 @@ use trajdata::batch::{augmentation, reversal, shuffled};
 use trajdata::scene::Transform;
 
 use super::Trainer;
-use crate::train::balance::balance;
+use crate::train::balance::{WindowSize, balance, padded_shards, shard_cost};
 use crate::train::error::{TrainError, check_blow_up, clip_checked};
 use crate::train::pass::{Descend, LossSpec, forward_backward, training_input};
 use crate::train::shard_pools::ShardResult;
@@ -111,13 +111,17 @@ impl Trainer<'_> {
                 .collect();
             (zeros, [0.0f64; 3])
         } else {
-            // This rank's windows split again into `train.shards` fixed shards (balanced by
-            // cost, independent of the thread count), each with its own forward and backward
-            // on its own tape, in parallel on the rayon workers; the shards' gradients, each
-            // weighted by its share of the targets, are added in shard order. So the same
-            // seed gives the same numbers on 1 or 2 threads.
+            // This rank's windows split again into `train.shards` fixed shards of even
+            // estimated time, padding counted (independent of the thread count), each with its own forward and backward on its own tape, in parallel on
+            // the rayon workers; the shards' gradients, each weighted by its share of the
+            // targets, are added in shard order. So the same seed gives the same numbers on
+            // 1 or 2 threads.
             let count = t.shards.clamp(1, mine.len());
-            let shard_of = balance(&mine.iter().map(|&at| costs[at]).collect::<Vec<_>>(), count);
+            let sizes: Vec<WindowSize> = mine
+                .iter()
+                .map(|&at| self.train_sizes[indices[at]])
+                .collect();
+            let shard_of = padded_shards(&sizes, count, &self.config.model);
             let shards: Vec<Vec<usize>> = (0..count)
                 .map(|s| {
                     mine.iter()
@@ -130,7 +134,13 @@ impl Trainer<'_> {
                 .collect();
             let shard_costs: Vec<u64> = shards
                 .iter()
-                .map(|shard| shard.iter().map(|&at| costs[at]).sum())
+                .map(|shard| {
+                    let sizes: Vec<WindowSize> = shard
+                        .iter()
+                        .map(|&at| self.train_sizes[indices[at]])
+                        .collect();
+                    shard_cost(&sizes, &self.config.model)
+                })
                 .collect();
             let single = shards.len() == 1;
             let ctx = ShardContext {
