@@ -1,6 +1,7 @@
 //! AdamW (Loshchilov & Hutter) with decoupled weight decay, as `torch.optim.AdamW`.
 
 use autograd::Tensor;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::params::ParamStore;
@@ -169,14 +170,18 @@ impl AdamW {
         let step_size = (lr / bc1) as f32;
         let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
         let (b1, b2, eps) = (beta1 as f32, beta2 as f32, eps as f32);
-        for ((((param, g), m), v), _) in store
+        // Each parameter's update is independent of the others' and element-wise within it,
+        // so the parameters are updated in parallel with the same bits as one after another.
+        let work: Vec<_> = store
             .iter_mut()
             .zip(grads)
             .zip(&mut self.m)
             .zip(&mut self.v)
             .zip(trainable)
             .filter(|(_, on)| **on)
-        {
+            .map(|(t, _)| t)
+            .collect();
+        work.into_par_iter().for_each(|(((param, g), m), v)| {
             assert_eq!(
                 param.value.shape(),
                 g.shape(),
@@ -201,6 +206,6 @@ impl AdamW {
                 *v = b2 * *v + (1.0 - b2) * g * g;
                 *w = *w * decay - step_size * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
             }
-        }
+        });
     }
 }

@@ -54,13 +54,18 @@ impl ShardResult {
         let mut acc = results
             .next()
             .expect("ShardResult::sum: at least one shard");
-        for r in results {
-            for (g, h) in acc.grads.iter_mut().zip(&r.grads) {
+        let rest: Vec<ShardResult> = results.collect();
+        // Parameter by parameter in parallel; within one, the shards in shard order (the
+        // same bits as one parameter after another).
+        acc.grads.par_iter_mut().enumerate().for_each(|(i, g)| {
+            for r in &rest {
                 g.data_mut()
                     .iter_mut()
-                    .zip(h.data())
+                    .zip(r.grads[i].data())
                     .for_each(|(a, b)| *a += b);
             }
+        });
+        for r in &rest {
             for (a, b) in acc.parts.iter_mut().zip(r.parts) {
                 *a += b;
             }
