@@ -112,10 +112,11 @@ impl Trainer<'_> {
             (zeros, [0.0f64; 3])
         } else {
             // This rank's windows split again into `train.shards` fixed shards of even
-            // estimated time, padding counted (independent of the thread count), each with its own forward and backward on its own tape, in parallel on
-            // the rayon workers; the shards' gradients, each weighted by its share of the
-            // targets, are added in shard order. So the same seed gives the same numbers on
-            // 1 or 2 threads.
+            // estimated time, padding counted (independent of the thread count), each with
+            // its own forward and backward on its own tape, in parallel on the rayon
+            // workers; the shards' gradients, each weighted by its share of the targets, are
+            // added in shard order. So the same seed gives the same numbers on 1 or 2
+            // threads.
             let count = t.shards.clamp(1, mine.len());
             let sizes: Vec<WindowSize> = mine
                 .iter()
