@@ -15,7 +15,8 @@
 # mode, neighbour-token dropout, speed augmentation, an endpoint term and residual dropout
 # (scripts/eth_ucy_k20.toml; the same config at K=6, chosen on validation minADE, is the
 # best-of-6 model `k6-min`; on the eth split the K=20 runs use scripts/eth_ucy_k20_eth.toml and
-# `k6-min` is the K=6 model, what that split's own data chose: see below), the paper's model
+# `k6-min` scripts/eth_ucy_k6min_eth.toml, what that split's own data chose: see below), the
+# paper's model
 # (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
 # attention on/off × K=1/K=5; one K=5 run on the vtp_tl drone sample. `--jobs` runs go at once,
@@ -78,10 +79,11 @@ for split in $splits; do
         # The eth split's own rule (docs/results-tried.md, session 26): the folds that chose
         # three of the K=20 recipe's changes and the best-of-6 model validate on
         # biwi_eth_val.txt, frames of this split's test part. Judged on data of this split
-        # only, they were not kept: its K=20 runs use scripts/eth_ucy_k20_eth.toml, and its
-        # best-of-6 figure is the K=6 model's (k6-seed0's command).
+        # only, the three were not kept: its K=20 runs use scripts/eth_ucy_k20_eth.toml. Its
+        # best-of-6 model is the K=20 recipe with the endpoint term at 1.0, which that rule
+        # kept against the K=6 model (session 27): scripts/eth_ucy_k6min_eth.toml.
         k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
-        k6min="$full --k 6"
+        k6min="$d --config scripts/eth_ucy_k6min_eth.toml --epochs $e_full --k 6 --select min-ade"
     fi
     echo "$split/k20 $k20" >> "$list"
     echo "$split/k6-min $k6min" >> "$list"

@@ -117,7 +117,7 @@ EOF
         case $name in
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
             eth-k20) what="ETH/UCY without eth (\`scripts/eth_ucy_k20_eth.toml\`, K=20, 8 epochs)" ;;
-            eth-k6-min) what="ETH/UCY without eth (\`scripts/eth_ucy.toml\`, K=6, 8 epochs, seed 0: the eth split's own data kept the K=6 model)" ;;
+            eth-k6-min) what="ETH/UCY without eth (\`scripts/eth_ucy_k6min_eth.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0, what the eth split's own data chose)" ;;
             *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
             *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k20.toml\`, K=6, 8 epochs)" ;;
             *) what="ETH/UCY without $name (\`scripts/eth_ucy.toml\`, K=6, 8 epochs)" ;;
@@ -133,8 +133,8 @@ split's one K=20 run, its epoch selected on validation minADE₂₀: the best-of
 figure ETH/UCY papers usually report; \`<split>-k6-min\` is the same recipe at K=6, its epoch
 selected on validation minADE₆: the best-of-6 model (for one prediction, \`<split>\` is the
 better model). The eth split's two are what its own data chose (\`docs/results-tried.md\`,
-session 26): \`eth-k20\` leaves out three of the recipe's changes, and \`eth-k6-min\` is the
-K=6 model of seed 0. Protocol: \`sgan\`
+sessions 26 and 27): \`eth-k20\` leaves out three of the recipe's changes, and \`eth-k6-min\`
+weights the endpoint term 1.0 instead of 0.5. Protocol: \`sgan\`
 (Social-GAN's leave-one-out windows: 8 observed + 12 predicted frames at 0.4 s, targets in all
 20 frames, windows with ≥ 2 targets), metres, per-agent minimum; the simulator's test part is
 its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision (IEEE f16,
