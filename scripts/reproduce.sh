@@ -123,8 +123,8 @@ run_one() {
     fi
     mkdir -p "$(dirname "$dir")"
     local start=$SECONDS
-    # One tape a step (`--shards 1`): the numbers of every run so far, and with two one-thread
-    # jobs at once there is no second core for a run's shards to use.
+    # One tape a step (`--shards 1`): the numbers of every run so far. (Four shards would also
+    # be faster on one thread, docs/benchmarks.md item 31, but every number would change.)
     if RAYON_NUM_THREADS=1 "$bin" train "$@" --shards 1 --out "$dir" --quiet \
         "${resume[@]}" > "$dir.log" 2>&1; then
         echo "done   $name ($((SECONDS - start)) s)"
