@@ -13,7 +13,7 @@ use autograd::{CustomOp, Float, Tensor, Var};
 use rayon::prelude::*;
 
 use super::pair::{Broadcast, PairGrads, PairScratch, Place, Problem, backward_pair, forward_pair};
-use super::{AttentionOutput, check_shapes};
+use super::{AttentionOutput, check_shapes, prefetch};
 
 /// One scratch per rayon thread, allocated once per call (not once per work item: rayon
 /// splits work into many more items than threads, and fresh buffers cost page faults).
@@ -73,6 +73,22 @@ fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, s
     }
     for (j, r) in rows.chunks_exact(dh).enumerate() {
         dst[offset + j * stride..][..dh].copy_from_slice(r);
+    }
+}
+
+/// Prefetches batch item `b`'s rows of `q`, `k` and `v` and of each of `like_q` (buffers laid
+/// out as `q`: the output and its gradient in backward); nothing past the last item.
+fn prefetch_item<T: Float>(problem: &Problem<'_, T>, b: usize, like_q: &[&[T]]) {
+    let (q_start, q_len) = problem.q_at.item(b);
+    prefetch::block(problem.q, q_start, q_len);
+    for buffer in like_q {
+        prefetch::block(buffer, q_start, q_len);
+    }
+    let (k_start, k_len) = problem.k_at.item(b);
+    prefetch::block(problem.k, k_start, k_len);
+    if !std::ptr::eq(problem.k, problem.v) {
+        let (v_start, v_len) = problem.v_at.item(b);
+        prefetch::block(problem.v, v_start, v_len);
     }
 }
 
@@ -137,6 +153,8 @@ fn forward_all<T: Float>(
         .enumerate()
         .for_each(|(b, ((out, stats), w))| {
             let (out, stats, w) = (out.zeroed(), stats.zeroed(), w.zeroed());
+            // The next item's rows (usually this thread's next item) while this one computes.
+            prefetch_item(problem, b + 1, &[]);
             let mut guard = pool.get();
             let sc = &mut *guard;
             for h in 0..heads {
@@ -202,6 +220,7 @@ impl<T: Float> FusedAttention<T> {
             .enumerate()
             .for_each(|(b, (((dq, dkv), ds), stats))| {
                 let (dq, dkv, ds) = (dq.zeroed(), dkv.zeroed(), ds.zeroed());
+                prefetch_item(problem, b + 1, &[go, out]);
                 let mut guard = pool.get();
                 let Scratch {
                     pair,

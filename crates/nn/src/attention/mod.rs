@@ -19,6 +19,7 @@ mod pair;
 #[cfg(target_arch = "x86_64")]
 mod pair_avx2;
 mod path;
+mod prefetch;
 mod rows;
 mod small;
 

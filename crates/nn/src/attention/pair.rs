@@ -135,6 +135,13 @@ impl Place {
     pub fn at(&self, b: usize, h: usize) -> usize {
         self.base + b * self.batch + h * self.head
     }
+
+    /// Batch item `b`'s whole block of rows, every head and (for keys and values packed in
+    /// one buffer) both operands: `(start, len)` in elements.
+    #[inline]
+    pub fn item(&self, b: usize) -> (usize, usize) {
+        (b * self.batch, self.batch)
+    }
 }
 
 /// Everything the pairs read.
