@@ -76,17 +76,33 @@ fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, s
     }
 }
 
+/// The most bytes of one batch item that [`prefetch_item`] asks for: half of a 32 KiB L1 data
+/// cache. A larger item (the spatial shape's 64 keys: 48 KiB) would evict the rows the current
+/// item is still reading (measured: `spatial` forward 0.58 → 0.80 of PyTorch by minimum with
+/// no limit), and its pairs are long enough for the hardware prefetchers anyway.
+const PREFETCH_MAX_BYTES: usize = 16 << 10;
+
 /// Prefetches batch item `b`'s rows of `q`, `k` and `v` and of each of `like_q` (buffers laid
-/// out as `q`: the output and its gradient in backward); nothing past the last item.
+/// out as `q`: the output and its gradient in backward); nothing past the last item, nothing
+/// for an item of more than [`PREFETCH_MAX_BYTES`].
 fn prefetch_item<T: Float>(problem: &Problem<'_, T>, b: usize, like_q: &[&[T]]) {
     let (q_start, q_len) = problem.q_at.item(b);
+    let (k_start, k_len) = problem.k_at.item(b);
+    let v_len = if std::ptr::eq(problem.k, problem.v) {
+        0
+    } else {
+        problem.v_at.item(b).1
+    };
+    let elements = q_len * (1 + like_q.len()) + k_len + v_len;
+    if elements * std::mem::size_of::<T>() > PREFETCH_MAX_BYTES {
+        return;
+    }
     prefetch::block(problem.q, q_start, q_len);
     for buffer in like_q {
         prefetch::block(buffer, q_start, q_len);
     }
-    let (k_start, k_len) = problem.k_at.item(b);
     prefetch::block(problem.k, k_start, k_len);
-    if !std::ptr::eq(problem.k, problem.v) {
+    if v_len > 0 {
         let (v_start, v_len) = problem.v_at.item(b);
         prefetch::block(problem.v, v_start, v_len);
     }

@@ -6,8 +6,9 @@
 //! keys) nothing of the next item is in cache when it starts, and each pair's first loads of
 //! its key rows stall on memory (`perf annotate` of `scores_t` on an AVX2-only CPU: 44% of the
 //! kernel's samples on the instructions after those loads). Asking for the next item's lines
-//! while this one computes hides that latency. A prefetch changes no value: results are
-//! bit-for-bit those without it.
+//! while this one computes hides that latency; the caller skips items too large for half of
+//! L1, which a prefetch would only evict. A prefetch changes no value: results are bit-for-bit
+//! those without it.
 
 use autograd::Float;
 
