@@ -88,10 +88,11 @@ const PREFETCH_MAX_BYTES: usize = 16 << 10;
 fn prefetch_item<T: Float>(problem: &Problem<'_, T>, b: usize, like_q: &[&[T]]) {
     let (q_start, q_len) = problem.q_at.item(b);
     let (k_start, k_len) = problem.k_at.item(b);
-    let v_len = if std::ptr::eq(problem.k, problem.v) {
-        0
+    // Values packed after the keys in one buffer are inside the keys' block already.
+    let (v_start, v_len) = if std::ptr::eq(problem.k, problem.v) {
+        (0, 0)
     } else {
-        problem.v_at.item(b).1
+        problem.v_at.item(b)
     };
     let elements = q_len * (1 + like_q.len()) + k_len + v_len;
     if elements * std::mem::size_of::<T>() > PREFETCH_MAX_BYTES {
@@ -102,10 +103,7 @@ fn prefetch_item<T: Float>(problem: &Problem<'_, T>, b: usize, like_q: &[&[T]]) 
         prefetch::block(buffer, q_start, q_len);
     }
     prefetch::block(problem.k, k_start, k_len);
-    if v_len > 0 {
-        let (v_start, v_len) = problem.v_at.item(b);
-        prefetch::block(problem.v, v_start, v_len);
-    }
+    prefetch::block(problem.v, v_start, v_len);
 }
 
 /// The operands in the projections' layout: `q` `[batch, Lq, heads · d_head]`, `kv`
