@@ -13,9 +13,9 @@
 # Runs: per ETH/UCY split, the full model (scripts/eth_ucy.toml) at K=6 with seeds 0, 1, 2 and
 # K=1 and K=6 without inter-agent paths, at K=20 with speed residuals, an output layer per
 # mode, neighbour-token dropout, speed augmentation, an endpoint term and residual dropout
-# (scripts/eth_ucy_k20.toml; the same config at K=6, chosen on validation minADE, is the
-# best-of-6 model `k6-min`; on the eth split the K=20 runs use scripts/eth_ucy_k20_eth.toml and
-# `k6-min` scripts/eth_ucy_k6min_eth.toml, what that split's own data chose: see below), the
+# (scripts/eth_ucy_k20.toml; on the eth split scripts/eth_ucy_k20_eth.toml, what that split's
+# own data chose: see below), the best-of-6 model `k6-min` (the same recipe with the endpoint
+# term at 1.0, scripts/eth_ucy_k6min.toml, at K=6, chosen on validation minADE), the
 # paper's model
 # (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
@@ -74,16 +74,14 @@ for split in $splits; do
         echo "$split/k6-seed$seed $full --k 6 --seed $seed" >> "$list"
     done
     k20="$d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 20 --select min-ade"
-    k6min="$d --config scripts/eth_ucy_k20.toml --epochs $e_full --k 6 --select min-ade"
+    k6min="$d --config scripts/eth_ucy_k6min.toml --epochs $e_full --k 6 --select min-ade"
     if [ "$split" = eth ]; then
         # The eth split's own rule (docs/results-tried.md, session 26): the folds that chose
-        # three of the K=20 recipe's changes and the best-of-6 model validate on
-        # biwi_eth_val.txt, frames of this split's test part. Judged on data of this split
-        # only, the three were not kept: its K=20 runs use scripts/eth_ucy_k20_eth.toml. Its
-        # best-of-6 model is the K=20 recipe with the endpoint term at 1.0, which that rule
-        # kept against the K=6 model (session 27): scripts/eth_ucy_k6min_eth.toml.
+        # three of the K=20 recipe's changes validate on biwi_eth_val.txt, frames of this
+        # split's test part. Judged on data of this split only, the three were not kept: its
+        # K=20 runs use scripts/eth_ucy_k20_eth.toml. Its best-of-6 model is every split's
+        # (that rule kept the endpoint term at 1.0 in session 27, the other four in 29).
         k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
-        k6min="$d --config scripts/eth_ucy_k6min_eth.toml --epochs $e_full --k 6 --select min-ade"
     fi
     echo "$split/k20 $k20" >> "$list"
     echo "$split/k6-min $k6min" >> "$list"

@@ -117,9 +117,8 @@ EOF
         case $name in
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
             eth-k20) what="ETH/UCY without eth (\`scripts/eth_ucy_k20_eth.toml\`, K=20, 8 epochs)" ;;
-            eth-k6-min) what="ETH/UCY without eth (\`scripts/eth_ucy_k6min_eth.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0, what the eth split's own data chose)" ;;
             *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
-            *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k20.toml\`, K=6, 8 epochs)" ;;
+            *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k6min.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0)" ;;
             *) what="ETH/UCY without $name (\`scripts/eth_ucy.toml\`, K=6, 8 epochs)" ;;
         esac
         echo "| \`$name\` | $what | \`${chosen[$name]}\` | \`$name.safetensors\` | $(size $name), f16 |"
@@ -130,11 +129,11 @@ Each ETH/UCY model \`<split>\` is the full K=6 run of its split whose selected e
 lowest validation top-1 ADE of the reproduction's three seeds (the validation part: held-out
 frames of the training scenes; the test part is never used to choose); \`<split>-k20\` is the
 split's one K=20 run, its epoch selected on validation minADE₂₀: the best-of-20 model, the
-figure ETH/UCY papers usually report; \`<split>-k6-min\` is the same recipe at K=6, its epoch
-selected on validation minADE₆: the best-of-6 model (for one prediction, \`<split>\` is the
-better model). The eth split's two are what its own data chose (\`docs/results-tried.md\`,
-sessions 26 and 27): \`eth-k20\` leaves out three of the recipe's changes, and \`eth-k6-min\`
-weights the endpoint term 1.0 instead of 0.5. Protocol: \`sgan\`
+figure ETH/UCY papers usually report; \`<split>-k6-min\` is the same recipe at K=6 with the
+endpoint term weighted 1.0 instead of 0.5, its epoch selected on validation minADE₆: the
+best-of-6 model (for one prediction, \`<split>\` is the better model). \`eth-k20\` is what the
+eth split's own data chose (\`docs/results-tried.md\`, session 26): it leaves out three of the
+recipe's changes. Protocol: \`sgan\`
 (Social-GAN's leave-one-out windows: 8 observed + 12 predicted frames at 0.4 s, targets in all
 20 frames, windows with ≥ 2 targets), metres, per-agent minimum; the simulator's test part is
 its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision (IEEE f16,

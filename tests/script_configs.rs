@@ -1,7 +1,7 @@
 //! The run configs under `scripts/`: each one parses and validates, and the eth split's
 //! best-of-20 config is the pedestrian K=20 recipe without exactly the three changes its
-//! header names (`docs/results-tried.md`, session 26), its best-of-6 config the recipe with
-//! the endpoint term at 1.0 (session 27).
+//! header names (`docs/results-tried.md`, session 26), and the best-of-6 config of every split
+//! the recipe with the endpoint term at 1.0 (sessions 27 and 29).
 
 use std::path::Path;
 
@@ -65,14 +65,14 @@ fn the_eth_k20_config_drops_exactly_the_three_fold_chosen_changes() {
 }
 
 #[test]
-fn the_eth_best_of_6_config_is_the_k20_recipe_with_the_endpoint_term_at_one() {
+fn the_best_of_6_config_is_the_k20_recipe_with_the_endpoint_term_at_one() {
     let all = load("eth_ucy_k20.toml");
-    let eth = load("eth_ucy_k6min_eth.toml");
+    let k6 = load("eth_ucy_k6min.toml");
     assert_eq!(
-        (all.train.endpoint_weight, eth.train.endpoint_weight),
+        (all.train.endpoint_weight, k6.train.endpoint_weight),
         (0.5, 1.0)
     );
-    let mut back = eth.clone();
+    let mut back = k6.clone();
     back.train.endpoint_weight = all.train.endpoint_weight;
     assert_eq!(back, all, "anything else differs");
 }
