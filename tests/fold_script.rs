@@ -95,11 +95,11 @@ fn run_script(root: &Path, out: &Path, unseen_test: bool) {
     if unseen_test {
         cmd.arg("--unseen-test");
     }
-    let status = cmd.arg(root).arg(out).output().unwrap();
+    let output = cmd.arg(root).arg(out).output().unwrap();
     assert!(
-        status.status.success(),
+        output.status.success(),
         "{}",
-        String::from_utf8_lossy(&status.stderr)
+        String::from_utf8_lossy(&output.stderr)
     );
 }
 
@@ -162,7 +162,7 @@ fn both_fold_layouts_hold_out_one_site_and_never_read_a_test_file() {
 }
 
 #[test]
-fn an_unknown_option_is_refused() {
+fn a_wrong_argument_list_gets_the_usage_and_exit_code_2() {
     let dir = scratch("fold_script_usage");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/cross_scene_folds.sh");
     let out = Command::new("bash")

@@ -78,8 +78,8 @@ fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, s
 
 /// The most bytes of one batch item that [`prefetch_item`] asks for: half of a 32 KiB L1 data
 /// cache. A larger item (the spatial shape's 64 keys: 48 KiB) would evict the rows the current
-/// item is still reading (measured: `spatial` forward 0.59 → 0.81 of PyTorch by minimum with
-/// no limit), and its pairs are long enough for the hardware prefetchers anyway.
+/// item is still reading (measured on an AMD EPYC Zen 3, session 28 of `docs/benchmarks.md`:
+/// `spatial` forward 0.59 → 0.81 of PyTorch by minimum with no limit), and its pairs are long enough for the hardware prefetchers anyway.
 const PREFETCH_MAX_BYTES: usize = 16 << 10;
 
 /// Prefetches batch item `b`'s rows of `q`, `k` and `v` and of each of `like_q` (buffers laid
