@@ -59,11 +59,54 @@ fn check(op: &str, st: &[f32], nk: usize, nq: usize) {
     );
 }
 
+/// [`exp8`] for lanes that are at most 0 or `-inf`, never NaN (a score shifted by a finite
+/// maximum at least as large): the same bits with the steps that cannot apply there left
+/// out — the clamp at the top, `+inf` above the range, NaN kept — so about a fifth fewer
+/// operations, and fewer registers live across [`shift_t`]'s loop.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn exp8_nonpositive(v: __m256) -> __m256 {
+    const LO: f32 = -87.336_55;
+    const SHIFTER: f32 = 12_582_912.0;
+    let set = |x: f32| _mm256_set1_ps(x);
+    // `exp8`'s clamp: `max(v, LO)`, then `min(·, HI)`, which leaves a value ≤ 0 unchanged.
+    let c = _mm256_max_ps(v, set(LO));
+    let k = _mm256_fmadd_ps(c, set(std::f32::consts::LOG2_E), set(SHIFTER));
+    let n = _mm256_sub_ps(k, set(SHIFTER));
+    let r = _mm256_fmadd_ps(
+        n,
+        set(2.121_944_4e-4),
+        _mm256_fmadd_ps(n, set(-0.693_359_4), c),
+    );
+    let r2 = _mm256_mul_ps(r, r);
+    let mut p = set(1.987_569_1e-4);
+    for coef in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        0.5,
+    ] {
+        p = _mm256_fmadd_ps(p, r, set(coef));
+    }
+    let e = _mm256_add_ps(_mm256_fmadd_ps(p, r2, r), set(1.0));
+    let bits = _mm256_sub_epi32(_mm256_castps_si256(k), _mm256_set1_epi32(0x4B40_0000));
+    let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(bits, _mm256_set1_epi32(127)));
+    let y = _mm256_mul_ps(e, _mm256_castsi256_ps(bits));
+    // `exp8`'s 0 below the range (`+0.0`, as its blend gives).
+    _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(v, set(LO)), y)
+}
+
 /// Per query lane `l < nq` of the transposed scores `st` (`nk` rows of [`BLOCK`] lanes): the
 /// maximum over the keys into `max[l]` (with `find_max`; else `max` holds the forward's,
 /// as backward recomputes the probabilities), then every score replaced by `e^(s − max)`
 /// (by 0 where the maximum is `-inf`: every key excluded). Lanes from `nq` to the next
 /// multiple of eight are computed too and hold nothing of use.
+///
+/// A vector of lanes whose maximum is finite, with no NaN score and none above that maximum
+/// (always so in forward, and in backward unless the scores changed) takes
+/// [`exp8_nonpositive`]: every shifted score is then at most 0 or `-inf`, where it gives
+/// [`exp8`]'s bits. Any other vector takes `exp8` itself.
 ///
 /// # Panics
 /// If `nk` is above [`MAX_KEYS`], `nq` is 0 or above 16, or `st` is too short.
@@ -72,19 +115,39 @@ pub fn shift_t(st: &mut [f32], nk: usize, nq: usize, max: &mut [f32; BLOCK], fin
     check("shift_t", st, nk, nq);
     let neg_inf = _mm256_set1_ps(f32::NEG_INFINITY);
     for v in 0..vectors(nq) {
+        // The lanes' maximum over the keys (in the order the generic code takes it) and
+        // whether any score is NaN.
+        let (mut seen, mut nan) = (neg_inf, _mm256_setzero_ps());
+        for j in 0..nk {
+            // SAFETY: row j < nk of `st` is inside it (checked above).
+            let x = unsafe { load(st, j * BLOCK + v * 8) };
+            seen = _mm256_max_ps(seen, x);
+            nan = _mm256_or_ps(nan, _mm256_cmp_ps::<_CMP_UNORD_Q>(x, x));
+        }
         let m = if find_max {
-            let mut m = neg_inf;
-            for j in 0..nk {
-                // SAFETY: row j < nk of `st` is inside it (checked above).
-                m = _mm256_max_ps(m, unsafe { load(st, j * BLOCK + v * 8) });
-            }
             // SAFETY: lanes v·8..v·8 + 8 ≤ 16 of `max`.
-            unsafe { store(max, v * 8, m) };
-            m
+            unsafe { store(max, v * 8, seen) };
+            seen
         } else {
             // SAFETY: as above.
             unsafe { load(max, v * 8) }
         };
+        let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(
+            _mm256_andnot_ps(_mm256_set1_ps(-0.0), m),
+            _mm256_set1_ps(f32::INFINITY),
+        );
+        let bounded = _mm256_cmp_ps::<_CMP_LE_OQ>(seen, m);
+        let fast = _mm256_andnot_ps(nan, _mm256_and_ps(finite, bounded));
+        if _mm256_movemask_ps(fast) == 0xff {
+            for j in 0..nk {
+                let at = j * BLOCK + v * 8;
+                // SAFETY: row j < nk of `st` is inside it (checked above).
+                let x = unsafe { load(st, at) };
+                // SAFETY: as above.
+                unsafe { store(st, at, exp8_nonpositive(_mm256_sub_ps(x, m))) };
+            }
+            continue;
+        }
         let none = _mm256_cmp_ps::<_CMP_EQ_OQ>(m, neg_inf);
         for j in 0..nk {
             let at = j * BLOCK + v * 8;
@@ -203,6 +266,117 @@ pub fn grad_scores_t(p: &[f32], dp: &mut [f32], nk: usize, nq: usize, d: &[f32; 
 mod tests {
     use super::super::available;
     use super::*;
+
+    #[test]
+    fn exp8_nonpositive_gives_exp8_bits_at_and_below_zero() {
+        if !available() {
+            eprintln!("skipped: no AVX2 and FMA on this CPU");
+            return;
+        }
+        let mut xs: Vec<f32> = (0..4000).map(|i| -i as f32 * 0.031).collect();
+        xs.extend([
+            f32::NEG_INFINITY,
+            -0.0,
+            0.0,
+            -87.336_55,
+            -87.4,
+            -1e-30,
+            f32::MIN,
+        ]);
+        xs.resize(xs.len().div_ceil(8) * 8, -3.0);
+        for c in xs.chunks_exact(8) {
+            let (mut fast, mut full) = ([0.0f32; 8], [0.0f32; 8]);
+            // SAFETY: the CPU has AVX2 and FMA (checked above); eight lanes each way.
+            unsafe {
+                let v = _mm256_loadu_ps(c.as_ptr());
+                _mm256_storeu_ps(fast.as_mut_ptr(), exp8_nonpositive(v));
+                _mm256_storeu_ps(full.as_mut_ptr(), exp8(v));
+            }
+            for ((f, g), x) in fast.iter().zip(&full).zip(c) {
+                assert_eq!(f.to_bits(), g.to_bits(), "exp({x}): {f} against {g}");
+            }
+        }
+    }
+
+    /// `shift_t` as it was before its fast path: `exp8` on every shifted score.
+    fn shift_reference(st: &mut [f32], nk: usize, max: &[f32; BLOCK]) {
+        for j in 0..nk {
+            for l in 0..BLOCK {
+                let x = &mut st[j * BLOCK + l];
+                let shifted = if max[l] == f32::NEG_INFINITY {
+                    f32::NEG_INFINITY
+                } else {
+                    *x - max[l]
+                };
+                let mut lanes = [shifted; 8];
+                // SAFETY: the caller checked for AVX2 and FMA; eight lanes each way.
+                unsafe {
+                    _mm256_storeu_ps(lanes.as_mut_ptr(), exp8(_mm256_loadu_ps(lanes.as_ptr())))
+                };
+                *x = lanes[0];
+            }
+        }
+    }
+
+    #[test]
+    fn shift_t_gives_the_bits_of_exp8_on_every_kind_of_block() {
+        if !available() {
+            eprintln!("skipped: no AVX2 and FMA on this CPU");
+            return;
+        }
+        let nk = 12;
+        let base: Vec<f32> = (0..nk * BLOCK)
+            .map(|e| ((e * 7919) % 211) as f32 / 9.0 - 11.0)
+            .collect();
+        // (what to change in the block, whether backward's saved maximum is used).
+        type Edit = fn(&mut [f32], &mut [f32; BLOCK]);
+        let cases: [(&str, Edit, bool); 6] = [
+            ("plain forward", |_, _| {}, true),
+            (
+                "excluded keys",
+                |st, _| st[3 * BLOCK + 2] = f32::NEG_INFINITY,
+                true,
+            ),
+            (
+                "every key excluded in one lane",
+                |st, _| (0..12).for_each(|j| st[j * BLOCK + 9] = f32::NEG_INFINITY),
+                true,
+            ),
+            ("a NaN score", |st, _| st[5 * BLOCK + 1] = f32::NAN, true),
+            ("backward, the saved maximum", |_, _| {}, false),
+            (
+                "backward, a score above the saved maximum",
+                |st, max| st[4 * BLOCK + 3] = max[3] + 100.0,
+                false,
+            ),
+        ];
+        for (name, edit, find_max) in cases {
+            let mut st = base.clone();
+            let mut max = [0.0f32; BLOCK];
+            for l in 0..BLOCK {
+                max[l] = (0..nk)
+                    .map(|j| st[j * BLOCK + l])
+                    .fold(f32::NEG_INFINITY, f32::max);
+            }
+            edit(&mut st, &mut max);
+            let mut want = st.clone();
+            let mut got_max = max;
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            unsafe { shift_t(&mut st, nk, BLOCK, &mut got_max, find_max) };
+            if find_max {
+                // The maximum's own order (NaN skipped as `_mm256_max_ps` skips it) is the
+                // pair tests' business; the exps must follow whatever it found.
+                max = got_max;
+            }
+            shift_reference(&mut want, nk, &max);
+            for (e, (g, w)) in st.iter().zip(&want).enumerate() {
+                assert!(
+                    g.to_bits() == w.to_bits() || (g.is_nan() && w.is_nan()),
+                    "{name}: element {e}: {g} against {w}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn exp8_gives_the_scalar_exp_bits() {
