@@ -132,6 +132,99 @@ impl<'a, T: Float> Chunk<'a, T> {
     }
 }
 
+/// A chunk of an [`Output`] seen as `rows` rows and written one block of columns at a time,
+/// left to right, each column exactly once (see [`Chunk::by_columns`]).
+pub struct ColumnWriter<'a, T> {
+    data: &'a mut [MaybeUninit<T>],
+    initialised: &'a AtomicUsize,
+    rows: usize,
+    /// Columns written so far: the next block starts here.
+    next: usize,
+}
+
+impl<'a, T: Float> Chunk<'a, T> {
+    /// The chunk as `rows` rows, to be written by [`ColumnWriter::put`] block by block
+    /// instead of zeroed and then overwritten (a kernel that makes each head's columns of
+    /// every row in a scratch would otherwise write the whole chunk twice).
+    ///
+    /// # Panics
+    /// If `rows` does not divide the chunk (0 rows only for an empty chunk).
+    #[track_caller]
+    pub fn by_columns(self, rows: usize) -> ColumnWriter<'a, T> {
+        assert!(
+            self.data.is_empty() || (rows > 0 && self.data.len().is_multiple_of(rows)),
+            "Chunk::by_columns: {} elements are not {rows} rows",
+            self.data.len()
+        );
+        ColumnWriter {
+            data: self.data,
+            initialised: self.initialised,
+            // An empty chunk has no columns, whatever its rows.
+            rows: rows.max(1),
+            next: 0,
+        }
+    }
+}
+
+impl<'a, T: Float> ColumnWriter<'a, T> {
+    /// Writes the next `block.len() / rows` columns of every row from `block` (`[rows,
+    /// columns]`, row-major).
+    ///
+    /// # Panics
+    /// If `block` is not whole rows, or holds more columns than are left.
+    #[track_caller]
+    pub fn put(&mut self, block: &[T]) {
+        let (rows, width) = (self.rows, self.data.len() / self.rows);
+        assert!(
+            block.len().is_multiple_of(rows) && self.next + block.len() / rows <= width,
+            "ColumnWriter::put: {} elements are not whole rows of the {} columns left of {rows} rows",
+            block.len(),
+            width - self.next
+        );
+        let columns = block.len() / rows;
+        if columns == 16 {
+            // The model's head width: fixed-size rows the compiler turns into vector moves.
+            for (r, src) in block.chunks_exact(16).enumerate() {
+                let dst: &mut [MaybeUninit<T>; 16] = (&mut self.data[r * width + self.next..]
+                    [..16])
+                    .try_into()
+                    .expect("16 columns");
+                for (d, &x) in dst.iter_mut().zip(src) {
+                    d.write(x);
+                }
+            }
+        } else if columns > 0 {
+            for (r, src) in block.chunks_exact(columns).enumerate() {
+                let dst = &mut self.data[r * width + self.next..][..columns];
+                for (d, &x) in dst.iter_mut().zip(src) {
+                    d.write(x);
+                }
+            }
+        }
+        self.next += columns;
+    }
+
+    /// The written chunk.
+    ///
+    /// # Panics
+    /// If some columns were never put.
+    #[track_caller]
+    pub fn finish(self) -> &'a mut [T] {
+        let width = self.data.len() / self.rows;
+        assert!(
+            self.next == width,
+            "ColumnWriter::finish: {} of {width} columns written",
+            self.next
+        );
+        self.initialised
+            .fetch_add(self.data.len(), Ordering::Release);
+        // SAFETY: blocks were put left to right with no gap (each starts at `next`) and
+        // each wrote its columns of every row, so `next == width` means every element of
+        // `data` was written.
+        unsafe { &mut *(self.data as *mut [MaybeUninit<T>] as *mut [T]) }
+    }
+}
+
 /// A vector of `len` elements made chunk by chunk (`chunk` elements each, the last maybe
 /// shorter): `fill(index, chunk)` gets each chunk zeroed and writes it, on the rayon pool
 /// when `parallel`, else in order on the calling thread. Chunks are fixed by `len` and
@@ -229,6 +322,69 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn column_blocks_land_in_their_columns_of_every_row() {
+        for block in [1, 3, 16] {
+            let (rows, blocks) = (5, 4);
+            let width = block * blocks;
+            let mut out = Output::<f32>::new(2 * rows * width);
+            out.chunks(rows * width, 2)
+                .enumerate()
+                .for_each(|(i, chunk)| {
+                    let mut w = chunk.by_columns(rows);
+                    for b in 0..blocks {
+                        let part: Vec<f32> = (0..rows * block)
+                            .map(|e| {
+                                (i * 10_000 + (e / block) * 100 + b * block + e % block) as f32
+                            })
+                            .collect();
+                        w.put(&part);
+                    }
+                    w.finish();
+                });
+            let want: Vec<f32> = (0..2 * rows * width)
+                .map(|e| {
+                    let (i, r, c) = (e / (rows * width), (e / width) % rows, e % width);
+                    (i * 10_000 + r * 100 + c) as f32
+                })
+                .collect();
+            assert_eq!(out.into_vec(), want, "blocks of {block} columns");
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "2 of 3 columns written")]
+    fn a_column_block_never_put_is_caught() {
+        let mut out = Output::<f32>::new(6);
+        out.chunks(6, 1).for_each(|chunk| {
+            let mut w = chunk.by_columns(2);
+            w.put(&[1.0, 2.0, 3.0, 4.0]);
+            w.finish();
+        });
+    }
+
+    #[test]
+    #[should_panic(expected = "never initialised")]
+    fn a_writer_dropped_unfinished_initialises_nothing() {
+        let mut out = Output::<f32>::new(4);
+        out.chunks(4, 1).for_each(|chunk| {
+            let mut w = chunk.by_columns(2);
+            w.put(&[1.0, 2.0, 3.0, 4.0]);
+        });
+        out.into_vec();
+    }
+
+    #[test]
+    #[should_panic(expected = "not whole rows")]
+    fn a_block_past_the_last_column_is_caught() {
+        let mut out = Output::<f32>::new(4);
+        out.chunks(4, 1).for_each(|chunk| {
+            let mut w = chunk.by_columns(2);
+            w.put(&[1.0, 2.0]);
+            w.put(&[1.0, 2.0, 3.0, 4.0]);
+        });
     }
 
     #[test]

@@ -26,7 +26,8 @@ struct Scratch<T> {
     pair: PairScratch<T>,
     /// `[Lq, dh]`: a pair's output or `dq` rows.
     rows_q: Vec<T>,
-    /// `[Lk, dh]` each: a pair's `dk` and `dv` rows.
+    /// `[heads, Lk, dh]` each: a batch item's `dk` and `dv` rows, head by head (put into
+    /// the item's `dkv` rows once every head's are made: all keys, then all values).
     rows_k: Vec<T>,
     rows_v: Vec<T>,
 }
@@ -34,7 +35,7 @@ struct Scratch<T> {
 impl<T: Float> ScratchPool<T> {
     fn new(dims: [usize; 5]) -> Self {
         let threads = rayon::current_num_threads().max(1);
-        let [_, _, lq, lk, dh] = dims;
+        let [_, heads, lq, lk, dh] = dims;
         let rows = |n: usize| vec![T::ZERO; n * dh];
         Self {
             slots: (0..threads)
@@ -42,8 +43,8 @@ impl<T: Float> ScratchPool<T> {
                     std::sync::Mutex::new(Scratch {
                         pair: PairScratch::new(dims),
                         rows_q: rows(lq),
-                        rows_k: rows(lk),
-                        rows_v: rows(lk),
+                        rows_k: rows(heads * lk),
+                        rows_v: rows(heads * lk),
                     })
                 })
                 .collect(),
@@ -56,23 +57,6 @@ impl<T: Float> ScratchPool<T> {
         self.slots[slot]
             .lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner())
-    }
-}
-
-/// Copies `rows` (`[n, dh]`, contiguous) into `dst` at `offset`, rows `stride` apart.
-#[inline]
-fn scatter_rows<T: Float>(rows: &[T], dh: usize, dst: &mut [T], offset: usize, stride: usize) {
-    if dh == 16 {
-        // The model's head width: fixed-size copies the compiler inlines (with a runtime
-        // length each row is a call to `memcpy`).
-        for (j, r) in rows.chunks_exact(16).enumerate() {
-            let d: &mut [T; 16] = (&mut dst[offset + j * stride..][..16]).try_into().unwrap();
-            *d = r.try_into().unwrap();
-        }
-        return;
-    }
-    for (j, r) in rows.chunks_exact(dh).enumerate() {
-        dst[offset + j * stride..][..dh].copy_from_slice(r);
     }
 }
 
@@ -166,7 +150,9 @@ fn forward_all<T: Float>(
         .zip(weights.chunks(heads * lq * lk, batch))
         .enumerate()
         .for_each(|(b, ((out, stats), w))| {
-            let (out, stats, w) = (out.zeroed(), stats.zeroed(), w.zeroed());
+            // Each head's columns of the item's output rows are put in place as they are
+            // made (the output is written once, never zeroed first).
+            let (mut out, stats, w) = (out.by_columns(lq), stats.zeroed(), w.zeroed());
             // The next item's rows (usually this thread's next item) while this one computes.
             prefetch_item(problem, b + 1, &[]);
             let mut guard = pool.get();
@@ -179,8 +165,9 @@ fn forward_all<T: Float>(
                     &mut w[h * lq * lk..][..lq * lk]
                 };
                 forward_pair(problem, &mut sc.pair, (b, h), &mut sc.rows_q, stats, w);
-                scatter_rows(&sc.rows_q, dh, out, h * dh, heads * dh);
+                out.put(&sc.rows_q);
             }
+            out.finish();
         });
     (out.into_vec(), stats.into_vec(), weights.into_vec())
 }
@@ -233,7 +220,9 @@ impl<T: Float> FusedAttention<T> {
             .zip(stats.par_chunks((heads * 2 * lq).max(1)))
             .enumerate()
             .for_each(|(b, (((dq, dkv), ds), stats))| {
-                let (dq, dkv, ds) = (dq.zeroed(), dkv.zeroed(), ds.zeroed());
+                // Written once each, head by head as `fused`'s forward writes its output.
+                let (mut dq, mut dkv) = (dq.by_columns(lq), dkv.by_columns(lk));
+                let ds = ds.zeroed();
                 prefetch_item(problem, b + 1, &[go, out]);
                 let mut guard = pool.get();
                 let Scratch {
@@ -242,7 +231,6 @@ impl<T: Float> FusedAttention<T> {
                     rows_k,
                     rows_v,
                 } = &mut *guard;
-                let width = heads * dh;
                 for h in 0..heads {
                     let ds = if ds.is_empty() {
                         &mut [][..]
@@ -251,16 +239,22 @@ impl<T: Float> FusedAttention<T> {
                     };
                     let grads = PairGrads {
                         dq: rows_q,
-                        dk: rows_k,
-                        dv: rows_v,
+                        dk: &mut rows_k[h * lk * dh..][..lk * dh],
+                        dv: &mut rows_v[h * lk * dh..][..lk * dh],
                         ds,
                     };
                     let stats = &stats[h * 2 * lq..][..2 * lq];
                     backward_pair(problem, pair, (b, h), (go, out), stats, grads);
-                    scatter_rows(rows_q, dh, dq, h * dh, width);
-                    scatter_rows(rows_k, dh, dkv, h * dh, 2 * width);
-                    scatter_rows(rows_v, dh, dkv, width + h * dh, 2 * width);
+                    dq.put(rows_q);
                 }
+                // Each key row holds every head's keys, then every head's values.
+                for rows in [&rows_k, &rows_v] {
+                    for head in rows.chunks_exact(lk * dh) {
+                        dkv.put(head);
+                    }
+                }
+                dq.finish();
+                dkv.finish();
             });
         let (dq, dkv) = (dq.into_vec(), dkv.into_vec());
         let mut grads = vec![
