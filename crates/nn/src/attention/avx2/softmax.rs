@@ -5,19 +5,19 @@ use std::arch::x86_64::*;
 
 use super::{BLOCK, MAX_KEYS, load, store, vectors};
 
-/// The engine's `f32` exp (`autograd`'s Cephes `exp_f32`) on eight lanes, operation for
-/// operation, so it gives the same bits: clamp, `n = round(x·log2 e)` by the shifter trick,
-/// `r = x − n·ln 2` in two parts, the degree-5 polynomial, `2^n` from the exponent bits, then
-/// 0 below the range, `+inf` above it, NaN kept.
+/// The bottom of the range of the engine's `f32` exp: below it the result is 0.
+const EXP_LO: f32 = -87.336_55;
+/// The top of that range: above it the result is `+inf`.
+const EXP_HI: f32 = 88.722_83;
+
+/// The engine's `f32` exp (`autograd`'s Cephes `exp_f32`) of lanes already clamped to
+/// `[EXP_LO, EXP_HI]`, operation for operation: `n = round(x·log2 e)` by the shifter trick,
+/// `r = x − n·ln 2` in two parts, the degree-5 polynomial, `2^n` from the exponent bits.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn exp8(v: __m256) -> __m256 {
-    const LO: f32 = -87.336_55;
-    const HI: f32 = 88.722_83;
+fn exp8_in_range(c: __m256) -> __m256 {
     const SHIFTER: f32 = 12_582_912.0;
     let set = |x: f32| _mm256_set1_ps(x);
-    // `f32::clamp(v, LO, HI)`: max then min (NaN handled at the end).
-    let c = _mm256_min_ps(_mm256_max_ps(v, set(LO)), set(HI));
     let k = _mm256_fmadd_ps(c, set(std::f32::consts::LOG2_E), set(SHIFTER));
     let n = _mm256_sub_ps(k, set(SHIFTER));
     let r = _mm256_fmadd_ps(
@@ -39,14 +39,38 @@ fn exp8(v: __m256) -> __m256 {
     let e = _mm256_add_ps(_mm256_fmadd_ps(p, r2, r), set(1.0));
     let bits = _mm256_sub_epi32(_mm256_castps_si256(k), _mm256_set1_epi32(0x4B40_0000));
     let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(bits, _mm256_set1_epi32(127)));
-    let y = _mm256_mul_ps(e, _mm256_castsi256_ps(bits));
-    let y = _mm256_blendv_ps(y, set(0.0), _mm256_cmp_ps::<_CMP_LT_OQ>(v, set(LO)));
+    _mm256_mul_ps(e, _mm256_castsi256_ps(bits))
+}
+
+/// The engine's `f32` exp on eight lanes, so it gives the same bits: the clamp, then
+/// [`exp8_in_range`], then 0 below the range, `+inf` above it, NaN kept.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn exp8(v: __m256) -> __m256 {
+    let set = |x: f32| _mm256_set1_ps(x);
+    // `f32::clamp(v, LO, HI)`: max then min (NaN handled at the end).
+    let y = exp8_in_range(_mm256_min_ps(_mm256_max_ps(v, set(EXP_LO)), set(EXP_HI)));
+    let y = _mm256_blendv_ps(y, set(0.0), _mm256_cmp_ps::<_CMP_LT_OQ>(v, set(EXP_LO)));
     let y = _mm256_blendv_ps(
         y,
         set(f32::INFINITY),
-        _mm256_cmp_ps::<_CMP_GT_OQ>(v, set(HI)),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(v, set(EXP_HI)),
     );
     _mm256_blendv_ps(y, v, _mm256_cmp_ps::<_CMP_UNORD_Q>(v, v))
+}
+
+/// [`exp8`] for lanes that are at most 0 or `-inf`, never NaN (a score shifted by a finite
+/// maximum at least as large): the same bits with the steps that cannot apply there left
+/// out — the clamp at the top, `+inf` above the range, NaN kept — so about a fifth fewer
+/// operations, and fewer registers live across [`shift_t`]'s loop.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn exp8_nonpositive(v: __m256) -> __m256 {
+    let low = _mm256_set1_ps(EXP_LO);
+    // `exp8`'s clamp: `max(v, LO)`, then `min(·, HI)`, which leaves a value ≤ 0 unchanged.
+    let y = exp8_in_range(_mm256_max_ps(v, low));
+    // `exp8`'s 0 below the range (`+0.0`, as its blend gives).
+    _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(v, low), y)
 }
 
 /// Checks a transposed block of `nk` key rows.
@@ -57,44 +81,6 @@ fn check(op: &str, st: &[f32], nk: usize, nq: usize) {
         "{op}: {} elements for {nk} keys × {nq} queries",
         st.len()
     );
-}
-
-/// [`exp8`] for lanes that are at most 0 or `-inf`, never NaN (a score shifted by a finite
-/// maximum at least as large): the same bits with the steps that cannot apply there left
-/// out — the clamp at the top, `+inf` above the range, NaN kept — so about a fifth fewer
-/// operations, and fewer registers live across [`shift_t`]'s loop.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn exp8_nonpositive(v: __m256) -> __m256 {
-    const LO: f32 = -87.336_55;
-    const SHIFTER: f32 = 12_582_912.0;
-    let set = |x: f32| _mm256_set1_ps(x);
-    // `exp8`'s clamp: `max(v, LO)`, then `min(·, HI)`, which leaves a value ≤ 0 unchanged.
-    let c = _mm256_max_ps(v, set(LO));
-    let k = _mm256_fmadd_ps(c, set(std::f32::consts::LOG2_E), set(SHIFTER));
-    let n = _mm256_sub_ps(k, set(SHIFTER));
-    let r = _mm256_fmadd_ps(
-        n,
-        set(2.121_944_4e-4),
-        _mm256_fmadd_ps(n, set(-0.693_359_4), c),
-    );
-    let r2 = _mm256_mul_ps(r, r);
-    let mut p = set(1.987_569_1e-4);
-    for coef in [
-        1.398_199_9e-3,
-        8.333_452e-3,
-        4.166_579_6e-2,
-        1.666_666_5e-1,
-        0.5,
-    ] {
-        p = _mm256_fmadd_ps(p, r, set(coef));
-    }
-    let e = _mm256_add_ps(_mm256_fmadd_ps(p, r2, r), set(1.0));
-    let bits = _mm256_sub_epi32(_mm256_castps_si256(k), _mm256_set1_epi32(0x4B40_0000));
-    let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(bits, _mm256_set1_epi32(127)));
-    let y = _mm256_mul_ps(e, _mm256_castsi256_ps(bits));
-    // `exp8`'s 0 below the range (`+0.0`, as its blend gives).
-    _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(v, set(LO)), y)
 }
 
 /// Per query lane `l < nq` of the transposed scores `st` (`nk` rows of [`BLOCK`] lanes): the
