@@ -291,6 +291,11 @@ pub fn attention<T: Float>(
 ) -> AttentionOutput<T> {
     let dims = check_shapes("fused::attention", q, kv, heads, bias, mask);
     let [batch, heads, lq, lk, _] = dims;
+    if batch * lq * lk == 0 {
+        // No query or no key: nothing for a pair kernel to do (every output row is the zero
+        // of a query without keys). The reference gives that, and its gradients, directly.
+        return super::composed::attention(q, kv, heads, bias, mask, return_weights);
+    }
     let operands = Operands {
         q: q.value().clone(),
         kv: kv.value().clone(),
@@ -309,5 +314,36 @@ pub fn attention<T: Float>(
     AttentionOutput {
         out: Var::custom(&inputs, out, op),
         weights: return_weights.then(|| Tensor::from_vec(weights, &[batch, heads, lq, lk])),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use autograd::{Tape, Tensor};
+
+    use super::super::composed;
+
+    /// Sequences without queries or without keys (the kernel's pairs would be empty) give
+    /// the reference's output, weights and gradients: zero rows, and zero gradients.
+    #[test]
+    fn empty_sequences_give_the_references_results() {
+        for (batch, lq, lk) in [(2, 3, 0), (2, 0, 3), (2, 0, 0), (0, 4, 4)] {
+            let tape = Tape::new();
+            let q = tape.leaf(Tensor::<f64>::from_fn(&[batch, lq, 8], |i| i as f64 * 0.1));
+            let kv = tape.leaf(Tensor::<f64>::from_fn(&[batch, lk, 16], |i| i as f64 * 0.2));
+            let fused = super::attention(&q, &kv, 2, None, None, true);
+            let reference = composed::attention(&q, &kv, 2, None, None, true);
+            assert_eq!(fused.out.shape(), [batch, lq, 8]);
+            assert_eq!(fused.out.value().data(), reference.out.value().data());
+            assert!(fused.out.value().data().iter().all(|&x| x == 0.0));
+            let (w, w_ref) = (fused.weights.unwrap(), reference.weights.unwrap());
+            assert_eq!((w.shape(), w.data()), (w_ref.shape(), w_ref.data()));
+            let g = tape.backward_from(&fused.out, Tensor::from_fn(&[batch, lq, 8], |_| 1.0));
+            for (leaf, shape) in [(&q, [batch, lq, 8]), (&kv, [batch, lk, 16])] {
+                let grad = g.get(leaf).expect("a gradient for every input");
+                assert_eq!(grad.shape(), shape, "batch {batch}, Lq {lq}, Lk {lk}");
+                assert!(grad.data().iter().all(|&x| x == 0.0));
+            }
+        }
     }
 }
