@@ -264,7 +264,7 @@ mod tests {
             f32::NEG_INFINITY,
             -0.0,
             0.0,
-            -87.336_55,
+            EXP_LO,
             -87.4,
             -1e-30,
             f32::MIN,
