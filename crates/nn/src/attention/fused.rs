@@ -12,7 +12,10 @@ use autograd::kernels::reduce::sum_to_shape;
 use autograd::{CustomOp, Float, Tensor, Var};
 use rayon::prelude::*;
 
-use super::pair::{Broadcast, PairGrads, PairScratch, Place, Problem, backward_pair, forward_pair};
+use super::pair::{
+    Broadcast, PairGrads, PairScratch, Place, Problem, backward_pair, forward_pair, kept_exps,
+    kept_exps_len,
+};
 use super::{AttentionOutput, check_shapes, prefetch};
 
 /// One scratch per rayon thread, allocated once per call (not once per work item: rayon
@@ -132,27 +135,46 @@ impl<T: Float> Operands<T> {
     }
 }
 
-/// Forward of every pair: the output `[batch, Lq, heads · d_head]`, the row statistics
-/// `[batch, heads, Lq, 2]` and, if asked, the probabilities `[batch, heads, Lq, Lk]`.
+/// What the forward of every pair makes: the output `[batch, Lq, heads · d_head]`, the row
+/// statistics `[batch, heads, Lq, 2]`, if asked the probabilities `[batch, heads, Lq, Lk]`,
+/// and if asked each pair's [`kept_exps`] in pair order (empty on a path that keeps none).
+struct Forward<T> {
+    out: Vec<T>,
+    stats: Vec<T>,
+    weights: Vec<T>,
+    exps: Vec<T>,
+}
+
+/// Forward of every pair; `keep_exps`: keep what backward can read back (a recording tape).
 fn forward_all<T: Float>(
     problem: &Problem<'_, T>,
     return_weights: bool,
-) -> (Vec<T>, Vec<T>, Vec<T>) {
+    keep_exps: bool,
+) -> Forward<T> {
     let [batch, heads, lq, lk, dh] = problem.dims;
     let pairs = batch * heads;
     let mut out = Output::new(pairs * lq * dh);
     let mut stats = Output::new(pairs * lq * 2);
     let mut weights = Output::new(if return_weights { pairs * lq * lk } else { 0 });
+    let kept = if keep_exps {
+        kept_exps_len::<T>(problem.dims)
+    } else {
+        0
+    };
+    let mut exps = Output::new(pairs * kept);
     let pool = ScratchPool::new(problem.dims);
     // A work item: one batch item's heads in turn.
     out.chunks(heads * lq * dh, batch)
         .zip(stats.chunks(heads * 2 * lq, batch))
         .zip(weights.chunks(heads * lq * lk, batch))
+        .zip(exps.chunks(heads * kept, batch))
         .enumerate()
-        .for_each(|(b, ((out, stats), w))| {
+        .for_each(|(b, (((out, stats), w), exps))| {
             // Each head's columns of the item's output rows are put in place as they are
-            // made (the output is written once, never zeroed first).
+            // made (the output is written once, never zeroed first); so are the heads'
+            // exponentials, one after another.
             let (mut out, stats, w) = (out.by_columns(lq), stats.zeroed(), w.zeroed());
+            let mut exps = exps.by_columns(1);
             // The next item's rows (usually this thread's next item) while this one computes.
             prefetch_item(problem, b + 1, &[]);
             let mut guard = pool.get();
@@ -166,10 +188,19 @@ fn forward_all<T: Float>(
                 };
                 forward_pair(problem, &mut sc.pair, (b, h), &mut sc.rows_q, stats, w);
                 out.put(&sc.rows_q);
+                if kept > 0 {
+                    exps.put(kept_exps(&sc.pair, kept));
+                }
             }
             out.finish();
+            exps.finish();
         });
-    (out.into_vec(), stats.into_vec(), weights.into_vec())
+    Forward {
+        out: out.into_vec(),
+        stats: stats.into_vec(),
+        weights: weights.into_vec(),
+        exps: exps.into_vec(),
+    }
 }
 
 /// What backward needs.
@@ -180,6 +211,10 @@ struct FusedAttention<T: Float> {
     /// every key masked). Saving the pair instead of the log-sum-exp spares a logarithm per
     /// row in forward; backward recomputes `P = exp(S − max) · inv`.
     stats: Vec<T>,
+    /// Each pair's exponentials as its forward left them ([`kept_exps`], `[batch, heads,
+    /// kept_exps_len]`), read back instead of recomputed; empty on a path that keeps none.
+    /// They cost one `[Lq, Lk]` block a pair (sixteen queries a block) until backward.
+    exps: Vec<T>,
     dims: [usize; 5],
 }
 
@@ -209,6 +244,7 @@ impl<T: Float> FusedAttention<T> {
         let pairs = batch * heads;
         let (go, out, stats) = (g.data(), self.out.data(), &self.stats);
         let pool = ScratchPool::new(self.dims);
+        let kept = self.exps.len() / pairs.max(1);
         let mut dq = Output::new(pairs * lq * dh);
         let mut ds_full = Output::new(if want_bias { pairs * lq * lk } else { 0 });
         // One work item per batch item: its heads in turn, each pair's dq, dk, dv rows
@@ -244,7 +280,8 @@ impl<T: Float> FusedAttention<T> {
                         ds,
                     };
                     let stats = &stats[h * 2 * lq..][..2 * lq];
-                    backward_pair(problem, pair, (b, h), (go, out), stats, grads);
+                    let exps = &self.exps[(b * heads + h) * kept..][..kept];
+                    backward_pair(problem, pair, (b, h), (go, out), (stats, exps), grads);
                     dq.put(rows_q);
                 }
                 // Each key row holds every head's keys, then every head's values.
@@ -302,12 +339,20 @@ pub fn attention<T: Float>(
         bias: bias.map(|b| b.value().clone()),
         mask: mask.cloned(),
     };
-    let (out, stats, weights) = operands.with_problem(dims, |p| forward_all(p, return_weights));
+    let recording = q.requires_grad() || kv.requires_grad() || bias.is_some_and(Var::requires_grad);
+    let forward = operands.with_problem(dims, |p| forward_all(p, return_weights, recording));
+    let Forward {
+        out,
+        stats,
+        weights,
+        exps,
+    } = forward;
     let out = Tensor::from_vec(out, q.shape());
     let op = FusedAttention {
         operands,
         out: out.clone(),
         stats,
+        exps,
         dims,
     };
     let inputs: Vec<&Var<T>> = [q, kv].into_iter().chain(bias).collect();

@@ -528,18 +528,39 @@ pub struct PairGrads<'g, T> {
     pub ds: &'g mut [T],
 }
 
+/// How many elements of its scratch a pair's forward on this CPU's path leaves for backward
+/// to read back instead of recomputing them ([`kept_exps`]): the AVX2 path's exponentials
+/// (`Sᵀ`, bias, mask and `exp` are then not made twice); 0 on every other path.
+pub fn kept_exps_len<T: Float>(dims: [usize; 5]) -> usize {
+    let [_, _, lq, lk, dh] = dims;
+    match Path::of::<T>(lk, dh) {
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx2(_) => super::pair_avx2::saved_exps_len(lq, lk),
+        _ => 0,
+    }
+}
+
+/// The [`kept_exps_len`] elements that the latest [`forward_pair`] on `sc` left for backward.
+pub fn kept_exps<T: Float>(sc: &PairScratch<T>, len: usize) -> &[T] {
+    &sc.block[..len]
+}
+
 /// Backward of pair `(b, h)` from the output `out` and its gradient `go` (both laid out like
-/// `q`) and the forward's row statistics of the pair (`[Lq, 2]`).
+/// `q`), the forward's row statistics of the pair (`[Lq, 2]`) and what the forward kept of
+/// its scratch ([`kept_exps`], or empty: then recomputed; the same bits either way).
+///
+/// # Panics
+/// If `exps` is neither empty nor [`kept_exps_len`] long.
 pub fn backward_pair<T: Float>(
     problem: &Problem<'_, T>,
     sc: &mut PairScratch<T>,
     pair: (usize, usize),
     saved: (&[T], &[T]),
-    stats: &[T],
+    kept: (&[T], &[T]),
     grads: PairGrads<'_, T>,
 ) {
     let path = Path::of::<T>(problem.dims[3], problem.dims[4]);
-    backward_pair_on(path, problem, sc, pair, saved, stats, grads);
+    backward_pair_on(path, problem, sc, pair, saved, kept, grads);
 }
 
 /// [`backward_pair`] on `path` (the scratch made for it).
@@ -549,14 +570,29 @@ pub(super) fn backward_pair_on<T: Float>(
     sc: &mut PairScratch<T>,
     (b, h): (usize, usize),
     (go, out): (&[T], &[T]),
-    stats: &[T],
+    (stats, exps): (&[T], &[T]),
     grads: PairGrads<'_, T>,
 ) {
     let [_, _, lq, lk, dh] = problem.dims;
     #[cfg(target_arch = "x86_64")]
     if let Path::Avx2(cpu) = path {
-        return super::pair_avx2::backward_pair(cpu, problem, sc, (b, h), (go, out), stats, grads);
+        let saved = (go, out);
+        return super::pair_avx2::backward_pair(
+            cpu,
+            problem,
+            sc,
+            (b, h),
+            saved,
+            stats,
+            exps,
+            grads,
+        );
     }
+    assert!(
+        exps.is_empty(),
+        "backward_pair: {} kept exponentials on the {path:?} path, which keeps none",
+        exps.len()
+    );
     let (qs, ks, vs) = problem.blocks(b, h);
     let dos = problem.like_q(go, b, h);
     let os = problem.like_q(out, b, h);

@@ -6,8 +6,10 @@
 //!
 //! Forward per block: `Sᵀ = scale·K Qᵀ`, the bias and mask, the lane-wise maximum, `exp` and
 //! `1/Σ`; then `O = P V` over all blocks, each row scaled by its `1/Σ`. Backward per block:
-//! `Pᵀ` recomputed from the saved maximum and `1/Σ`, `dPᵀ = V dOᵀ`, `dSᵀ = Pᵀ ⊙ (dPᵀ − d)`
-//! with `d_i = dO_i · O_i`; then `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`.
+//! `Pᵀ` from the forward's exponentials when they were kept ([`saved_exps_len`]), else
+//! recomputed from the saved maximum and `1/Σ` (the same bits either way), then
+//! `dPᵀ = V dOᵀ`, `dSᵀ = Pᵀ ⊙ (dPᵀ − d)` with `d_i = dO_i · O_i`; then `dV = Pᵀ dO`,
+//! `dQ = scale·dS K`, `dK = scale·dSᵀ Q`.
 
 use autograd::Float;
 
@@ -86,6 +88,14 @@ fn query_blocks(lq: usize) -> impl Iterator<Item = (usize, usize, usize)> {
         .map(move |(blk, i0)| (blk, i0, (lq - i0).min(BLOCK)))
 }
 
+/// How many elements of a pair's forward [`forward_pair`] leaves in the scratch's `block`
+/// as its exponentials `exp(S − max)`, transposed block by block (sixteen queries a block,
+/// padding lanes included): what [`backward_pair`] reads instead of recomputing `S`, the
+/// bias, the mask and `exp`.
+pub fn saved_exps_len(lq: usize, lk: usize) -> usize {
+    lq.div_ceil(BLOCK) * lk * BLOCK
+}
+
 /// Forward of pair `(b, h)` on the AVX2 path (`_cpu` proves the CPU has it): as
 /// [`super::pair::forward_pair`].
 pub fn forward_pair<T: Float>(
@@ -153,7 +163,12 @@ pub fn forward_pair<T: Float>(
 }
 
 /// Backward of pair `(b, h)` on the AVX2 path (`_cpu` proves the CPU has it): as
-/// [`super::pair::backward_pair`].
+/// [`super::pair::backward_pair`]. `exps` is the pair's [`saved_exps_len`] exponentials as
+/// its forward left them in the scratch, or empty to recompute them.
+///
+/// # Panics
+/// If `exps` is neither empty nor [`saved_exps_len`] long.
+#[allow(clippy::too_many_arguments)]
 pub fn backward_pair<T: Float>(
     _cpu: Avx2Cpu,
     problem: &Problem<'_, T>,
@@ -161,6 +176,7 @@ pub fn backward_pair<T: Float>(
     (b, h): (usize, usize),
     (go, out): (&[T], &[T]),
     stats: &[T],
+    exps: &[T],
     grads: PairGrads<'_, T>,
 ) {
     let [_, _, lq, lk, _] = problem.dims;
@@ -168,31 +184,42 @@ pub fn backward_pair<T: Float>(
     let (dos, os) = (problem.like_q(go, b, h), problem.like_q(out, b, h));
     let scale = as_f32(problem.scale);
     let span = lk * BLOCK;
-    let n = lq.div_ceil(BLOCK) * span;
+    let n = saved_exps_len(lq, lk);
+    assert!(
+        exps.is_empty() || exps.len() == n,
+        "pair_avx2::backward_pair: {} saved exponentials for Lq {lq}, Lk {lk} (want {n})",
+        exps.len()
+    );
     let (pt, dst) = (&mut sc.block[..n], &mut sc.block2[..n]);
+    if !exps.is_empty() {
+        pt.copy_from_slice(exps);
+    }
     let stats = f32s(stats);
     for (blk, i0, nq) in query_blocks(lq) {
         let pb = &mut pt[blk * span..][..span];
         let db = &mut dst[blk * span..][..span];
-        let q = f32s(&qs.raw()[i0 * qs.stride..]);
         let d_o = f32s(&dos.raw()[i0 * dos.stride..]);
-        let qt = lanes_scratch(&mut sc.kt);
-        // SAFETY: the `Avx2Cpu` token exists only on a CPU with AVX2 and FMA; the kernels
-        // check their slice bounds themselves.
-        unsafe {
-            let (k, ks_) = (f32s(ks.raw()), ks.stride);
-            avx2::scores_t(q, nq, qs.stride, k, lk, ks_, scale, qt, f32s_mut(pb))
-        };
-        terms_t(problem, (b, h), i0, nq, pb);
         let (mut max, mut inv, mut d) = ([0.0f32; BLOCK], [0.0f32; BLOCK], [0.0f32; BLOCK]);
         for l in 0..nq {
             max[l] = stats[2 * (i0 + l)];
             inv[l] = stats[2 * (i0 + l) + 1];
             d[l] = as_f32(dot(dos.row(i0 + l), os.row(i0 + l)));
         }
+        if exps.is_empty() {
+            let q = f32s(&qs.raw()[i0 * qs.stride..]);
+            let qt = lanes_scratch(&mut sc.kt);
+            // SAFETY: the `Avx2Cpu` token exists only on a CPU with AVX2 and FMA; the
+            // kernels check their slice bounds themselves.
+            unsafe {
+                let (k, ks_) = (f32s(ks.raw()), ks.stride);
+                avx2::scores_t(q, nq, qs.stride, k, lk, ks_, scale, qt, f32s_mut(pb))
+            };
+            terms_t(problem, (b, h), i0, nq, pb);
+            // SAFETY: as above.
+            unsafe { avx2::shift_t(f32s_mut(pb), lk, nq, &mut max, false) };
+        }
         // SAFETY: as above.
         unsafe {
-            avx2::shift_t(f32s_mut(pb), lk, nq, &mut max, false);
             avx2::scale_t(f32s_mut(pb), lk, nq, &inv);
             let (v, vs_) = (f32s(vs.raw()), vs.stride);
             let qt = lanes_scratch(&mut sc.kt);
@@ -242,18 +269,29 @@ mod tests {
         x.iter().map(|v| v.to_bits()).collect()
     }
 
-    /// One pair's forward and backward results on `path`.
+    /// One pair's forward and backward results on `path`; with `keep`, backward reads the
+    /// exponentials that the forward kept (the AVX2 path) instead of recomputing them.
     #[allow(clippy::type_complexity)]
     fn run(
         path: Path,
         problem: &Problem<'_, f32>,
         (b, h): (usize, usize),
         (go, out): (&[f32], &[f32]),
+        keep: bool,
     ) -> [Vec<u32>; 7] {
         let [_, _, lq, lk, dh] = problem.dims;
         let mut sc = PairScratch::for_path(problem.dims, path);
         let (mut o, mut stats, mut w) = (vec![0.0; lq * dh], vec![0.0; 2 * lq], vec![0.0; lq * lk]);
         forward_pair_on(path, problem, &mut sc, (b, h), &mut o, &mut stats, &mut w);
+        let exps = if keep {
+            sc.block[..saved_exps_len(lq, lk)].to_vec()
+        } else {
+            vec![]
+        };
+        // Whatever else the scratch holds must not matter to a backward that kept them.
+        if keep {
+            sc.block.fill(f32::NAN);
+        }
         let (mut dq, mut dk, mut dv) = (vec![0.0; lq * dh], vec![0.0; lk * dh], vec![0.0; lk * dh]);
         let mut ds = vec![0.0; if problem.bias.is_some() { lq * lk } else { 0 }];
         let grads = PairGrads {
@@ -262,7 +300,15 @@ mod tests {
             dv: &mut dv,
             ds: &mut ds,
         };
-        backward_pair_on(path, problem, &mut sc, (b, h), (go, out), &stats, grads);
+        backward_pair_on(
+            path,
+            problem,
+            &mut sc,
+            (b, h),
+            (go, out),
+            (&stats, &exps),
+            grads,
+        );
         [o, stats, w, dq, dk, dv, ds].map(|x| bits(&x))
     }
 
@@ -322,13 +368,18 @@ mod tests {
             // The generic path: the small loops up to 16 keys, faer beyond.
             let generic_path = if lk <= 16 { Path::Small } else { Path::Faer };
             for pair in [(0, 0), (1, 2)] {
-                let generic = run(generic_path, &problem, pair, (&go, &out));
-                let avx2 = run(Path::Avx2(cpu), &problem, pair, (&go, &out));
-                for (name, (g, a)) in ["out", "stats", "weights", "dq", "dk", "dv", "dbias"]
-                    .iter()
-                    .zip(generic.iter().zip(&avx2))
-                {
-                    assert_eq!(g, a, "{name} of pair {pair:?}, Lq {lq}, Lk {lk}");
+                let generic = run(generic_path, &problem, pair, (&go, &out), false);
+                for keep in [false, true] {
+                    let avx2 = run(Path::Avx2(cpu), &problem, pair, (&go, &out), keep);
+                    for (name, (g, a)) in ["out", "stats", "weights", "dq", "dk", "dv", "dbias"]
+                        .iter()
+                        .zip(generic.iter().zip(&avx2))
+                    {
+                        assert_eq!(
+                            g, a,
+                            "{name} of pair {pair:?}, Lq {lq}, Lk {lk}, keep {keep}"
+                        );
+                    }
                 }
             }
         }
