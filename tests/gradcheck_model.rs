@@ -209,6 +209,16 @@ mod gradcheck {
         distance: rankformer::DistanceSpec,
         mixing: rankformer::Mixing,
     ) {
+        check_full(config, distance, mixing, None);
+    }
+
+    /// The whole loss, plus `w·L_div` when `diversity` is `Some((w, σ))`.
+    fn check_full(
+        config: &ModelConfig,
+        distance: rankformer::DistanceSpec,
+        mixing: rankformer::Mixing,
+        diversity: Option<(f64, f64)>,
+    ) {
         let (mut store, model) = model_of(config);
         // Biases start at zero, and zero-valued inputs (padding, the last observed position,
         // e_k − e_k) would then put ReLUs exactly on their kink, where finite differences are
@@ -258,7 +268,13 @@ mod gradcheck {
         autograd::gradcheck::check_gradients(
             |v: &[Var<f64>]| {
                 let p = Binding::from_vars(v[0].tape(), v.to_vec(), Mode::Eval);
-                rankformer_loss(&model.forward(&p, &x), &x, mixing, 1.0, distance, None).total
+                let out = model.forward(&p, &x);
+                let loss = rankformer_loss(&out, &x, mixing, 1.0, distance, None).total;
+                match diversity {
+                    None => loss,
+                    Some((w, sigma)) => loss
+                        .add(&rankformer::diversity::diversity_term(&out, &x, sigma).mul_scalar(w)),
+                }
             },
             &values,
             &config,
@@ -350,6 +366,18 @@ mod gradcheck {
     }
 
     /// The top-1 term: the ranker's most probable mode trained on every target as well.
+    /// The diversity term at its default σ, where the tiny model's modes feel it (`L_div`
+    /// is about 0.7 there at initialisation, far from both 0 and 1).
+    #[test]
+    fn whole_loss_with_the_diversity_term() {
+        check_full(
+            &tiny(true),
+            rankformer::TrajDistance::L2.into(),
+            0.2.into(),
+            Some((0.7, 4.0)),
+        );
+    }
+
     #[test]
     fn whole_loss_with_the_top1_term() {
         check_mixed(
@@ -599,6 +627,62 @@ fn endpoint_term_adds_the_last_steps_distance_to_the_winner_and_l_traj() {
         loss.traj > plain.traj + 1e-6,
         "the endpoint term adds to L_traj"
     );
+}
+
+/// `L_div` is the mean over targets and ordered mode pairs `k ≠ l` of
+/// `exp(−Σ_t |Ŷ_ikt − Ŷ_ilt|² / σ)`, recomputed here from the outputs: between 0 and 1, and
+/// larger for a larger σ (every pair counts as nearer).
+#[test]
+fn diversity_term_is_the_mean_pairwise_repulsion_of_each_targets_modes() {
+    let (out, x) = tiny_outputs();
+    let (k, pred) = (out.traj.shape()[1], out.traj.shape()[2]);
+    let paths = out.traj.value().data();
+    let expected = |sigma: f64| {
+        let mut total = 0.0;
+        let mut targets = 0;
+        for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+            let path = |m: usize| &paths[(i * k + m) * pred * 2..][..pred * 2];
+            for a in 0..k {
+                for b in (0..k).filter(|&b| b != a) {
+                    let d2: f64 = path(a)
+                        .iter()
+                        .zip(path(b))
+                        .map(|(p, q)| (p - q).powi(2))
+                        .sum();
+                    total += (-d2 / sigma).exp() / (k * (k - 1)) as f64;
+                }
+            }
+            targets += 1;
+        }
+        total / targets as f64
+    };
+    let mut last = 0.0;
+    for sigma in [0.05, 4.0, 400.0] {
+        let got = rankformer::diversity::diversity_term(&out, &x, sigma)
+            .value()
+            .item();
+        let want = expected(sigma);
+        assert!((got - want).abs() < 1e-12, "σ {sigma}: {got} vs {want}");
+        assert!(got > last && got < 1.0, "σ {sigma}: {got} after {last}");
+        last = got;
+    }
+}
+
+#[test]
+#[should_panic(expected = "sigma -1 is not a positive number")]
+fn a_non_positive_diversity_sigma_panics_with_its_value() {
+    let (out, x) = tiny_outputs();
+    rankformer::diversity::diversity_term(&out, &x, -1.0);
+}
+
+#[test]
+fn a_config_with_a_non_positive_diversity_sigma_is_refused_by_name() {
+    let train = rankformer::train::TrainConfig {
+        diversity_sigma: 0.0,
+        ..Default::default()
+    };
+    let err = train.validate().unwrap_err();
+    assert!(err.contains("train.diversity_sigma"), "{err}");
 }
 
 /// The top-1 term at ε = 0: `L_traj` is the mean over targets of the winner's distance plus

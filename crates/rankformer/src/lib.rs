@@ -15,6 +15,7 @@
 pub mod anchors;
 pub mod bench;
 mod config;
+pub mod diversity;
 pub mod explain;
 mod input;
 mod loss;

@@ -50,6 +50,13 @@ pub struct TrainConfig {
     /// Weight of the last step's distance added to `d_ik` (`d_ik = ADE + w·FDE`; 0: the
     /// paper's).
     pub endpoint_weight: f64,
+    /// Not in the paper: weight `w` of the diversity term `L_div` over each target's modes
+    /// (`crate::diversity`, AgentFormer's DLow repulsion); 0 (the default): none.
+    pub diversity_weight: f64,
+    /// `σ` of the diversity term, metres² of squared path distance summed over the
+    /// predicted steps (default 4: pairs whose steps lie about 0.6 m apart feel `1/e` of
+    /// the push of identical paths).
+    pub diversity_sigma: f64,
     /// Unset: `L_prob` teaches the ranker the winner (the paper's). A temperature τ (in the
     /// units of `d_ik`): the soft target `softmax_k(−d_ik/τ)` instead (`rankformer_loss`).
     pub ranker_temperature: Option<f64>,
@@ -106,6 +113,8 @@ impl Default for TrainConfig {
             alpha: 1.0,
             traj_distance: TrajDistance::L2,
             endpoint_weight: 0.0,
+            diversity_weight: 0.0,
+            diversity_sigma: 4.0,
             ranker_temperature: None,
             rotate: false,
             mirror: false,
@@ -127,6 +136,14 @@ impl TrainConfig {
             kind: self.traj_distance,
             endpoint_weight: self.endpoint_weight,
         }
+    }
+
+    /// The diversity term of the loss, if its weight is not 0.
+    pub fn diversity(&self) -> Option<crate::diversity::Diversity> {
+        (self.diversity_weight > 0.0).then_some(crate::diversity::Diversity {
+            weight: self.diversity_weight,
+            sigma: self.diversity_sigma,
+        })
     }
 
     /// The loss's mixing at ε (the ε schedule's value at a step): ε, the top-1 weight and,
@@ -190,6 +207,9 @@ impl TrainConfig {
         {
             return bad("ranker_temperature", "must be a positive number");
         }
+        if !(self.diversity_sigma.is_finite() && self.diversity_sigma > 0.0) {
+            return bad("diversity_sigma", "must be a positive number (metres²)");
+        }
         if self.max_agents == Some(0) {
             return bad("max_agents", "must be at least 1");
         }
@@ -205,6 +225,7 @@ impl TrainConfig {
             ("alpha", self.alpha),
             ("endpoint_weight", self.endpoint_weight),
             ("top1_weight", self.top1_weight),
+            ("diversity_weight", self.diversity_weight),
             ("eps_anneal_fraction", self.eps_anneal_fraction),
             ("checkpoint_seconds", self.checkpoint_seconds),
         ] {

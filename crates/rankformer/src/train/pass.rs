@@ -11,6 +11,7 @@ use trajdata::window::Window;
 
 use super::config::TrainConfig;
 use crate::config::ModelConfig;
+use crate::diversity::{Diversity, diversity_term};
 use crate::input::{Decode, ModelInput};
 use crate::loss::{DistanceSpec, Mixing, rankformer_loss};
 use crate::model::RankFormer;
@@ -55,6 +56,8 @@ pub(crate) struct LossSpec {
     pub distance: DistanceSpec,
     /// The soft ranking target's temperature, if any.
     pub ranker_temperature: Option<f64>,
+    /// The diversity term, if any (added to `L`).
+    pub diversity: Option<Diversity>,
     /// What is descended.
     pub descend: Descend,
 }
@@ -67,6 +70,7 @@ impl LossSpec {
             alpha: train.alpha,
             distance: train.distance(),
             ranker_temperature: train.ranker_temperature,
+            diversity: train.diversity(),
             descend,
         }
     }
@@ -95,14 +99,19 @@ pub(crate) fn forward_backward(
 ) -> PassResult {
     let tape = Tape::new();
     let p = store.bind(&tape, Mode::Train { seed });
-    let loss = rankformer_loss(
-        &model.forward(&p, x),
+    let out = model.forward(&p, x);
+    let mut loss = rankformer_loss(
+        &out,
         x,
         spec.mixing,
         spec.alpha,
         spec.distance,
         spec.ranker_temperature,
     );
+    if let Some(div) = spec.diversity {
+        let term = diversity_term(&out, x, div.sigma).mul_scalar(div.weight as f32);
+        loss.total = loss.total.add(&term);
+    }
     let descended = match spec.descend {
         Descend::Total => &loss.total,
         Descend::Prob => &loss.prob_term,
