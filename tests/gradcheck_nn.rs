@@ -335,9 +335,10 @@ mod gradcheck {
     /// and with one exp over the block (17–31 keys); the small register-blocked path (≤ 16
     /// keys; with d_head a multiple of its lane count, and not); and in f32 at d_head 16
     /// with ≤ 64 keys the AVX-512 path (where the CPU has it: long and short rows, at its
-    /// 64-key limit, and one key past it, which is faer's again), with ≤ 64 keys the AVX2
-    /// path (where the CPU has AVX2 and not AVX-512, or `RANKFORMER_KERNELS=avx2`).
-    const PATHS: [(usize, usize, usize); 9] = [
+    /// 64-key limit, and one key past it, which is faer's again), with ≤ 256 keys the AVX2
+    /// path (where the CPU has AVX2 and not AVX-512, or `RANKFORMER_KERNELS=avx2`: past 64
+    /// keys, and at 257, one key past its limit, faer's again).
+    const PATHS: [(usize, usize, usize); 10] = [
         (33, 40, 16),
         (9, 20, 16),
         (12, 12, 16),
@@ -346,6 +347,7 @@ mod gradcheck {
         (8, 7, 5),
         (6, 64, 16),
         (7, 65, 16),
+        (6, 257, 16),
         (9, 20, 8),
     ];
 

@@ -13,7 +13,7 @@
 //! model's head width (16) with up to 64 keys (the model's temporal, decoder and spatial
 //! attention) the AVX-512 kernels of [`super::avx512`] where the CPU has them (pairs of at
 //! most 8 keys there take the AVX2 kernels, `Path::of`); on a CPU
-//! with AVX2 and FMA but no AVX-512, pairs of at most 64 keys at that width run whole in
+//! with AVX2 and FMA but no AVX-512, pairs of at most 256 keys at that width run whole in
 //! `super::pair_avx2` (the same bits); otherwise pairs with at most `small::LANES` keys take
 //! [`small`]'s register-blocked loops and longer ones faer, whose small-matrix path spends
 //! most of its time packing such short blocks (docs/benchmarks.md).

@@ -1,5 +1,5 @@
 //! The fused kernel's work on one (batch, head) pair on the AVX2 path
-//! ([`super::avx2`]: f32, `d_head = 16`, at most 64 keys): the same function as
+//! ([`super::avx2`]: f32, `d_head = 16`, at most 256 keys): the same function as
 //! [`super::pair`]'s generic code, in the same order of operations (so the same bits), with
 //! the score blocks kept transposed (queries along the lanes) in the thread's scratch, sixteen
 //! queries a block.
@@ -332,6 +332,12 @@ mod tests {
             (64, 64, true, 1),
             (17, 64, false, 2),
             (5, 31, true, 0),
+            // Beyond 64 keys: faer on the generic path, whose sums these kernels follow.
+            (70, 65, true, 1),
+            (20, 100, false, 2),
+            (256, 256, false, 0),
+            (33, 256, true, 1),
+            (16, 129, true, 2),
         ] {
             let (batch, heads, dh) = (2, 3, 16);
             let width = heads * dh;

@@ -1,7 +1,7 @@
 //! Which code computes a pair's products ([`Path`]), and the products' dispatch: the
 //! AVX-512 kernels of [`super::avx512`] (f32, head width 16, at most 64 keys, a CPU that has
 //! AVX-512F), the AVX2 + FMA whole-pair kernels of [`super::avx2`] (f32, head width 16, at
-//! most 64 keys), [`super::small`]'s generic register-blocked loops (at most 16 keys), or
+//! most 256 keys), [`super::small`]'s generic register-blocked loops (at most 16 keys), or
 //! faer GEMMs.
 
 use autograd::Float;
@@ -150,8 +150,9 @@ pub enum Path {
     /// [`super::avx512`]: f32, `d_head = 16`, at most 64 keys, on a CPU with AVX-512F (the
     /// token proves it).
     Avx512(Avx512Cpu),
-    /// [`super::avx2`]: f32, `d_head = 16`, at most 64 keys, on a CPU with AVX2 and FMA
-    /// (the token proves it); the whole pair, forward and backward.
+    /// [`super::avx2`]: f32, `d_head = 16`, at most 256 keys (64 on a CPU that also has
+    /// AVX-512F), on a CPU with AVX2 and FMA (the token proves it); the whole pair, forward
+    /// and backward.
     Avx2(Avx2Cpu),
     /// [`small`]: at most `small::LANES` keys.
     Small,
@@ -186,6 +187,7 @@ impl Path {
         if is_f32::<T>()
             && dh == super::avx2::WIDTH
             && lk <= super::avx2::MAX_KEYS
+            && (lk <= super::avx2::MAX_KEYS_BESIDE_AVX512 || Avx512Cpu::detect().is_none())
             && let Some(cpu) = Avx2Cpu::detect()
         {
             return Path::Avx2(cpu);

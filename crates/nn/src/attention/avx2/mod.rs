@@ -32,8 +32,16 @@ use std::arch::x86_64::*;
 /// The head width these kernels are written for: two vectors.
 pub const WIDTH: usize = 16;
 
-/// The most keys a pair may have on this path.
-pub const MAX_KEYS: usize = 64;
+/// The most keys a pair may have on this path (a pair's transposed blocks are then
+/// `16·⌈Lq/16⌉ · 256` floats, 256 KiB at 256 queries, in L2). Beyond 64 keys the kernels
+/// still sum in faer's order (one fused multiply-add chain over the keys), so they keep the
+/// generic path's bits (tests at 65–256 keys); on a CPU with AVX-512F such pairs stay on
+/// faer's AVX-512 kernels ([`super::path::Path::of`]).
+pub const MAX_KEYS: usize = 256;
+
+/// The most keys a pair runs on these kernels on a CPU that also has AVX-512F (beyond, faer,
+/// whose AVX-512 GEMMs this path was not measured against).
+pub const MAX_KEYS_BESIDE_AVX512: usize = 64;
 
 /// Query lanes of a transposed block row: one block holds up to sixteen queries (rows of
 /// `Sᵀ` are `BLOCK` floats apart whatever the block's query count).
