@@ -209,7 +209,8 @@ struct FusedAttention<T: Float> {
     out: Tensor<T>,
     /// Per query row: the score maximum and `1/Σ exp(s − max)` (`-inf` and 0 for a row with
     /// every key masked). Saving the pair instead of the log-sum-exp spares a logarithm per
-    /// row in forward; backward recomputes `P = exp(S − max) · inv`.
+    /// row in forward; backward recomputes `P = exp(S − max) · inv` (or, where `exps` was
+    /// kept, scales those by `inv`).
     stats: Vec<T>,
     /// Each pair's exponentials as its forward left them ([`kept_exps`], `[batch, heads,
     /// kept_exps_len]`), read back instead of recomputed; empty on a path that keeps none.

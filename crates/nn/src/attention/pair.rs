@@ -5,9 +5,10 @@
 //! Forward: `S = scale·Q Kᵀ` into a per-thread scratch block; per row, bias, mask and
 //! maximum in one pass; then the exponentials and row sums — for short rows (< 32 keys) one
 //! vectorised exp over the whole block, for long rows a fused exp-and-sum per row — and
-//! `O = P V`, each output row scaled by its `1/sum` afterwards. Only the output and two
-//! numbers per row (maximum and `1/sum`) are saved. Backward recomputes
-//! `P = exp(S − max)·inv` instead of storing every probability matrix, then `dP = dO Vᵀ`,
+//! `O = P V`, each output row scaled by its `1/sum` afterwards. The output and two numbers
+//! per row (maximum and `1/sum`) are saved, and on the AVX2 path the exponentials too
+//! ([`kept_exps`]). Backward recomputes `P = exp(S − max)·inv` (or scales the kept
+//! exponentials by `inv`) instead of storing every probability matrix, then `dP = dO Vᵀ`,
 //! `dS = P ⊙ (dP − rowsum(dO ⊙ O))`, `dV = Pᵀ dO`, `dQ = scale·dS K`, `dK = scale·dSᵀ Q`
 //! and `dB = dS`. Which code computes the products is the pair's [`Path`]: in f32 at the
 //! model's head width (16) with up to 64 keys (the model's temporal, decoder and spatial
