@@ -222,6 +222,7 @@ fn training_sets_the_anchors_from_the_data_and_keeps_them_frozen() {
     let data = TrainData {
         train: train_windows.clone(),
         train_reversed: Vec::new(),
+        train_paced: Vec::new(),
         val,
         scene: scene_cfg,
     };

@@ -305,9 +305,16 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     } else {
         Vec::new()
     };
+    let train_paced = if config.train.pace_augment > 1.0 {
+        let rates = trajdata::pace::pace_rates(config.train.pace_augment);
+        data_args.paced_windows(Part::Train, &train, &rates)?
+    } else {
+        Vec::new()
+    };
     let data = TrainData {
         train,
         train_reversed,
+        train_paced,
         val: data_args.windows(Part::Val)?,
         scene: data_args.scene_config()?,
     };
@@ -318,6 +325,24 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
             progress!("{s}")
         }
     };
+    if !data.train_paced.is_empty() {
+        let rates = trajdata::pace::pace_rates(config.train.pace_augment);
+        let shares: Vec<String> = rates
+            .iter()
+            .zip(&data.train_paced)
+            .map(|(r, p)| {
+                let kept = p.iter().filter(|w| w.is_some()).count();
+                format!(
+                    "×{r:.2} {:.0}%",
+                    100.0 * kept as f64 / p.len().max(1) as f64
+                )
+            })
+            .collect();
+        log(format!(
+            "paced training windows (a draw without one keeps the recorded pace): {}",
+            shares.join(", ")
+        ));
+    }
     log(format!(
         "train on {name}: {} training / {} validation windows (loaded in {:.1} s) → {}",
         data.train.len(),

@@ -69,6 +69,7 @@ pub fn run(args: &TuneRankerArgs) -> Result<(), String> {
         train: source.data.windows(Part::Train)?,
         // The ranker's tuning does not play windows backwards.
         train_reversed: Vec::new(),
+        train_paced: Vec::new(),
         val: source.data.windows(Part::Val)?,
         scene: source.scene,
     };

@@ -90,6 +90,19 @@ fn time_reversal_changes_what_is_trained() {
     option_changes_what_is_trained("reverse-differs", "reverse_augment = 1.0\n");
 }
 
+/// Paces (`train.pace_augment`) are drawn from the step's seed: a kill must not change which
+/// windows are walked faster or slower.
+#[test]
+fn a_run_with_changes_of_pace_resumes_to_the_same_numbers() {
+    killed_run_resumes_exactly("resume-pace", "pace_augment = 1.6\n");
+}
+
+/// A change of pace trains on other windows: the same seed gives another run with it on.
+#[test]
+fn changes_of_pace_change_what_is_trained() {
+    option_changes_what_is_trained("pace-differs", "pace_augment = 1.6\n");
+}
+
 /// Evolving winner-takes-all weights the modes otherwise: the same seed gives another run.
 #[test]
 fn evolving_winner_mixing_changes_what_is_trained() {
@@ -264,6 +277,15 @@ fn bad_configs_are_refused_with_the_field_named() {
         err.contains("train.reverse_augment: must lie in [0, 1]"),
         "{err}"
     );
+    for bad in ["0.5", "5.0", "nan"] {
+        let config = config_file(&dir, &format!("pace_augment = {bad}\n"));
+        let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run7")));
+        assert_eq!(code, 2);
+        assert!(
+            err.contains("train.pace_augment: must lie in [1, 4]"),
+            "{err}"
+        );
+    }
     let config = config_file(&dir, "ranker_temperature = 0.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run3")));
     assert_eq!(code, 2);

@@ -138,6 +138,24 @@ pub fn reversal(rng: &mut ChaCha8Rng, p: f64) -> bool {
     p > 0.0 && rng.random_bool(p.min(1.0))
 }
 
+/// One training window's pace ([`crate::pace`]): when `max_pace > 1`, one of the
+/// [`PACE_LEVELS`](crate::pace::PACE_LEVELS) levels drawn evenly from the seeded stream, as
+/// an index into [`pace_rates`](crate::pace::pace_rates) (`None` for the recorded pace);
+/// nothing is drawn when `max_pace` is 1, so a run without it draws what it drew before
+/// the option existed.
+pub fn pace_level(rng: &mut ChaCha8Rng, max_pace: f64) -> Option<usize> {
+    if max_pace <= 1.0 {
+        return None;
+    }
+    let middle = crate::pace::PACE_LEVELS / 2;
+    let level = rng.random_range(0..crate::pace::PACE_LEVELS);
+    match level.cmp(&middle) {
+        std::cmp::Ordering::Less => Some(level),
+        std::cmp::Ordering::Equal => None,
+        std::cmp::Ordering::Greater => Some(level - 1),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -185,6 +203,26 @@ mod tests {
         assert_eq!(batch.target, vec![true, true, true, true, false, false]);
         assert_eq!(batch.meta[0].2, vec![0, 1, 2]);
         assert_eq!(batch.meta[1].2, vec![0, 1]);
+    }
+
+    #[test]
+    fn pace_levels_are_drawn_evenly_and_only_when_on() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut untouched = ChaCha8Rng::seed_from_u64(3);
+        assert_eq!(pace_level(&mut rng, 1.0), None);
+        assert_eq!(rng.random::<u64>(), untouched.random::<u64>());
+        let mut counts = [0usize; crate::pace::PACE_LEVELS];
+        for _ in 0..7000 {
+            match pace_level(&mut rng, 1.6) {
+                None => counts[3] += 1,
+                Some(i) if i < 3 => counts[i] += 1,
+                Some(i) => counts[i + 1] += 1,
+            }
+        }
+        assert!(
+            counts.iter().all(|&c| (850..1150).contains(&c)),
+            "{counts:?}"
+        );
     }
 
     #[test]

@@ -16,6 +16,8 @@
 //!   `[scenes, agents, frames, features]` arrays with masks, an agent cap that drops context
 //!   and never targets, seeded shuffles and rotation angles.
 //! - [`reversal`]: windows played backwards in time (a training augmentation).
+//! - [`pace`]: windows walked at another pace, the same paths faster or slower (a training
+//!   augmentation).
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
 //! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
@@ -29,6 +31,7 @@ pub mod csv_reader;
 mod error;
 pub mod eth_ucy;
 pub mod metrics;
+pub mod pace;
 pub mod reversal;
 pub mod scene;
 pub mod simulator;

@@ -511,6 +511,27 @@ impl DataSpec {
         crate::reversal::reversed_partners(forward, &self.load(part)?, &self.config()?)
     }
 
+    /// The windows of `part` walked at each of `rates` ([`crate::pace`]): per rate, one entry
+    /// per window of `forward` (the part's [`windows`](Self::windows)), in its order, `None`
+    /// where the paced window would have too few targets.
+    ///
+    /// # Errors
+    /// As [`load`](Self::load), and [`DataError::Invalid`] for a rate that is not positive
+    /// or a `forward` that is not this part's.
+    pub fn paced_windows(
+        &self,
+        part: Part,
+        forward: &[Window],
+        rates: &[f64],
+    ) -> Result<Vec<Vec<Option<Window>>>, DataError> {
+        let recordings = self.load(part)?;
+        let config = self.config()?;
+        rates
+            .iter()
+            .map(|&r| crate::pace::paced_partners(forward, &recordings, &config, r))
+            .collect()
+    }
+
     fn dataset_name(&self) -> &'static str {
         match self.dataset {
             Dataset::EthUcy => "eth-ucy",

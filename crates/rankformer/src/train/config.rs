@@ -70,6 +70,12 @@ pub struct TrainConfig {
     /// speed and acceleration times the factor: the same scene walked faster or slower).
     /// 1 (the default): no scaling.
     pub scale_augment: f64,
+    /// Not in the paper: the largest rate of a random change of pace of each training
+    /// window (`trajdata::pace`: the same paths walked faster or slower, the distances
+    /// between agents as recorded), one of seven rates evenly spaced in log rate over
+    /// `[1/pace_augment, pace_augment]`, the recorded pace among them. 1 (the default): no
+    /// change of pace.
+    pub pace_augment: f64,
     /// Not in the paper: the probability that a training window is played backwards in time
     /// (`trajdata::reversal`: the same frames with the future as the past, cut from the
     /// time-reversed recording). 0 (the default): never.
@@ -119,6 +125,7 @@ impl Default for TrainConfig {
             rotate: false,
             mirror: false,
             scale_augment: 1.0,
+            pace_augment: 1.0,
             reverse_augment: 0.0,
             select: Selection::Top1Ade,
             shards: 4,
@@ -243,6 +250,13 @@ impl TrainConfig {
             return bad(
                 "scale_augment",
                 "must lie in [1, 10] (1: no scaling; 1.5 draws factors between 1/1.5 and 1.5)",
+            );
+        }
+        if !(self.pace_augment.is_finite() && (1.0..=4.0).contains(&self.pace_augment)) {
+            return bad(
+                "pace_augment",
+                "must lie in [1, 4] (1: the recorded pace; 1.6 walks between 1/1.6 and 1.6 \
+                 times as fast)",
             );
         }
         if !(0.0..=1.0).contains(&self.reverse_augment) {

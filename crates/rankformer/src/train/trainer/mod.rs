@@ -35,6 +35,10 @@ pub struct TrainData {
     /// `train` played backwards, window for window (`DataSpec::reversed_windows`), when
     /// `train.reverse_augment > 0`; else empty.
     pub train_reversed: Vec<Window>,
+    /// `train` walked at each rate of `trajdata::pace::pace_rates(train.pace_augment)`,
+    /// window for window (`DataSpec::paced_windows`; `None` where a paced window has too few
+    /// targets), when `train.pace_augment > 1`; else empty.
+    pub train_paced: Vec<Vec<Option<Window>>>,
     /// Validation windows (best-checkpoint selection).
     pub val: Vec<Window>,
     /// How windows become scenes.
@@ -188,6 +192,17 @@ pub fn train_on(
             config.train.reverse_augment,
             data.train.len(),
             data.train_reversed.len()
+        )));
+    }
+    if config.train.pace_augment > 1.0
+        && (data.train_paced.len() != trajdata::pace::PACE_LEVELS - 1
+            || data.train_paced.iter().any(|p| p.len() != data.train.len()))
+    {
+        return Err(TrainError::Config(format!(
+            "train.pace_augment = {} needs each of the {} training windows at {} other paces",
+            config.train.pace_augment,
+            data.train.len(),
+            trajdata::pace::PACE_LEVELS - 1
         )));
     }
     let (obs, pred) = (config.model.obs, config.model.pred);

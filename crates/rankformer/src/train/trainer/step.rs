@@ -5,11 +5,12 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trajdata::batch::{augmentation, reversal, shuffled};
+use trajdata::batch::{augmentation, pace_level, reversal, shuffled};
 use trajdata::scene::Transform;
+use trajdata::window::Window;
 
 use super::Trainer;
-use crate::train::balance::{WindowSize, balance, padded_shards, shard_cost};
+use crate::train::balance::{WindowSize, balance, padded_shards, shard_cost, window_cost};
 use crate::train::error::{TrainError, check_blow_up, clip_checked};
 use crate::train::pass::{Descend, LossSpec, forward_backward, training_input};
 use crate::train::shard_pools::ShardResult;
@@ -31,28 +32,20 @@ struct ShardContext<'a> {
 }
 
 impl ShardContext<'_> {
-    /// Forward and backward of the windows `at` (positions in the step's `indices`) on a
-    /// tape of their own, the result scaled by `weight` (the shard's share of the targets).
+    /// Forward and backward of the windows `at` (positions in the step's batch, whose drawn
+    /// windows and transforms are `drawn`) on a tape of their own, the result scaled by
+    /// `weight` (the shard's share of the targets).
     fn gradients(
         &self,
         at: &[usize],
-        indices: &[usize],
-        augment: &[(Transform, bool)],
+        drawn: &[(&Window, Transform)],
         eps: f64,
         seed: u64,
         weight: f64,
     ) -> ShardResult {
         let t = &self.config.train;
         let x = training_input(
-            at.iter().map(|&i| {
-                let (transform, reversed) = augment[i];
-                let windows = if reversed {
-                    &self.data.train_reversed
-                } else {
-                    &self.data.train
-                };
-                (&windows[indices[i]], transform)
-            }),
+            at.iter().map(|&i| drawn[i]),
             &self.data.scene,
             t,
             &self.config.model,
@@ -80,24 +73,45 @@ impl Trainer<'_> {
         let step_seed = mix(t.seed, self.state.step);
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
         // Transforms are drawn for the whole batch, in order, so a rank's share sees the
-        // transforms one process would give it.
-        let augment: Vec<(Transform, bool)> = indices
+        // transforms one process would give it. A window played backwards has the forward
+        // window's targets and sizes; a paced one has its own.
+        let mut costs: Vec<u64> = Vec::with_capacity(indices.len());
+        let mut counts: Vec<usize> = Vec::with_capacity(indices.len());
+        let mut sizes: Vec<WindowSize> = Vec::with_capacity(indices.len());
+        let drawn: Vec<(&Window, Transform)> = indices
             .iter()
-            .map(|_| {
+            .map(|&i| {
                 let transform = augmentation(&mut rng, t.rotate, t.mirror, t.scale_augment);
-                (transform, reversal(&mut rng, t.reverse_augment))
+                let reversed = reversal(&mut rng, t.reverse_augment);
+                let pace = pace_level(&mut rng, t.pace_augment);
+                let paced = pace.and_then(|q| self.data.train_paced[q][i].as_ref());
+                let window = match (reversed, paced) {
+                    (true, _) => &self.data.train_reversed[i],
+                    (false, Some(w)) => w,
+                    (false, None) => &self.data.train[i],
+                };
+                if paced.is_some() && !reversed {
+                    let model = &self.config.model;
+                    costs.push(window_cost(window, model, t.max_agents));
+                    counts.push(window.targets().count());
+                    sizes.push(WindowSize::of(window, t.max_agents));
+                } else {
+                    costs.push(self.train_costs[i]);
+                    counts.push(self.target_counts[i]);
+                    sizes.push(self.train_sizes[i]);
+                }
+                (window, transform)
             })
             .collect();
         // This rank's windows of the batch (in batch order), balanced by estimated cost.
-        let costs: Vec<u64> = indices.iter().map(|&i| self.train_costs[i]).collect();
         let mine: Vec<usize> = balance(&costs, self.group.size())
             .into_iter()
             .enumerate()
             .filter(|&(_, r)| r == self.group.rank())
             .map(|(at, _)| at)
             .collect();
-        let batch_targets: usize = indices.iter().map(|&i| self.target_counts[i]).sum();
-        let local_targets: usize = mine.iter().map(|&at| self.target_counts[indices[at]]).sum();
+        let batch_targets: usize = counts.iter().sum();
+        let local_targets: usize = mine.iter().map(|&at| counts[at]).sum();
         let eps = self.eps();
         let lr = self.schedule().at(self.state.step + 1);
         // This rank's gradient of its share's mean loss, weighted by its share of the batch's
@@ -118,11 +132,8 @@ impl Trainer<'_> {
             // added in shard order. So the same seed gives the same numbers on 1 or 2
             // threads.
             let count = t.shards.clamp(1, mine.len());
-            let sizes: Vec<WindowSize> = mine
-                .iter()
-                .map(|&at| self.train_sizes[indices[at]])
-                .collect();
-            let shard_of = padded_shards(&sizes, count, &self.config.model);
+            let mine_sizes: Vec<WindowSize> = mine.iter().map(|&at| sizes[at]).collect();
+            let shard_of = padded_shards(&mine_sizes, count, &self.config.model);
             let shards: Vec<Vec<usize>> = (0..count)
                 .map(|s| {
                     mine.iter()
@@ -136,10 +147,7 @@ impl Trainer<'_> {
             let shard_costs: Vec<u64> = shards
                 .iter()
                 .map(|shard| {
-                    let sizes: Vec<WindowSize> = shard
-                        .iter()
-                        .map(|&at| self.train_sizes[indices[at]])
-                        .collect();
+                    let sizes: Vec<WindowSize> = shard.iter().map(|&at| sizes[at]).collect();
                     shard_cost(&sizes, &self.config.model)
                 })
                 .collect();
@@ -150,14 +158,14 @@ impl Trainer<'_> {
                 model: &self.model,
                 store: &self.store,
             };
-            let target_counts = &self.target_counts;
+            let counts = &counts;
+            let drawn = &drawn;
             // One worker per thread, each on a pool of one thread of its own (`ShardPools`),
             // takes the next shard, costliest first: a shard's kernels run sequentially
             // instead of waiting for the thread busy with another shard.
             let results: Vec<ShardResult> =
                 self.shard_pools.map(&shards, &shard_costs, |s, windows| {
-                    let shard_targets: usize =
-                        windows.iter().map(|&at| target_counts[indices[at]]).sum();
+                    let shard_targets: usize = windows.iter().map(|&at| counts[at]).sum();
                     // One shard keeps the step's own seed (the numbers of earlier versions).
                     let seed = if single {
                         step_seed
@@ -165,7 +173,7 @@ impl Trainer<'_> {
                         mix(step_seed, s as u64)
                     };
                     let weight = shard_targets as f64 / local_targets.max(1) as f64;
-                    ctx.gradients(windows, indices, &augment, eps, seed, weight)
+                    ctx.gradients(windows, drawn, eps, seed, weight)
                 });
             let ShardResult { mut grads, parts } = ShardResult::sum(results);
             if self.group.size() > 1 {
