@@ -36,6 +36,16 @@ fn input() -> ModelInput<f64> {
 
 /// [`input`]'s two scenes, each agent's states in `frame`.
 fn input_in(frame: rankformer::AgentFrame) -> ModelInput<f64> {
+    input_of(frame, false)
+}
+
+/// [`input`]'s two scenes, agent 5 a training target whose future is cut short (it leaves
+/// after the first predicted frame, `trajdata::partial`).
+fn input_with_a_partial_target() -> ModelInput<f64> {
+    input_of(rankformer::AgentFrame::Translation, true)
+}
+
+fn input_of(frame: rankformer::AgentFrame, cut_short: bool) -> ModelInput<f64> {
     let track = |x0: f64,
                  y0: f64,
                  vx: f64,
@@ -86,7 +96,7 @@ fn input_in(frame: rankformer::AgentFrame) -> ModelInput<f64> {
             },
             WindowAgent {
                 id: 5,
-                positions: track(0.5, 0.5, 0.0, 0.35, &all),
+                positions: track(0.5, 0.5, 0.0, 0.35, &|t| !cut_short || t < 4),
                 target: true,
             },
         ],
@@ -219,6 +229,22 @@ mod gradcheck {
         mixing: rankformer::Mixing,
         diversity: Option<(f64, f64)>,
     ) {
+        let x = if config.agent_frame == rankformer::AgentFrame::HeadingSpeed {
+            input_in(config.agent_frame)
+        } else {
+            input()
+        };
+        check_on(config, distance, mixing, diversity, x);
+    }
+
+    /// [`check_full`] on the input `x`.
+    fn check_on(
+        config: &ModelConfig,
+        distance: rankformer::DistanceSpec,
+        mixing: rankformer::Mixing,
+        diversity: Option<(f64, f64)>,
+        x: ModelInput<f64>,
+    ) {
         let (mut store, model) = model_of(config);
         // Biases start at zero, and zero-valued inputs (padding, the last observed position,
         // e_k − e_k) would then put ReLUs exactly on their kink, where finite differences are
@@ -255,11 +281,6 @@ mod gradcheck {
                 &shape,
             );
         }
-        let x = if config.agent_frame == rankformer::AgentFrame::HeadingSpeed {
-            input_in(config.agent_frame)
-        } else {
-            input()
-        };
         let config = GradCheckConfig {
             max_elements_per_input: Some(3),
             ..Default::default()
@@ -365,6 +386,22 @@ mod gradcheck {
         );
     }
 
+    /// A target whose future is cut short: its present steps averaged, its endpoint term at
+    /// its last present step.
+    #[test]
+    fn whole_loss_with_a_partial_target() {
+        check_on(
+            &tiny(true),
+            rankformer::DistanceSpec {
+                kind: rankformer::TrajDistance::L2,
+                endpoint_weight: 0.7,
+            },
+            0.2.into(),
+            None,
+            input_with_a_partial_target(),
+        );
+    }
+
     /// The top-1 term: the ranker's most probable mode trained on every target as well.
     /// The diversity term at its default σ, where the tiny model's modes feel it (`L_div`
     /// is about 0.7 there at initialisation, far from both 0 and 1).
@@ -457,6 +494,7 @@ fn adamw_steps_fit_a_tiny_batch() {
         last_obs: x64.last_obs.clone(),
         target: x64.target.clone(),
         future: to32(&x64.future),
+        future_mask: x64.future_mask.clone(),
     };
     let mut opt = AdamW::new(AdamWConfig::default(), &store);
     let mut losses = Vec::new();
@@ -590,6 +628,57 @@ fn soft_ranker_target_is_the_softmax_of_negative_distances() {
     );
     let sharp = rankformer_loss(&out, &x, eps, 1.0, mse, Some(1e-9));
     assert!((sharp.prob - hard.prob).abs() < 1e-9);
+}
+
+/// A target whose future is cut short (agent 5 leaves after the first predicted frame): its
+/// `d_ik` averages the steps it has and its endpoint term reads its last present step;
+/// recomputed here from the outputs. The other targets' `d_ik` are the whole-future ones.
+#[test]
+fn a_partial_target_is_scored_on_the_frames_it_has() {
+    let (store, model) = model_of(&tiny(true));
+    let x = input_with_a_partial_target();
+    let tape = Tape::no_grad();
+    let out = model.forward(&store.bind(&tape, Mode::Eval), &x);
+    let w = 0.7;
+    let spec = rankformer::DistanceSpec {
+        kind: rankformer::TrajDistance::L2,
+        endpoint_weight: w,
+    };
+    let loss = rankformer_loss(&out, &x, 0.0, 1.0, spec, None);
+    let (k, pred) = (3, out.traj.value().shape()[2]);
+    let present = |i: usize| (0..pred).filter(|&s| x.future_mask[i * pred + s]).count();
+    assert_eq!(
+        (0..x.real_agents())
+            .filter(|&i| x.target[i] && present(i) < pred)
+            .map(present)
+            .collect::<Vec<_>>(),
+        vec![1],
+        "one target has one of its {pred} future frames"
+    );
+    let mut expected = 0.0;
+    let mut targets = 0;
+    for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
+        let n = present(i);
+        let best = (0..k)
+            .map(|m| {
+                let step = |s: usize| step_l2(&out, &x, i, m, s);
+                (0..n).map(step).sum::<f64>() / n as f64 + w * step(n - 1)
+            })
+            .fold(f64::INFINITY, f64::min);
+        expected += best;
+        targets += 1;
+    }
+    expected /= targets as f64;
+    assert!(
+        (loss.traj - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        loss.traj
+    );
+    // Scored as if whole, the absent frame (zeros) would count: the loss differs.
+    let mut whole = input_with_a_partial_target();
+    whole.future_mask.iter_mut().for_each(|p| *p = true);
+    let as_whole = rankformer_loss(&out, &whole, 0.0, 1.0, spec, None);
+    assert!((as_whole.traj - loss.traj).abs() > 1e-6);
 }
 
 /// `d_ik = ADE_ik + w·FDE_ik` with the L2 distance: `L_traj` at ε = 0 is the mean over targets

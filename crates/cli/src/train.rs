@@ -311,6 +311,25 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     } else {
         Vec::new()
     };
+    let (mut train, mut train_reversed, mut train_paced) = (train, train_reversed, train_paced);
+    let partial = config.train.partial_targets;
+    let promoted = if partial > 0 {
+        let obs = config.model.obs;
+        let mut n = trajdata::partial::promote_partial_targets(&mut train, obs, partial);
+        n += trajdata::partial::promote_partial_targets(&mut train_reversed, obs, partial);
+        for paced in &mut train_paced {
+            for w in paced.iter_mut().flatten() {
+                n += trajdata::partial::promote_partial_targets(
+                    std::slice::from_mut(w),
+                    obs,
+                    partial,
+                );
+            }
+        }
+        Some(n)
+    } else {
+        None
+    };
     let data = TrainData {
         train,
         train_reversed,
@@ -325,6 +344,11 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
             progress!("{s}")
         }
     };
+    if let Some(n) = promoted {
+        log(format!(
+            "partial training targets (at least {partial} future frames): {n} agents promoted"
+        ));
+    }
     if !data.train_paced.is_empty() {
         let rates = trajdata::pace::pace_rates(config.train.pace_augment);
         let shares: Vec<String> = rates

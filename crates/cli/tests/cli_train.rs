@@ -103,6 +103,13 @@ fn changes_of_pace_change_what_is_trained() {
     option_changes_what_is_trained("pace-differs", "pace_augment = 1.6\n");
 }
 
+/// Partial targets (`train.partial_targets`) add agents who leave the view to the loss: the
+/// same seed gives another run.
+#[test]
+fn partial_targets_change_what_is_trained() {
+    option_changes_what_is_trained("partial-differs", "partial_targets = 2\n");
+}
+
 /// Evolving winner-takes-all weights the modes otherwise: the same seed gives another run.
 #[test]
 fn evolving_winner_mixing_changes_what_is_trained() {
@@ -286,6 +293,13 @@ fn bad_configs_are_refused_with_the_field_named() {
             "{err}"
         );
     }
+    let config = config_file(&dir, "partial_targets = 1000\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run8")));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("train.partial_targets = 1000 asks for more future frames"),
+        "{err}"
+    );
     let config = config_file(&dir, "ranker_temperature = 0.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run3")));
     assert_eq!(code, 2);

@@ -103,6 +103,9 @@ pub struct ModelInput<T> {
     pub target: Vec<bool>,
     /// `[M, P, 2]` futures of the decoded agents in their own frames (zeros where absent).
     pub future: Tensor<T>,
+    /// `[M, P]` presence of each decoded agent in each predicted frame (a training target
+    /// whose future is cut short, `trajdata::partial`, lacks its last frames).
+    pub future_mask: Vec<bool>,
 }
 
 impl<T: Float> ModelInput<T> {
@@ -209,6 +212,14 @@ impl<T: Float> ModelInput<T> {
             last_obs: real.iter().map(|&s| b.last_obs[s]).collect(),
             target: real.iter().map(|&s| b.target[s]).collect(),
             future: Tensor::from_vec(future, &[real.len(), pred, 2]),
+            future_mask: real
+                .iter()
+                .flat_map(|&slot| {
+                    b.future_mask[slot * pred..(slot + 1) * pred]
+                        .iter()
+                        .copied()
+                })
+                .collect(),
             real,
         }
     }

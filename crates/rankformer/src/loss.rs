@@ -91,11 +91,14 @@ impl From<f64> for Mixing {
 /// [`Mixing`]), `L_traj`'s `q_ik` is `1/n` on the `n` modes of smallest `d_ik` and 0 elsewhere
 /// (`r` stays the ε-greedy winner target). With a top-1 weight `λ` (see [`Mixing`]), `q_ik`
 /// gains `λ` at `t_i = argmax_k π_ik` (`r` does not: the ranker's target stays the winner); at
-/// K = 1, where `t_i` is the winner, the term is left out.
+/// K = 1, where `t_i` is the winner, the term is left out. A target whose future is cut short
+/// (`input.future_mask`, training's partial targets) averages its present steps, and its
+/// endpoint term reads its last present step.
 ///
 /// # Panics
-/// If the batch has no target agent, τ is not positive, λ is negative or not finite, or the
-/// `nearest` fraction is outside `[0, 1]`.
+/// If the batch has no target agent, τ is not positive, λ is negative or not finite, the
+/// `nearest` fraction is outside `[0, 1]`, a target has no future frame, or anchored modes
+/// meet a target whose future is cut short.
 #[track_caller]
 pub fn rankformer_loss<T: Float>(
     out: &ModelOutput<T>,
@@ -142,11 +145,51 @@ pub fn rankformer_loss<T: Float>(
         TrajDistance::Mse => sq.mean(&[3], false),
         TrajDistance::L2 => sq.sum(&[3], false).add_scalar(T::from_f64(1e-6)).sqrt(),
     };
-    let mut d = step.mean(&[2], false);
+    // Training targets whose future is cut short (`trajdata::partial`) average the steps
+    // they have, and their endpoint is their last present step. With every future whole
+    // (evaluation, and training without partial targets) the plain mean and last step.
+    let present: Vec<&[bool]> = targets
+        .iter()
+        .map(|&i| &input.future_mask[i * pred..(i + 1) * pred])
+        .collect();
+    let partial = present.iter().any(|m| !m.iter().all(|&p| p));
+    let mut d = if partial {
+        let weights = Tensor::from_fn(&[mt, 1, pred], |f| {
+            let m = present[f / pred];
+            let count = m.iter().filter(|&&p| p).count();
+            assert!(
+                count > 0,
+                "rankformer_loss: target {} has no future frame",
+                f / pred
+            );
+            if m[f % pred] {
+                T::ONE / T::from_usize(count)
+            } else {
+                T::ZERO
+            }
+        });
+        step.mul(&step.constant_like(weights)).sum(&[2], false)
+    } else {
+        step.mean(&[2], false)
+    };
     if distance.endpoint_weight != 0.0 {
-        let end = step.narrow(2, pred - 1, 1).reshape(&[mt, k]);
+        let end = if partial {
+            let last = Tensor::from_fn(&[mt, 1, pred], |f| {
+                let m = present[f / pred];
+                let last = m.iter().rposition(|&p| p).unwrap_or(0);
+                if f % pred == last { T::ONE } else { T::ZERO }
+            });
+            step.mul(&step.constant_like(last)).sum(&[2], false)
+        } else {
+            step.narrow(2, pred - 1, 1).reshape(&[mt, k])
+        };
         d = d.add(&end.mul_scalar(T::from_f64(distance.endpoint_weight)));
     }
+    assert!(
+        !(partial && out.winner_paths.is_some()),
+        "rankformer_loss: anchored modes pick winners by whole futures; this batch has \
+         targets whose future is cut short"
+    );
     let winners = match &out.winner_paths {
         None => d.argmin(1),
         Some(paths) => reference_winners(paths, &input.future, &targets),

@@ -18,6 +18,7 @@
 //! - [`reversal`]: windows played backwards in time (a training augmentation).
 //! - [`pace`]: windows walked at another pace, the same paths faster or slower (a training
 //!   augmentation).
+//! - [`partial`]: training targets whose future is cut short (agents who leave the view).
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
 //! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
@@ -32,6 +33,7 @@ mod error;
 pub mod eth_ucy;
 pub mod metrics;
 pub mod pace;
+pub mod partial;
 pub mod reversal;
 pub mod scene;
 pub mod simulator;

@@ -76,6 +76,12 @@ pub struct TrainConfig {
     /// `[1/pace_augment, pace_augment]`, the recorded pace among them. 1 (the default): no
     /// change of pace.
     pub pace_augment: f64,
+    /// Not in the paper: the fewest future frames of a partial training target
+    /// (`trajdata::partial`): an agent seen in every observed frame of a training window who
+    /// leaves the view after at least this many future frames is trained on those frames.
+    /// Validation and evaluation score whole futures only. 0 (the default): the protocol's
+    /// targets alone.
+    pub partial_targets: usize,
     /// Not in the paper: the probability that a training window is played backwards in time
     /// (`trajdata::reversal`: the same frames with the future as the past, cut from the
     /// time-reversed recording). 0 (the default): never.
@@ -126,6 +132,7 @@ impl Default for TrainConfig {
             mirror: false,
             scale_augment: 1.0,
             pace_augment: 1.0,
+            partial_targets: 0,
             reverse_augment: 0.0,
             select: Selection::Top1Ade,
             shards: 4,

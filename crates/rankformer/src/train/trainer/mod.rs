@@ -206,6 +206,20 @@ pub fn train_on(
         )));
     }
     let (obs, pred) = (config.model.obs, config.model.pred);
+    if config.train.partial_targets > pred {
+        return Err(TrainError::Config(format!(
+            "train.partial_targets = {} asks for more future frames than the model predicts \
+             ({pred})",
+            config.train.partial_targets
+        )));
+    }
+    if config.train.partial_targets > 0 && config.model.anchors != crate::anchors::Anchors::None {
+        return Err(TrainError::Config(
+            "train.partial_targets: anchored modes (model.anchors) pick winners by whole \
+             futures; train without one of the two"
+                .into(),
+        ));
+    }
     if data.scene.obs != obs {
         return Err(TrainError::Config(format!(
             "model.obs = {obs} but the data's scenes observe {} frames",
