@@ -630,6 +630,27 @@ fn soft_ranker_target_is_the_softmax_of_negative_distances() {
     assert!((sharp.prob - hard.prob).abs() < 1e-9);
 }
 
+/// `L_traj` at ε = 0 with the L2 distance and an endpoint weight `w`, recomputed from the
+/// outputs: the mean over targets of the smallest `mean_{s<n} d_s + w·d_{n−1}` over the modes,
+/// `n` the target's present future frames (all of them for a whole future).
+fn endpoint_l_traj(out: &rankformer::ModelOutput<f64>, x: &ModelInput<f64>, w: f64) -> f64 {
+    let (k, pred) = (out.traj.value().shape()[1], out.traj.value().shape()[2]);
+    let targets: Vec<usize> = (0..x.real_agents()).filter(|&i| x.target[i]).collect();
+    let total: f64 = targets
+        .iter()
+        .map(|&i| {
+            let n = (0..pred).filter(|&s| x.future_mask[i * pred + s]).count();
+            (0..k)
+                .map(|m| {
+                    let step = |s: usize| step_l2(out, x, i, m, s);
+                    (0..n).map(step).sum::<f64>() / n as f64 + w * step(n - 1)
+                })
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum();
+    total / targets.len() as f64
+}
+
 /// A target whose future is cut short (agent 5 leaves after the first predicted frame): its
 /// `d_ik` averages the steps it has and its endpoint term reads its last present step;
 /// recomputed here from the outputs. The other targets' `d_ik` are the whole-future ones.
@@ -645,7 +666,7 @@ fn a_partial_target_is_scored_on_the_frames_it_has() {
         endpoint_weight: w,
     };
     let loss = rankformer_loss(&out, &x, 0.0, 1.0, spec, None);
-    let (k, pred) = (3, out.traj.value().shape()[2]);
+    let pred = out.traj.value().shape()[2];
     let present = |i: usize| (0..pred).filter(|&s| x.future_mask[i * pred + s]).count();
     assert_eq!(
         (0..x.real_agents())
@@ -655,20 +676,7 @@ fn a_partial_target_is_scored_on_the_frames_it_has() {
         vec![1],
         "one target has one of its {pred} future frames"
     );
-    let mut expected = 0.0;
-    let mut targets = 0;
-    for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
-        let n = present(i);
-        let best = (0..k)
-            .map(|m| {
-                let step = |s: usize| step_l2(&out, &x, i, m, s);
-                (0..n).map(step).sum::<f64>() / n as f64 + w * step(n - 1)
-            })
-            .fold(f64::INFINITY, f64::min);
-        expected += best;
-        targets += 1;
-    }
-    expected /= targets as f64;
+    let expected = endpoint_l_traj(&out, &x, w);
     assert!(
         (loss.traj - expected).abs() < 1e-12,
         "{} vs {expected}",
@@ -692,20 +700,7 @@ fn endpoint_term_adds_the_last_steps_distance_to_the_winner_and_l_traj() {
         endpoint_weight: w,
     };
     let loss = rankformer_loss(&out, &x, 0.0, 1.0, spec, None);
-    let (k, pred) = (3, out.traj.value().shape()[2]);
-    let mut expected = 0.0;
-    let mut targets = 0;
-    for i in (0..x.real_agents()).filter(|&i| x.target[i]) {
-        let best = (0..k)
-            .map(|m| {
-                let step = |s: usize| step_l2(&out, &x, i, m, s);
-                (0..pred).map(step).sum::<f64>() / pred as f64 + w * step(pred - 1)
-            })
-            .fold(f64::INFINITY, f64::min);
-        expected += best;
-        targets += 1;
-    }
-    expected /= targets as f64;
+    let expected = endpoint_l_traj(&out, &x, w);
     assert!(
         (loss.traj - expected).abs() < 1e-12,
         "{} vs {expected}",
