@@ -73,8 +73,9 @@ pub struct TrainConfig {
     /// Not in the paper: the largest rate of a random change of pace of each training
     /// window (`trajdata::pace`: the same paths walked faster or slower, the distances
     /// between agents as recorded), one of seven rates evenly spaced in log rate over
-    /// `[1/pace_augment, pace_augment]`, the recorded pace among them. 1 (the default): no
-    /// change of pace.
+    /// `[1/pace_augment, pace_augment]`, the recorded pace among them. A window played
+    /// backwards, or one whose paced version has too few targets, keeps the recorded pace.
+    /// 1 (the default): no change of pace.
     pub pace_augment: f64,
     /// Not in the paper: the fewest future frames of a partial training target
     /// (`trajdata::partial`): an agent seen in every observed frame of a training window who

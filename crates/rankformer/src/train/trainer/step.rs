@@ -73,8 +73,9 @@ impl Trainer<'_> {
         let step_seed = mix(t.seed, self.state.step);
         let mut rng = ChaCha8Rng::seed_from_u64(step_seed);
         // Transforms are drawn for the whole batch, in order, so a rank's share sees the
-        // transforms one process would give it. A window played backwards has the forward
-        // window's targets and sizes; a paced one has its own.
+        // transforms one process would give it. A window other than the forward one (played
+        // backwards, or paced) is measured itself: its targets can differ (partial targets
+        // are promoted in each variant on its own frames).
         let mut costs: Vec<u64> = Vec::with_capacity(indices.len());
         let mut counts: Vec<usize> = Vec::with_capacity(indices.len());
         let mut sizes: Vec<WindowSize> = Vec::with_capacity(indices.len());
@@ -90,7 +91,7 @@ impl Trainer<'_> {
                     (false, Some(w)) => w,
                     (false, None) => &self.data.train[i],
                 };
-                if paced.is_some() && !reversed {
+                if !std::ptr::eq(window, &self.data.train[i]) {
                     let model = &self.config.model;
                     costs.push(window_cost(window, model, t.max_agents));
                     counts.push(window.targets().count());
