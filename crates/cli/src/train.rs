@@ -299,37 +299,33 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     };
     let (config, data_args) = resolve(args, &out)?;
     let load = Instant::now();
-    let train = data_args.windows(Part::Train)?;
-    let train_reversed = if config.train.reverse_augment > 0.0 {
+    let mut train = data_args.windows(Part::Train)?;
+    let mut train_reversed = if config.train.reverse_augment > 0.0 {
         data_args.reversed_windows(Part::Train, &train)?
     } else {
         Vec::new()
     };
-    let train_paced = if config.train.pace_augment > 1.0 {
-        let rates = trajdata::pace::pace_rates(config.train.pace_augment);
-        data_args.paced_windows(Part::Train, &train, &rates)?
+    let pace_rates = if config.train.pace_augment > 1.0 {
+        trajdata::pace::pace_rates(config.train.pace_augment)
     } else {
         Vec::new()
     };
-    let (mut train, mut train_reversed, mut train_paced) = (train, train_reversed, train_paced);
-    let partial = config.train.partial_targets;
-    let promoted = if partial > 0 {
-        let obs = config.model.obs;
-        let mut n = trajdata::partial::promote_partial_targets(&mut train, obs, partial);
-        n += trajdata::partial::promote_partial_targets(&mut train_reversed, obs, partial);
-        for paced in &mut train_paced {
-            for w in paced.iter_mut().flatten() {
-                n += trajdata::partial::promote_partial_targets(
-                    std::slice::from_mut(w),
-                    obs,
-                    partial,
-                );
-            }
-        }
-        Some(n)
+    let mut train_paced = if pace_rates.is_empty() {
+        Vec::new()
     } else {
-        None
+        data_args.paced_windows(Part::Train, &train, &pace_rates)?
     };
+    let partial = config.train.partial_targets;
+    // Partial targets are promoted after the partners are cut (a reversed partner must
+    // first match its forward window's whole-future targets), in every variant on its own
+    // frames.
+    let promoted = (partial > 0).then(|| {
+        let every = train
+            .iter_mut()
+            .chain(train_reversed.iter_mut())
+            .chain(train_paced.iter_mut().flatten().flatten());
+        trajdata::partial::promote_partial_targets(every, config.model.obs, partial)
+    });
     let data = TrainData {
         train,
         train_reversed,
@@ -350,8 +346,7 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
         ));
     }
     if !data.train_paced.is_empty() {
-        let rates = trajdata::pace::pace_rates(config.train.pace_augment);
-        let shares: Vec<String> = rates
+        let shares: Vec<String> = pace_rates
             .iter()
             .zip(&data.train_paced)
             .map(|(r, p)| {

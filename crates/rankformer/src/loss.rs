@@ -153,17 +153,19 @@ pub fn rankformer_loss<T: Float>(
         .map(|&i| &input.future_mask[i * pred..(i + 1) * pred])
         .collect();
     let partial = present.iter().any(|m| !m.iter().all(|&p| p));
+    let counts: Vec<usize> = present
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            let count = m.iter().filter(|&&p| p).count();
+            assert!(count > 0, "rankformer_loss: target {i} has no future frame");
+            count
+        })
+        .collect();
     let mut d = if partial {
         let weights = Tensor::from_fn(&[mt, 1, pred], |f| {
-            let m = present[f / pred];
-            let count = m.iter().filter(|&&p| p).count();
-            assert!(
-                count > 0,
-                "rankformer_loss: target {} has no future frame",
-                f / pred
-            );
-            if m[f % pred] {
-                T::ONE / T::from_usize(count)
+            if present[f / pred][f % pred] {
+                T::ONE / T::from_usize(counts[f / pred])
             } else {
                 T::ZERO
             }
@@ -174,10 +176,16 @@ pub fn rankformer_loss<T: Float>(
     };
     if distance.endpoint_weight != 0.0 {
         let end = if partial {
+            let lasts: Vec<usize> = present
+                .iter()
+                .map(|m| m.iter().rposition(|&p| p).unwrap_or(0))
+                .collect();
             let last = Tensor::from_fn(&[mt, 1, pred], |f| {
-                let m = present[f / pred];
-                let last = m.iter().rposition(|&p| p).unwrap_or(0);
-                if f % pred == last { T::ONE } else { T::ZERO }
+                if f % pred == lasts[f / pred] {
+                    T::ONE
+                } else {
+                    T::ZERO
+                }
             });
             step.mul(&step.constant_like(last)).sum(&[2], false)
         } else {

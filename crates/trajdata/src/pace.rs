@@ -43,15 +43,15 @@ pub fn pace_rates(max: f64) -> Vec<f64> {
 }
 
 /// One recording's tracks, by agent, each sorted by frame.
-struct Tracks {
+struct Tracks<'a> {
     step: i64,
     by_agent: HashMap<i64, Vec<Row>>,
     /// The recording's rows, sorted by frame (the [`Recording`] order).
-    rows: Vec<Row>,
+    rows: &'a [Row],
 }
 
-impl Tracks {
-    fn of(recording: &Recording) -> Self {
+impl<'a> Tracks<'a> {
+    fn of(recording: &'a Recording) -> Self {
         let mut by_agent: HashMap<i64, Vec<Row>> = HashMap::new();
         for r in &recording.rows {
             by_agent.entry(r.agent).or_default().push(*r);
@@ -59,7 +59,7 @@ impl Tracks {
         Self {
             step: recording.frame_step().unwrap_or(1),
             by_agent,
-            rows: recording.rows.clone(),
+            rows: &recording.rows,
         }
     }
 
@@ -96,7 +96,7 @@ impl Tracks {
 /// The window starting at frame `start` of `tracks` at `rate`, or `None` when fewer than
 /// `config.min_targets` agents are seen in all of its frames.
 fn paced_window(
-    tracks: &Tracks,
+    tracks: &Tracks<'_>,
     file: &str,
     start: i64,
     rate: f64,
@@ -151,7 +151,7 @@ pub fn paced_partners(
             message: format!("pace: the rate must be a positive number (got {rate})"),
         });
     }
-    let mut tracks: BTreeMap<String, Tracks> = BTreeMap::new();
+    let mut tracks: BTreeMap<String, Tracks<'_>> = BTreeMap::new();
     for r in recordings {
         tracks.entry(r.name()).or_insert_with(|| Tracks::of(r));
     }

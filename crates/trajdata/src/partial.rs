@@ -19,7 +19,11 @@ use crate::window::Window;
 /// # Panics
 /// If `min_future` is 0 (every observed agent would qualify, with no future to learn from).
 #[track_caller]
-pub fn promote_partial_targets(windows: &mut [Window], obs: usize, min_future: usize) -> usize {
+pub fn promote_partial_targets<'a>(
+    windows: impl IntoIterator<Item = &'a mut Window>,
+    obs: usize,
+    min_future: usize,
+) -> usize {
     assert!(
         min_future > 0,
         "promote_partial_targets: a partial target needs at least one future frame"
@@ -84,6 +88,6 @@ mod tests {
     #[test]
     #[should_panic(expected = "at least one future frame")]
     fn no_future_frame_is_refused() {
-        promote_partial_targets(&mut [], 8, 0);
+        promote_partial_targets(&mut [] as &mut [Window], 8, 0);
     }
 }
