@@ -495,6 +495,7 @@ fn adamw_steps_fit_a_tiny_batch() {
         target: x64.target.clone(),
         future: to32(&x64.future),
         future_mask: x64.future_mask.clone(),
+        base_velocity: to32(&x64.base_velocity),
     };
     let mut opt = AdamW::new(AdamWConfig::default(), &store);
     let mut losses = Vec::new();

@@ -15,7 +15,6 @@ use trajdata::window::Window;
 use crate::config::{ModelConfig, TrajectoryBase};
 use crate::input::{Decode, ModelInput};
 use crate::model::constant_velocity_base;
-use crate::own_mlp::own_histories;
 
 /// The name of the anchors in a parameter store and a checkpoint (`[K, 2·T_pred]`, frozen:
 /// the network reads them as constants, so no gradient or weight decay moves them).
@@ -62,14 +61,11 @@ pub fn base_residuals(
     let mut rows = Vec::new();
     for w in windows {
         let s = scene_transformed(w, scene, &Transform::IDENTITY);
-        let x = ModelInput::<f64>::from_batch_decoding(
-            &batch(&[&s], None),
-            Decode::Targets,
-            model.agent_frame,
-        );
-        let (_, last) = own_histories(&x);
+        let x = ModelInput::<f64>::for_model(&batch(&[&s], None), Decode::Targets, model);
         let base = match model.trajectory_base {
-            TrajectoryBase::ConstantVelocity => constant_velocity_base(&last, pred, model.dt),
+            TrajectoryBase::ConstantVelocity => {
+                constant_velocity_base(&x.base_velocity, pred, model.dt)
+            }
             TrajectoryBase::LastPosition => Tensor::zeros(&[x.real_agents(), 1, pred, 2]),
         };
         let (future, base) = (x.future.data(), base.data());

@@ -200,8 +200,8 @@ impl TrainBencher {
             model,
             store,
             optimizer,
-            targets_only: ModelInput::from_batch_decoding(b, Decode::Targets, config.agent_frame),
-            all: ModelInput::from_batch_decoding(b, Decode::All, config.agent_frame),
+            targets_only: ModelInput::for_model(b, Decode::Targets, config),
+            all: ModelInput::for_model(b, Decode::All, config),
             shards: Vec::new(),
             shard_costs: Vec::new(),
             pools: ShardPools::default(),
@@ -216,8 +216,8 @@ impl TrainBencher {
             .iter()
             .map(|s| {
                 (
-                    ModelInput::from_batch_decoding(s, Decode::Targets, config.agent_frame),
-                    ModelInput::from_batch_decoding(s, Decode::All, config.agent_frame),
+                    ModelInput::for_model(s, Decode::Targets, config),
+                    ModelInput::for_model(s, Decode::All, config),
                 )
             })
             .collect();

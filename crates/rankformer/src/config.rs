@@ -99,6 +99,12 @@ pub struct ModelConfig {
     /// shared — fixed output slots, as the own-states MLP's — instead of one output layer
     /// for every mode. Off: one shared head.
     pub mode_heads: bool,
+    /// Not in the paper: the observed steps whose mean velocity each decoded agent's frame
+    /// turns to (under a rotating `agent_frame`) and its constant-velocity base extrapolates,
+    /// `(x_T − x_{T−n}) / (n·dt)` over the last `n` observed steps (fewer where the agent was
+    /// seen for fewer; `crate::input::observed_velocity`). The states the network reads are
+    /// unchanged. 1 (the default, the paper's): the last step alone.
+    pub velocity_steps: usize,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -167,6 +173,17 @@ impl ModelConfig {
                 "agent_frame = \"heading_speed\" already measures every length in units of the \
                  agent's speed; use one or the other"
                     .into(),
+            );
+        }
+        if self.velocity_steps == 0 || self.velocity_steps >= self.obs {
+            return bad(
+                "velocity_steps",
+                format!(
+                    "{} steps; a velocity needs 1 to {} of the {} observed frames' steps",
+                    self.velocity_steps,
+                    self.obs.saturating_sub(1).max(1),
+                    self.obs
+                ),
             );
         }
         if self.k > MAX_MODES {
@@ -332,6 +349,7 @@ impl Default for ModelConfig {
             neighbour_dropout: 0.0,
             dropout: 0.0,
             mode_heads: false,
+            velocity_steps: 1,
         }
     }
 }

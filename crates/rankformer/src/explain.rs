@@ -148,7 +148,7 @@ pub fn explain_window(
 ) -> Option<Explanation> {
     let sc = scene(window, scene_config, 0.0);
     let b = batch(&[&sc], None);
-    let x = ModelInput::<f32>::from_batch_decoding(&b, Decode::All, model.config().agent_frame);
+    let x = ModelInput::<f32>::for_model(&b, Decode::All, model.config());
     let tape = Tape::no_grad();
     let p = store.bind(&tape, Mode::Eval);
     let (y, trace) = model.forward_traced(&p, &x, Some(layer));

@@ -106,6 +106,38 @@ pub struct ModelInput<T> {
     /// `[M, P]` presence of each decoded agent in each predicted frame (a training target
     /// whose future is cut short, `trajdata::partial`, lacks its last frames).
     pub future_mask: Vec<bool>,
+    /// `[M, 2]` the velocity each decoded agent's constant-velocity base extrapolates, in
+    /// its frame and units: the mean of its last `velocity_steps` observed backward
+    /// differences ([`observed_velocity`]; the last one alone by default).
+    pub base_velocity: Tensor<T>,
+}
+
+/// The mean of the velocity states (`[T, 7]` rows of `states`, columns 2–3) of the last
+/// `steps` observed frames up to `last` that are backward differences (the frame before is
+/// present too; an agent's first seen frame only repeats its first step), or the velocity of
+/// frame `last` alone when none is. `steps = 1` is exactly frame `last`'s velocity. Over `n`
+/// consecutive frames the mean is `(x_last − x_{last−n}) / (n·dt)`, a backward difference
+/// over `n` steps: it reads observed frames only.
+pub fn observed_velocity(states: &[f32], present: &[bool], last: usize, steps: usize) -> [f64; 2] {
+    let at = |t: usize| {
+        let st = &states[t * STATE_DIM..][..STATE_DIM];
+        [st[2] as f64, st[3] as f64]
+    };
+    if steps <= 1 {
+        return at(last);
+    }
+    let frames: Vec<usize> = (last.saturating_sub(steps - 1)..=last)
+        .filter(|&t| t > 0 && present[t] && present[t - 1])
+        .collect();
+    if frames.is_empty() {
+        return at(last);
+    }
+    let n = frames.len() as f64;
+    let sum = frames.iter().fold([0.0, 0.0], |acc, &t| {
+        let v = at(t);
+        [acc[0] + v[0], acc[1] + v[1]]
+    });
+    [sum[0] / n, sum[1] / n]
 }
 
 impl<T: Float> ModelInput<T> {
@@ -115,8 +147,27 @@ impl<T: Float> ModelInput<T> {
     }
 
     /// Converts a batch, decoding the agents `decode` selects, each agent's states and future
-    /// in its `frame` (the future's lengths always in the batch's units).
+    /// in its `frame` (the future's lengths always in the batch's units), its heading and
+    /// constant-velocity base from its last observed step.
     pub fn from_batch_decoding(b: &Batch, decode: Decode, frame: AgentFrame) -> Self {
+        Self::from_batch_with(b, decode, frame, 1)
+    }
+
+    /// Converts a batch as `model` reads it: its [`AgentFrame`] and its
+    /// `velocity_steps`.
+    pub fn for_model(b: &Batch, decode: Decode, model: &crate::ModelConfig) -> Self {
+        Self::from_batch_with(b, decode, model.agent_frame, model.velocity_steps)
+    }
+
+    /// [`Self::from_batch_decoding`] with each agent's heading (the turn of a rotating
+    /// `frame`) and constant-velocity base read from the mean of its last
+    /// `velocity_steps` observed steps ([`observed_velocity`]).
+    pub fn from_batch_with(
+        b: &Batch,
+        decode: Decode,
+        frame: AgentFrame,
+        velocity_steps: usize,
+    ) -> Self {
         let (obs, pred) = (b.obs, b.pred);
         let slots = b.scenes * b.agents;
         let frame_scale: Vec<f64> = (0..slots)
@@ -134,8 +185,9 @@ impl<T: Float> ModelInput<T> {
                 if !frame.rotates() || !b.agent_mask[slot] {
                     return 0.0;
                 }
-                let st = &b.local[(slot * obs + b.last_obs[slot]) * STATE_DIM..][..STATE_DIM];
-                let (vx, vy) = (st[2] as f64, st[3] as f64);
+                let states = &b.local[slot * obs * STATE_DIM..(slot + 1) * obs * STATE_DIM];
+                let present = &b.obs_mask[slot * obs..(slot + 1) * obs];
+                let [vx, vy] = observed_velocity(states, present, b.last_obs[slot], velocity_steps);
                 if vx.hypot(vy) < MIN_ALIGN_SPEED {
                     0.0
                 } else {
@@ -198,8 +250,18 @@ impl<T: Float> ModelInput<T> {
                     .map(|&x| T::from_f64(x as f64)),
             );
         }
+        let base_velocity: Vec<T> = real
+            .iter()
+            .flat_map(|&slot| {
+                let states = &local[slot * obs * STATE_DIM..(slot + 1) * obs * STATE_DIM];
+                let present = &b.obs_mask[slot * obs..(slot + 1) * obs];
+                observed_velocity(states, present, b.last_obs[slot], velocity_steps)
+                    .map(T::from_f64)
+            })
+            .collect();
         let shape = [b.scenes, b.agents, b.obs, STATE_DIM];
         Self {
+            base_velocity: Tensor::from_vec(base_velocity, &[real.len(), 2]),
             scenes: b.scenes,
             agents: b.agents,
             obs: b.obs,

@@ -34,6 +34,9 @@ pub mod train;
 pub use config::{
     Architecture, DecoderKind, DecoderQuery, MAX_MODES, MAX_PARAMETERS, ModelConfig, TrajectoryBase,
 };
-pub use input::{AgentFrame, Decode, MIN_ALIGN_SPEED, MIN_SCALE_SPEED, ModelInput, observed_speed};
+pub use input::{
+    AgentFrame, Decode, MIN_ALIGN_SPEED, MIN_SCALE_SPEED, ModelInput, observed_speed,
+    observed_velocity,
+};
 pub use loss::{DistanceSpec, Loss, Mixing, TrajDistance, nearest_count, rankformer_loss};
 pub use model::{ModelOutput, RankFormer, SpatialLayer, SpatialTrace};

@@ -77,10 +77,10 @@ impl OwnMlp {
         input: &ModelInput<T>,
     ) -> ModelOutput<T> {
         let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
-        let (flat, last) = own_histories(input);
+        let (flat, _) = own_histories(input);
         let x = p.constant(flat);
         let residuals = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
-        let traj = on_trajectory_base(cfg, p, input, residuals, &last);
+        let traj = on_trajectory_base(cfg, p, input, residuals);
         let log_probs = self.scores.forward(p, &x).log_softmax(-1);
         ModelOutput {
             traj,

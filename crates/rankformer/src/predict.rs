@@ -151,7 +151,7 @@ fn forward_windows(
             .collect();
         let refs: Vec<_> = scenes.iter().collect();
         let b = batch(&refs, None);
-        let x = ModelInput::<f32>::from_batch_decoding(&b, decode, model.config().agent_frame);
+        let x = ModelInput::<f32>::for_model(&b, decode, model.config());
         if x.real_agents() > 0 {
             let tape = Tape::no_grad();
             let p = store.bind(&tape, Mode::Eval);

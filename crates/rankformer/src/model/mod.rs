@@ -15,7 +15,7 @@ use trajdata::scene::STATE_DIM;
 use crate::anchors::{ANCHORS_PARAM, Anchors};
 use crate::config::{Architecture, ModelConfig, TrajectoryBase};
 use crate::input::{AgentFrame, MIN_SCALE_SPEED, ModelInput, observed_speed};
-use crate::own_mlp::{OwnMlp, own_histories};
+use crate::own_mlp::OwnMlp;
 
 mod layout;
 mod relative;
@@ -49,18 +49,19 @@ pub enum SpatialLayer {
 /// `weights` `[S·T, H, N, N]` (query agent, key agent), `value_norms` `[S·T, H, N]`.
 pub type SpatialTrace<T> = nn::AttentionTrace<T>;
 
-/// `[M, 1, T_pred, 2]`: `v·dt·(t+1)` from each agent's last observed local velocity (the
-/// states `[M, 7]` of its last observed frame).
+/// `[M, 1, T_pred, 2]`: `v·dt·(t+1)` from each decoded agent's base velocity `v`
+/// ([`ModelInput::base_velocity`], `[M, 2]`: its last observed local velocity unless
+/// `model.velocity_steps` averages more steps).
 pub(crate) fn constant_velocity_base<T: Float>(
-    last_state: &Tensor<T>,
+    velocity: &Tensor<T>,
     pred: usize,
     dt: f64,
 ) -> Tensor<T> {
-    let m = last_state.shape()[0];
-    let ld = last_state.data();
+    let m = velocity.shape()[0];
+    let vd = velocity.data();
     Tensor::from_fn(&[m, 1, pred, 2], |f| {
         let (mi, ti, c) = (f / (pred * 2), f / 2 % pred, f % 2);
-        ld[mi * STATE_DIM + 2 + c] * T::from_f64(dt * (ti + 1) as f64)
+        vd[mi * 2 + c] * T::from_f64(dt * (ti + 1) as f64)
     })
 }
 
@@ -78,21 +79,21 @@ fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
 
 /// The decoded paths `[M, K, T_pred, 2]` from a network's residuals: in units of each
 /// agent's speed under `model.speed_residuals`, then added to the configured base (the
-/// constant-velocity extrapolation from each agent's last observed state, `last_state`
-/// `[M, 7]`). Both networks end this way.
+/// constant-velocity extrapolation of each agent's [`ModelInput::base_velocity`]). Both
+/// networks end this way.
 pub(crate) fn on_trajectory_base<T: Float>(
     cfg: &ModelConfig,
     p: &Binding<T>,
     input: &ModelInput<T>,
     residuals: Var<T>,
-    last_state: &Tensor<T>,
 ) -> Var<T> {
     let mut traj = residuals;
     if cfg.speed_residuals {
         traj = traj.mul(&p.constant(residual_units(input)));
     }
     if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
-        traj = traj.add(&p.constant(constant_velocity_base(last_state, cfg.pred, cfg.dt)));
+        let base = constant_velocity_base(&input.base_velocity, cfg.pred, cfg.dt);
+        traj = traj.add(&p.constant(base));
     }
     traj
 }
@@ -103,7 +104,7 @@ fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<
     let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
     let base = match cfg.trajectory_base {
         TrajectoryBase::ConstantVelocity => {
-            constant_velocity_base(&own_histories(input).1, pred, cfg.dt)
+            constant_velocity_base(&input.base_velocity, pred, cfg.dt)
         }
         TrajectoryBase::LastPosition => Tensor::zeros(&[m, 1, pred, 2]),
     };

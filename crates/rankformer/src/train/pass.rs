@@ -29,11 +29,7 @@ pub(crate) fn training_input<'w>(
         .map(|(w, transform)| scene_transformed(w, scene, &transform))
         .collect();
     let refs: Vec<_> = scenes.iter().collect();
-    ModelInput::from_batch_decoding(
-        &batch(&refs, train.max_agents),
-        Decode::Targets,
-        model.agent_frame,
-    )
+    ModelInput::for_model(&batch(&refs, train.max_agents), Decode::Targets, model)
 }
 
 /// Which part of the loss a pass descends.

@@ -151,7 +151,7 @@ impl Transformer {
             traj = traj.cumsum(1);
         }
         Proposals {
-            traj: on_trajectory_base(cfg, p, input, traj, last_state.value()),
+            traj: on_trajectory_base(cfg, p, input, traj),
             pooled,
             intentions: e,
         }
