@@ -3,7 +3,9 @@
 //! backward difference `(x_T − x_{T−n}) / (n·dt)` of observed positions only.
 
 use proptest::prelude::*;
-use rankformer::{AgentFrame, Decode, ModelConfig, ModelInput, RankFormer, observed_velocity};
+use rankformer::{
+    AgentFrame, Architecture, Decode, ModelConfig, ModelInput, RankFormer, observed_velocity,
+};
 use trajdata::batch::batch;
 use trajdata::scene::{SceneConfig, scene};
 use trajdata::window::{Window, WindowAgent};
@@ -125,17 +127,6 @@ fn an_agent_seen_briefly_averages_the_steps_it_has() {
 /// differ by their two bases alone.
 #[test]
 fn the_paths_move_with_the_base_velocity() {
-    let config = |steps: usize| ModelConfig {
-        d_model: 16,
-        heads: 2,
-        ffn: 24,
-        bias_hidden: 8,
-        k: 3,
-        neighbours: 2,
-        speed_residuals: true,
-        velocity_steps: steps,
-        ..Default::default()
-    };
     let w = window(vec![
         zigzag(-2.0, 0.0, 0.2, 0.7, 0.0),
         zigzag(1.0, 0.0, 0.6, 0.3, 0.0),
@@ -143,44 +134,53 @@ fn the_paths_move_with_the_base_velocity() {
     ]);
     let s = scene(&w, &SceneConfig::default(), 0.0);
     let b = batch(&[&s], None);
-    let paths = |steps: usize| {
-        use rand::SeedableRng;
-        let mut store = nn::ParamStore::<f64>::new();
-        let cfg = config(steps);
-        let model = RankFormer::new(
-            &mut store,
-            &cfg,
-            &mut rand_chacha::ChaCha8Rng::seed_from_u64(3),
+    for architecture in [Architecture::Rankformer, Architecture::OwnMlp] {
+        let paths = |steps: usize| {
+            use rand::SeedableRng;
+            let cfg = ModelConfig {
+                d_model: 16,
+                heads: 2,
+                ffn: 24,
+                bias_hidden: 8,
+                k: 3,
+                neighbours: 2,
+                architecture,
+                speed_residuals: true,
+                velocity_steps: steps,
+                ..Default::default()
+            };
+            let mut store = nn::ParamStore::<f64>::new();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let model = RankFormer::new(&mut store, &cfg, &mut rng);
+            let x = ModelInput::<f64>::for_model(&b, Decode::All, &cfg);
+            let tape = autograd::Tape::no_grad();
+            let out = model.forward(&store.bind(&tape, nn::Mode::Eval), &x);
+            (x, out.traj.value().clone())
+        };
+        let ((x1, t1), (x4, t4)) = (paths(1), paths(4));
+        assert_eq!(
+            x1.local.data(),
+            x4.local.data(),
+            "the network reads the same states"
         );
-        let x = ModelInput::<f64>::for_model(&b, Decode::All, &cfg);
-        let tape = autograd::Tape::no_grad();
-        let out = model.forward(&store.bind(&tape, nn::Mode::Eval), &x);
-        (x, out.traj.value().clone())
-    };
-    let ((x1, t1), (x4, t4)) = (paths(1), paths(4));
-    assert_eq!(
-        x1.local.data(),
-        x4.local.data(),
-        "the network reads the same states"
-    );
-    let (k, pred) = (3, 12);
-    let mut moved = 0.0f64;
-    for mi in 0..x1.real_agents() {
-        for f in 0..k * pred * 2 {
-            let (step, c) = (f / 2 % pred, f % 2);
-            let shift = (x4.base_velocity.data()[mi * 2 + c] - x1.base_velocity.data()[mi * 2 + c])
-                * DT
-                * (step + 1) as f64;
-            let at = mi * k * pred * 2 + f;
-            let got = t4.data()[at] - t1.data()[at];
-            assert!(
-                (got - shift).abs() < 1e-9,
-                "agent {mi} value {f}: {got} against {shift}"
-            );
-            moved = moved.max(shift.abs());
+        let (k, pred) = (3, 12);
+        let mut moved = 0.0f64;
+        for mi in 0..x1.real_agents() {
+            let (v1, v4) = (x1.base_velocity.data(), x4.base_velocity.data());
+            for f in 0..k * pred * 2 {
+                let (step, c) = (f / 2 % pred, f % 2);
+                let shift = (v4[mi * 2 + c] - v1[mi * 2 + c]) * DT * (step + 1) as f64;
+                let at = mi * k * pred * 2 + f;
+                let got = t4.data()[at] - t1.data()[at];
+                assert!(
+                    (got - shift).abs() < 1e-9,
+                    "{architecture:?} agent {mi} value {f}: {got} against {shift}"
+                );
+                moved = moved.max(shift.abs());
+            }
         }
+        assert!(moved > 0.1, "the two bases differ ({moved})");
     }
-    assert!(moved > 0.1, "the two bases differ ({moved})");
 }
 
 /// The setting is checked against the observed frames, naming the field.
