@@ -15,7 +15,8 @@
 # mode, neighbour-token dropout, speed augmentation, an endpoint term and residual dropout
 # (scripts/eth_ucy_k20.toml; on the eth split scripts/eth_ucy_k20_eth.toml, what that split's
 # own data chose: see below), the best-of-6 model `k6-min` (the same recipe with the endpoint
-# term at 1.0, scripts/eth_ucy_k6min.toml, at K=6, chosen on validation minADE), the
+# term at 1.0 and a ranker that reads the proposed paths, scripts/eth_ucy_k6min.toml; on the eth
+# split scripts/eth_ucy_k6min_eth.toml; at K=6, chosen on validation minADE), the
 # paper's model
 # (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
@@ -79,9 +80,13 @@ for split in $splits; do
         # The eth split's own rule (docs/results-tried.md, session 26): the folds that chose
         # three of the K=20 recipe's changes validate on biwi_eth_val.txt, frames of this
         # split's test part. Judged on data of this split only, the three were not kept: its
-        # K=20 runs use scripts/eth_ucy_k20_eth.toml. Its best-of-6 model is every split's
-        # (that rule kept the endpoint term at 1.0 in session 27, the other four in 29).
+        # K=20 runs use scripts/eth_ucy_k20_eth.toml. Its best-of-6 model is the others'
+        # (that rule kept the endpoint term at 1.0 in session 27, the other four in 29)
+        # without the ranker's paths (session 33).
         k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
+        # Its best-of-6 model is every split's but for the ranker's paths, which this split's
+        # own data did not keep (session 33).
+        k6min="$d --config scripts/eth_ucy_k6min_eth.toml --epochs $e_full --k 6 --select min-ade"
     fi
     echo "$split/k20 $k20" >> "$list"
     echo "$split/k6-min $k6min" >> "$list"

@@ -118,7 +118,8 @@ EOF
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
             eth-k20) what="ETH/UCY without eth (\`scripts/eth_ucy_k20_eth.toml\`, K=20, 8 epochs)" ;;
             *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
-            *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k6min.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0)" ;;
+            eth-k6-min) what="ETH/UCY without eth (\`scripts/eth_ucy_k6min_eth.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0)" ;;
+            *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k6min.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0 and a ranker that reads the proposed paths)" ;;
             *) what="ETH/UCY without $name (\`scripts/eth_ucy.toml\`, K=6, 8 epochs)" ;;
         esac
         echo "| \`$name\` | $what | \`${chosen[$name]}\` | \`$name.safetensors\` | $(size $name), f16 |"

@@ -65,14 +65,21 @@ fn the_eth_k20_config_drops_exactly_the_three_fold_chosen_changes() {
 }
 
 #[test]
-fn the_best_of_6_config_is_the_k20_recipe_with_the_endpoint_term_at_one() {
+fn the_best_of_6_configs_are_the_k20_recipe_with_the_endpoint_term_at_one() {
     let all = load("eth_ucy_k20.toml");
-    let k6 = load("eth_ucy_k6min.toml");
+    let eth = load("eth_ucy_k6min_eth.toml");
     assert_eq!(
-        (all.train.endpoint_weight, k6.train.endpoint_weight),
+        (all.train.endpoint_weight, eth.train.endpoint_weight),
         (0.5, 1.0)
     );
-    let mut back = k6.clone();
+    let mut back = eth.clone();
     back.train.endpoint_weight = all.train.endpoint_weight;
     assert_eq!(back, all, "anything else differs");
+    // The four other splits' best-of-6 model adds the ranker's paths (session 33), which the
+    // eth split's own data did not keep.
+    let k6 = load("eth_ucy_k6min.toml");
+    assert!(k6.model.ranker_sees_paths && !eth.model.ranker_sees_paths);
+    let mut back = k6.clone();
+    back.model.ranker_sees_paths = false;
+    assert_eq!(back, eth, "anything else differs");
 }
