@@ -118,6 +118,9 @@ pub struct ModelInput<T> {
 /// frame `last` alone when none is. `steps = 1` is exactly frame `last`'s velocity. Over `n`
 /// consecutive frames the mean is `(x_last − x_{last−n}) / (n·dt)`, a backward difference
 /// over `n` steps: it reads observed frames only.
+///
+/// # Panics
+/// If `states` holds fewer than `last + 1` rows or `present` fewer than `last + 1` flags.
 pub fn observed_velocity(states: &[f32], present: &[bool], last: usize, steps: usize) -> [f64; 2] {
     let at = |t: usize| {
         let st = &states[t * STATE_DIM..][..STATE_DIM];
