@@ -84,8 +84,6 @@ for split in $splits; do
         # (that rule kept the endpoint term at 1.0 in session 27, the other four in 29)
         # without the ranker's paths (session 33).
         k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
-        # Its best-of-6 model is every split's but for the ranker's paths, which this split's
-        # own data did not keep (session 33).
         k6min="$d --config scripts/eth_ucy_k6min_eth.toml --epochs $e_full --k 6 --select min-ade"
     fi
     echo "$split/k20 $k20" >> "$list"
