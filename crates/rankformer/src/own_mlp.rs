@@ -14,13 +14,11 @@ use crate::model::{ModelOutput, on_trajectory_base};
 pub(crate) const FRAME_WIDTH: usize = STATE_DIM + 1;
 
 /// The decoded agents' own observed histories, flattened: `[M, T·8]` (per frame the state in
-/// the agent's frame and a presence bit, zeros where absent), and `[M, 7]` the state of each
-/// agent's last observed frame.
-pub(crate) fn own_histories<T: Float>(input: &ModelInput<T>) -> (Tensor<T>, Tensor<T>) {
+/// the agent's frame and a presence bit, zeros where absent).
+pub(crate) fn own_histories<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
     let (t, m) = (input.obs, input.real_agents());
     let local = input.local.data();
     let mut flat = vec![T::ZERO; m * t * FRAME_WIDTH];
-    let mut last = vec![T::ZERO; m * STATE_DIM];
     for (mi, &slot) in input.real.iter().enumerate() {
         for ti in 0..t {
             if !input.obs_mask[slot * t + ti] {
@@ -31,14 +29,8 @@ pub(crate) fn own_histories<T: Float>(input: &ModelInput<T>) -> (Tensor<T>, Tens
             flat[at..at + STATE_DIM].copy_from_slice(state);
             flat[at + STATE_DIM] = T::ONE;
         }
-        let lt = input.last_obs[mi];
-        last[mi * STATE_DIM..][..STATE_DIM]
-            .copy_from_slice(&local[(slot * t + lt) * STATE_DIM..][..STATE_DIM]);
     }
-    (
-        Tensor::from_vec(flat, &[m, t * FRAME_WIDTH]),
-        Tensor::from_vec(last, &[m, STATE_DIM]),
-    )
+    Tensor::from_vec(flat, &[m, t * FRAME_WIDTH])
 }
 
 /// `paths`: `T·8 → ffn → ffn → K·2·T_pred`; `scores`: `T·8 → ffn → K`.
@@ -77,7 +69,7 @@ impl OwnMlp {
         input: &ModelInput<T>,
     ) -> ModelOutput<T> {
         let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
-        let (flat, _) = own_histories(input);
+        let flat = own_histories(input);
         let x = p.constant(flat);
         let residuals = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
         let traj = on_trajectory_base(cfg, p, input, residuals);

@@ -116,9 +116,7 @@ impl Transformer {
         let e = self.intent.all(p);
         let query = match cfg.decoder_query {
             DecoderQuery::LastState => self.dec_input.forward(p, &last_state),
-            DecoderQuery::History => self
-                .dec_input
-                .forward(p, &p.constant(own_histories(input).0)),
+            DecoderQuery::History => self.dec_input.forward(p, &p.constant(own_histories(input))),
         };
         // What the decoder cross-attends to, per decoded agent [M, Lm, d]: its own encoded
         // history, then (with `neighbours`) one token per nearest neighbour.
