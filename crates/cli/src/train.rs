@@ -284,6 +284,16 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     }
 }
 
+/// The data spec that cuts the training part: the run's own, with `train.min_targets` (when
+/// set) as its fewest targets a window. Validation and test windows keep the run's spec.
+fn training_spec(data: &DataSpec, train: &rankformer::train::TrainConfig) -> DataSpec {
+    let mut spec = data.clone();
+    if let Some(n) = train.min_targets {
+        spec.min_targets = Some(n);
+    }
+    spec
+}
+
 /// Trains as one member of `group` (one process: [`SingleProcess`]).
 fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let out = match &args.out {
@@ -299,9 +309,10 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     };
     let (config, data_args) = resolve(args, &out)?;
     let load = Instant::now();
-    let mut train = data_args.windows(Part::Train)?;
+    let train_spec = training_spec(&data_args, &config.train);
+    let mut train = train_spec.windows(Part::Train)?;
     let mut train_reversed = if config.train.reverse_augment > 0.0 {
-        data_args.reversed_windows(Part::Train, &train)?
+        train_spec.reversed_windows(Part::Train, &train)?
     } else {
         Vec::new()
     };
@@ -313,7 +324,7 @@ fn run_on(args: &TrainArgs, group: &dyn Collective) -> Result<(), String> {
     let mut train_paced = if pace_rates.is_empty() {
         Vec::new()
     } else {
-        data_args.paced_windows(Part::Train, &train, &pace_rates)?
+        train_spec.paced_windows(Part::Train, &train, &pace_rates)?
     };
     let partial = config.train.partial_targets;
     // Partial targets are promoted after the partners are cut (a reversed partner must

@@ -116,6 +116,51 @@ fn evolving_winner_mixing_changes_what_is_trained() {
     option_changes_what_is_trained("evolving-differs", "winner_mixing = \"evolving\"\n");
 }
 
+/// `train.min_targets` cuts the training part alone: more targets a window leave fewer
+/// training windows, and the validation windows stay those of the data's cut.
+#[test]
+fn min_targets_cuts_the_training_windows_only() {
+    let dir = scratch("min-targets");
+    let counts: Vec<(usize, usize)> = ["", "min_targets = 8\n"]
+        .iter()
+        .enumerate()
+        .map(|(i, extra)| {
+            let config = config_file(&dir, extra);
+            let mut cmd = bin();
+            cmd.args([
+                "train",
+                "--dataset",
+                "synthetic",
+                "--sim-minutes",
+                "4",
+                "--epochs",
+                "1",
+            ])
+            .arg("--config")
+            .arg(&config)
+            .arg("--out")
+            .arg(dir.join(format!("run{i}")));
+            let (code, o, err) = run(&mut cmd);
+            assert_eq!(code, 0, "{o}{err}");
+            let line = o
+                .lines()
+                .find(|l| l.contains(" training / "))
+                .unwrap_or_else(|| panic!("no window counts in {o}"));
+            let numbers: Vec<usize> = line
+                .split(|c: char| !c.is_ascii_digit())
+                .filter_map(|w| w.parse().ok())
+                .collect();
+            (numbers[0], numbers[1])
+        })
+        .collect();
+    let [(train_all, val_all), (train_cut, val_cut)] = counts[..] else {
+        unreachable!()
+    };
+    assert!(train_cut < train_all, "{counts:?}");
+    assert_eq!(val_cut, val_all, "{counts:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Trains the same seed without and with `train_extra` in the `[train]` table and asserts
 /// that some epoch's figures differ.
 fn option_changes_what_is_trained(name: &str, train_extra: &str) {
@@ -298,6 +343,13 @@ fn bad_configs_are_refused_with_the_field_named() {
     assert_eq!(code, 2);
     assert!(
         err.contains("train.partial_targets = 1000 asks for more future frames"),
+        "{err}"
+    );
+    let config = config_file(&dir, "min_targets = 0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run9")));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("train.min_targets: must be at least 1"),
         "{err}"
     );
     let config = config_file(&dir, "ranker_temperature = 0.0\n");

@@ -83,6 +83,11 @@ pub struct TrainConfig {
     /// Validation and evaluation score whole futures only. 0 (the default): the protocol's
     /// targets alone.
     pub partial_targets: usize,
+    /// Not in the paper: the fewest target agents of a *training* window (unset: the data's
+    /// own cut, 2 for ETH/UCY as the sgan protocol has it, 1 for vehicles). 1 also trains on
+    /// the windows where one agent alone is seen in all twenty frames. Validation and
+    /// evaluation keep the data's cut.
+    pub min_targets: Option<usize>,
     /// Not in the paper: the probability that a training window is played backwards in time
     /// (`trajdata::reversal`: the same frames with the future as the past, cut from the
     /// time-reversed recording). 0 (the default): never.
@@ -134,6 +139,7 @@ impl Default for TrainConfig {
             scale_augment: 1.0,
             pace_augment: 1.0,
             partial_targets: 0,
+            min_targets: None,
             reverse_augment: 0.0,
             select: Selection::Top1Ade,
             shards: 4,
@@ -224,6 +230,12 @@ impl TrainConfig {
         }
         if !(self.diversity_sigma.is_finite() && self.diversity_sigma > 0.0) {
             return bad("diversity_sigma", "must be a positive number (metres²)");
+        }
+        if self.min_targets == Some(0) {
+            return bad(
+                "min_targets",
+                "must be at least 1 (unset: the data's own cut)",
+            );
         }
         if self.max_agents == Some(0) {
             return bad("max_agents", "must be at least 1");
