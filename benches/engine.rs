@@ -1,6 +1,6 @@
 //! Engine micro-benchmarks on the machine's rayon pool (run with `RAYON_NUM_THREADS=2`):
 //! matmul at 64³ and 256³, the batched 512 × (20×16 @ 16×20) product beside direct loops of
-//! faer calls on the same buffers, and a large elementwise op.
+//! faer calls on the same buffers, a large elementwise op, and the model's permutes.
 //!
 //! `RAYON_NUM_THREADS=2 cargo bench --bench engine`
 
@@ -162,5 +162,27 @@ fn elementwise(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, square_matmul, batched_matmul, elementwise);
+/// The model's permutes: the spatial bias `[S·T, N, N, H] → [S·T, H, N, N]` of the
+/// reference batch (`bench train`: 8 scenes × 8 frames, N = 54, 4 heads), and the attention
+/// block's move of the frame axis of `[R, T, d]` tokens (150 agents, 8 frames, d = 64).
+fn permute(c: &mut Criterion) {
+    let mut group = c.benchmark_group("permute");
+    for (name, shape, perm) in [
+        (
+            "bias_64x54x54x4_0312",
+            vec![64, 54, 54, 4],
+            vec![0, 3, 1, 2],
+        ),
+        ("tokens_150x8x64_102", vec![150, 8, 64], vec![1, 0, 2]),
+    ] {
+        let x = random(&shape, 8);
+        group.throughput(Throughput::Bytes((2 * 4 * x.numel()) as u64));
+        group.bench_function(name, |bench| {
+            bench.iter(|| black_box(autograd::kernels::layout::permute(&x, &perm)))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, square_matmul, batched_matmul, elementwise, permute);
 criterion_main!(benches);

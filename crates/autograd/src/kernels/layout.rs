@@ -1,6 +1,9 @@
 //! Data movement: permute, narrow, concat, index_select, gather, cumsum, where.
 
+use rayon::prelude::*;
+
 use crate::element::Float;
+use crate::kernels::PARALLEL_MIN_ELEMENTS;
 use crate::shape::{broadcast_strides, for_each_offset, numel, split_at_axis, strides};
 use crate::tensor::Tensor;
 
@@ -9,7 +12,7 @@ use crate::tensor::Tensor;
 /// # Panics
 /// If `perm` is not a permutation of `0..rank`.
 #[track_caller]
-pub fn permute<T: Copy + Default>(x: &Tensor<T>, perm: &[usize]) -> Tensor<T> {
+pub fn permute<T: Copy + Default + Send + Sync>(x: &Tensor<T>, perm: &[usize]) -> Tensor<T> {
     let rank = x.rank();
     let mut seen = vec![false; rank];
     let valid = perm.len() == rank
@@ -24,16 +27,78 @@ pub fn permute<T: Copy + Default>(x: &Tensor<T>, perm: &[usize]) -> Tensor<T> {
     if perm.iter().enumerate().all(|(i, &p)| i == p) {
         return x.clone();
     }
-    let in_strides = strides(x.shape());
     let out_shape: Vec<usize> = perm.iter().map(|&p| x.shape()[p]).collect();
-    let src_strides: Vec<usize> = perm.iter().map(|&p| in_strides[p]).collect();
-    let out_strides = strides(&out_shape);
-    let mut out = vec![T::default(); x.numel()];
     let src = x.data();
-    for_each_offset(&out_shape, [&out_strides, &src_strides], |[o, i]| {
-        out[o] = src[i]
+    let (shape, perm) = collapsed(x.shape(), perm);
+    if perm.len() <= 1 || src.is_empty() {
+        // Only axes of length 1 moved, or there is no element: the same elements in order.
+        return Tensor::from_vec(src.to_vec(), &out_shape);
+    }
+    let in_strides = strides(&shape);
+    let moved: Vec<usize> = perm.iter().map(|&p| shape[p]).collect();
+    let src_strides: Vec<usize> = perm.iter().map(|&p| in_strides[p]).collect();
+    let rank = moved.len();
+    let (row, step) = (moved[rank - 1], src_strides[rank - 1]);
+    // One output row at a time: a contiguous run of the source when the last axis stays
+    // last, else a gather at the source stride of the output's last axis.
+    let gather = |base: usize| src[base..].iter().step_by(step).take(row).copied();
+    if x.numel() >= PARALLEL_MIN_ELEMENTS && rayon::current_num_threads() > 1 {
+        let mut bases = Vec::with_capacity(x.numel() / row);
+        for_each_offset(&moved[..rank - 1], [&src_strides[..rank - 1]], |[base]| {
+            bases.push(base)
+        });
+        let mut out = vec![T::default(); x.numel()];
+        out.par_chunks_mut(row)
+            .zip(&bases)
+            .for_each(|(dst, &base)| dst.iter_mut().zip(gather(base)).for_each(|(d, v)| *d = v));
+        return Tensor::from_vec(out, &out_shape);
+    }
+    let mut out = Vec::with_capacity(x.numel());
+    for_each_offset(&moved[..rank - 1], [&src_strides[..rank - 1]], |[base]| {
+        if step == 1 {
+            out.extend_from_slice(&src[base..base + row]);
+        } else {
+            out.extend(gather(base));
+        }
     });
     Tensor::from_vec(out, &out_shape)
+}
+
+/// The same permutation on fewer axes: axes of length 1 dropped, and every run of output
+/// axes that are consecutive source axes merged into one. Returns the collapsed source
+/// shape and the permutation of its axes (output axis `i` is collapsed source axis
+/// `perm[i]`).
+fn collapsed(shape: &[usize], perm: &[usize]) -> (Vec<usize>, Vec<usize>) {
+    let mut renumbered = vec![usize::MAX; shape.len()];
+    let mut kept_shape = Vec::with_capacity(shape.len());
+    for (axis, &n) in shape.iter().enumerate() {
+        if n != 1 {
+            renumbered[axis] = kept_shape.len();
+            kept_shape.push(n);
+        }
+    }
+    // Runs of consecutive source axes, in output order: (first axis, length product, last).
+    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+    for a in perm
+        .iter()
+        .map(|&p| renumbered[p])
+        .filter(|&a| a != usize::MAX)
+    {
+        match runs.last_mut() {
+            Some((_, len, last)) if *last + 1 == a => {
+                *len *= kept_shape[a];
+                *last = a;
+            }
+            _ => runs.push((a, kept_shape[a], a)),
+        }
+    }
+    let mut by_source: Vec<usize> = (0..runs.len()).collect();
+    by_source.sort_by_key(|&r| runs[r].0);
+    let mut position = vec![0; runs.len()];
+    for (j, &r) in by_source.iter().enumerate() {
+        position[r] = j;
+    }
+    (by_source.iter().map(|&r| runs[r].1).collect(), position)
 }
 
 /// The inverse of a permutation.
@@ -287,6 +352,64 @@ pub fn mask_grad<T: Float>(cond: &Tensor<bool>, g: &Tensor<T>, keep: bool) -> Te
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Element by element from the definition: output index `o` reads the source at the
+    /// index whose axis `perm[i]` is `o[i]`.
+    fn permuted_naively(x: &Tensor<f64>, perm: &[usize]) -> Tensor<f64> {
+        let out_shape: Vec<usize> = perm.iter().map(|&p| x.shape()[p]).collect();
+        let out_strides = strides(&out_shape);
+        Tensor::from_fn(&out_shape, |flat| {
+            let mut index = vec![0; perm.len()];
+            for (i, &p) in perm.iter().enumerate() {
+                index[p] = flat / out_strides[i] % out_shape[i];
+            }
+            x.at(&index)
+        })
+    }
+
+    proptest::proptest! {
+        /// The collapsed walk gives every element where the definition puts it, for shapes
+        /// with axes of length 1 and 0 and any permutation.
+        #[test]
+        fn permute_agrees_with_the_definition(
+            shape in proptest::collection::vec(0usize..5, 0..6),
+            keys in proptest::collection::vec(0u32..1000, 6),
+        ) {
+            let x = Tensor::<f64>::from_fn(&shape, |i| i as f64 + 0.5);
+            let mut perm: Vec<usize> = (0..shape.len()).collect();
+            perm.sort_by_key(|&a| (keys[a], a));
+            let got = permute(&x, &perm);
+            let want = permuted_naively(&x, &perm);
+            proptest::prop_assert_eq!(got.shape(), want.shape());
+            proptest::prop_assert_eq!(got.data(), want.data());
+        }
+    }
+
+    /// Above the parallel threshold, rows are filled on the pool: the same elements.
+    #[test]
+    fn a_large_permute_on_two_threads_agrees_with_the_definition() {
+        let x = Tensor::<f64>::from_fn(&[16, 20, 30, 4], |i| i as f64);
+        assert!(x.numel() >= PARALLEL_MIN_ELEMENTS);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for perm in [[0, 3, 1, 2], [2, 1, 0, 3], [3, 2, 1, 0]] {
+            let got = pool.install(|| permute(&x, &perm));
+            assert_eq!(got, permuted_naively(&x, &perm), "{perm:?}");
+        }
+    }
+
+    #[test]
+    fn collapsing_merges_runs_and_drops_unit_axes() {
+        // The spatial bias's [S·T, N, N, H] → [S·T, H, N, N] is a batch of transposes.
+        assert_eq!(
+            collapsed(&[64, 54, 54, 4], &[0, 3, 1, 2]),
+            (vec![64, 2916, 4], vec![0, 2, 1])
+        );
+        assert_eq!(collapsed(&[3, 1, 5], &[1, 2, 0]), (vec![3, 5], vec![1, 0]));
+        assert_eq!(collapsed(&[1, 1], &[1, 0]), (vec![], vec![]));
+    }
 
     #[test]
     fn permute_moves_axes() {
