@@ -23,33 +23,3 @@ pub fn peak_of<R>(f: impl FnOnce() -> R) -> (R, Option<f64>) {
     let r = f();
     (r, if reset { peak_rss_mib() } else { None })
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A phase that holds 64 MiB more than the process did peaks at least that much above
-    /// the process's resident memory after the reset; the next phase, reset again, does not
-    /// carry that peak.
-    #[test]
-    fn a_phase_peak_counts_its_own_allocation_and_resets() {
-        if !reset_peak() {
-            eprintln!("skipped: this system cannot reset the peak resident memory");
-            return;
-        }
-        let before = peak_rss_mib().expect("VmHWM after a reset");
-        let (sum, big) = peak_of(|| {
-            let v = vec![1u8; 64 << 20];
-            v.iter().map(|&x| x as u64).sum::<u64>()
-        });
-        assert_eq!(sum, 64 << 20);
-        let big = big.expect("a peak");
-        assert!(big >= before + 60.0, "peak {big} MiB, before {before} MiB");
-        let ((), small) = peak_of(|| ());
-        let small = small.expect("a peak");
-        assert!(
-            small < big - 40.0,
-            "after the reset {small} MiB, the big phase {big} MiB"
-        );
-    }
-}

@@ -122,28 +122,65 @@ impl Transformer {
         // history, then (with `neighbours`) one token per nearest neighbour.
         let (memory, memory_pad) = self.decoder_memory(cfg, p, input, h_enc, layout);
         let lm = memory.shape()[1];
-        let (pooled, mut traj) = match cfg.decoder {
-            DecoderKind::Steps => {
-                let y = query
-                    .reshape(&[m, 1, 1, d])
-                    .add(&e.reshape(&[1, k, 1, d]))
-                    .add(&pe_pred.reshape(&[1, 1, pred, d]));
-                let repeated: Vec<usize> =
-                    (0..m).flat_map(|mi| std::iter::repeat_n(mi, k)).collect();
-                let memory = memory.index_select(0, &repeated);
-                let memory_pad = Tensor::from_fn(&[m * k, lm], |i| {
-                    memory_pad.data()[repeated[i / lm] * lm + i % lm]
-                });
-                let y = self.decode(p, y, 2, &memory, &memory_pad);
-                let traj = self.head.forward(p, &y).cumsum(2);
-                (y.mean(&[2], false), traj)
+        // The decoded agents `m0..m0 + c`: their modes' features and paths. Agents do not
+        // see each other in the decoder, so any split of them gives the same rows.
+        let decode_agents = |m0: usize, c: usize| -> (Var<T>, Var<T>) {
+            let query = if c == m {
+                query.clone()
+            } else {
+                query.narrow(0, m0, c)
+            };
+            match cfg.decoder {
+                DecoderKind::Steps => {
+                    let y = query
+                        .reshape(&[c, 1, 1, d])
+                        .add(&e.reshape(&[1, k, 1, d]))
+                        .add(&pe_pred.reshape(&[1, 1, pred, d]));
+                    let repeated: Vec<usize> = (m0..m0 + c)
+                        .flat_map(|mi| std::iter::repeat_n(mi, k))
+                        .collect();
+                    let memory = memory.index_select(0, &repeated);
+                    let memory_pad = Tensor::from_fn(&[c * k, lm], |i| {
+                        memory_pad.data()[repeated[i / lm] * lm + i % lm]
+                    });
+                    let y = self.decode(p, y, 2, &memory, &memory_pad);
+                    let traj = self.head.forward(p, &y).cumsum(2);
+                    (y.mean(&[2], false), traj)
+                }
+                DecoderKind::Modes => {
+                    let (memory, memory_pad) = if c == m {
+                        (memory.clone(), memory_pad.clone())
+                    } else {
+                        let pad = &memory_pad.data()[m0 * lm..(m0 + c) * lm];
+                        (
+                            memory.narrow(0, m0, c),
+                            Tensor::from_vec(pad.to_vec(), &[c, lm]),
+                        )
+                    };
+                    let y = query.reshape(&[c, 1, d]).add(&e.reshape(&[1, k, d]));
+                    let y = self.decode(p, y, 1, &memory, &memory_pad);
+                    let traj = self.head.forward(p, &y).reshape(&[c, k, pred, 2]);
+                    (y, traj)
+                }
             }
-            DecoderKind::Modes => {
-                let y = query.reshape(&[m, 1, d]).add(&e.reshape(&[1, k, d]));
-                let y = self.decode(p, y, 1, &memory, &memory_pad);
-                let traj = self.head.forward(p, &y).reshape(&[m, k, pred, 2]);
-                (y, traj)
-            }
+        };
+        // Without a tape, the agents go through in chunks whose tokens stay in the core's
+        // cache between the decoder's ops; with one, all at once (one graph to differentiate).
+        let chunk = if p.tape().is_recording() {
+            m.max(1)
+        } else {
+            inference_chunk(cfg)
+        };
+        let (pooled, mut traj) = if chunk >= m {
+            decode_agents(0, m)
+        } else {
+            let parts: Vec<(Var<T>, Var<T>)> = (0..m)
+                .step_by(chunk)
+                .map(|m0| decode_agents(m0, chunk.min(m - m0)))
+                .collect();
+            let pooled: Vec<&Var<T>> = parts.iter().map(|(f, _)| f).collect();
+            let traj: Vec<&Var<T>> = parts.iter().map(|(_, t)| t).collect();
+            (Var::concat(&pooled, 0), Var::concat(&traj, 0))
         };
         if cfg.ordered_modes {
             traj = traj.cumsum(1);
@@ -152,6 +189,118 @@ impl Transformer {
             traj: on_trajectory_base(cfg, p, input, traj),
             pooled,
             intentions: e,
+        }
+    }
+}
+
+/// Decoded agents a chunk of inference: the fewest whose decoder tokens (`K` or `K·T_pred`
+/// an agent) reach [`INFERENCE_CHUNK_TOKENS`], in whole multiples of the agents that fill
+/// 128-row blocks (the row blocks of `autograd`'s linear kernel).
+pub(crate) fn inference_chunk(cfg: &ModelConfig) -> usize {
+    let per_agent = match cfg.decoder {
+        DecoderKind::Steps => cfg.k * cfg.pred,
+        DecoderKind::Modes => cfg.k,
+    }
+    .max(1);
+    let unit = 128 / gcd(128, per_agent);
+    INFERENCE_CHUNK_TOKENS.div_ceil(per_agent).div_ceil(unit) * unit
+}
+
+/// About 1000 tokens of width 64 (256 KiB), with the feed-forward network's 256-wide
+/// hidden rows (1 MiB), for a chunk that stays near the core's level-2 cache.
+const INFERENCE_CHUNK_TOKENS: usize = 1024;
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+#[cfg(test)]
+mod tests {
+    use autograd::Tape;
+    use nn::{Mode, ParamStore};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::inference_chunk;
+    use crate::bench::{bench_batch, simulator_windows};
+    use crate::config::{DecoderKind, ModelConfig};
+    use crate::input::{Decode, ModelInput};
+    use crate::model::RankFormer;
+
+    /// Inference decodes the agents a chunk at a time; a recording tape decodes them all at
+    /// once. Both give the same bits, for both decoder kinds and per-mode heads.
+    #[test]
+    fn chunked_inference_gives_the_bits_of_the_whole_batch() {
+        let (windows, paper, scene) = simulator_windows();
+        let b = bench_batch(&windows, 12, &scene);
+        let small = ModelConfig {
+            d_model: 16,
+            ffn: 32,
+            ..paper
+        };
+        let configs = [
+            small.clone(),
+            ModelConfig {
+                decoder: DecoderKind::Modes,
+                k: 20,
+                mode_heads: true,
+                neighbours: 4,
+                speed_residuals: true,
+                ..small.clone()
+            },
+        ];
+        for config in configs {
+            let input = ModelInput::for_model(&b, Decode::All, &config);
+            let decoded = input.real_agents();
+            assert!(
+                decoded > inference_chunk(&config),
+                "{decoded} agents fit one chunk of {}",
+                inference_chunk(&config)
+            );
+            let mut store = ParamStore::<f32>::new();
+            let model = RankFormer::new(&mut store, &config, &mut ChaCha8Rng::seed_from_u64(3));
+            let run = |tape: Tape<f32>| {
+                let p = store.bind(&tape, Mode::Eval);
+                let out = model.forward(&p, &input);
+                (out.traj.value().clone(), out.log_probs.value().clone())
+            };
+            let (whole, chunked) = (run(Tape::new()), run(Tape::no_grad()));
+            assert_eq!(whole.0.shape(), chunked.0.shape());
+            let bits = |t: &autograd::Tensor<f32>| -> Vec<u32> {
+                t.data().iter().map(|v| v.to_bits()).collect()
+            };
+            assert_eq!(
+                bits(&whole.0),
+                bits(&chunked.0),
+                "paths, {:?}",
+                config.decoder
+            );
+            assert_eq!(bits(&whole.1), bits(&chunked.1), "log-probabilities");
+        }
+    }
+
+    #[test]
+    fn chunks_fill_whole_row_blocks() {
+        for (k, pred, decoder) in [
+            (6, 12, DecoderKind::Steps),
+            (20, 12, DecoderKind::Modes),
+            (6, 12, DecoderKind::Modes),
+            (5, 10, DecoderKind::Steps),
+        ] {
+            let config = ModelConfig {
+                k,
+                pred,
+                decoder,
+                ..ModelConfig::default()
+            };
+            let c = inference_chunk(&config);
+            let per_agent = if decoder == DecoderKind::Steps {
+                k * pred
+            } else {
+                k
+            };
+            assert_eq!(c * per_agent % 128, 0, "{c} agents of {per_agent} rows");
+            assert!(c * per_agent >= 1024 && c * per_agent < 1024 + 128 * per_agent);
         }
     }
 }
