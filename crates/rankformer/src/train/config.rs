@@ -85,8 +85,8 @@ pub struct TrainConfig {
     pub partial_targets: usize,
     /// Not in the paper: the fewest target agents of a *training* window (unset: the data's
     /// own cut, 2 for ETH/UCY as the sgan protocol has it, 1 for vehicles). 1 also trains on
-    /// the windows where one agent alone is seen in all twenty frames. Validation and
-    /// evaluation keep the data's cut.
+    /// the windows where one agent alone is seen in every frame. Validation,
+    /// evaluation and `tune-ranker` keep the data's cut.
     pub min_targets: Option<usize>,
     /// Not in the paper: the probability that a training window is played backwards in time
     /// (`trajdata::reversal`: the same frames with the future as the past, cut from the
