@@ -53,6 +53,14 @@ impl Linear {
         self.outputs
     }
 
+    /// The weight `[out, in]` and the bias `[out]` (if any) bound in `p`.
+    pub(crate) fn bound<'p, T: Float>(
+        &self,
+        p: &'p Binding<T>,
+    ) -> (&'p Var<T>, Option<&'p Var<T>>) {
+        (p.var(self.weight), self.bias.map(|b| p.var(b)))
+    }
+
     /// Applies the layer to `x` of shape `[.., in]`: every leading dimension is folded into
     /// the rows of one GEMM.
     ///

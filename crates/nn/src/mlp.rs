@@ -88,6 +88,19 @@ impl Mlp {
 
     /// Applies the MLP over the last axis.
     pub fn forward<T: Float>(&self, p: &Binding<T>, x: &Var<T>) -> Var<T> {
+        if let ([first, second], Activation::Relu) = (&self.layers[..], self.activation)
+            && let ((w1, Some(b1)), (w2, Some(b2))) = (first.bound(p), second.bound(p))
+            && x.shape().last() == Some(&first.inputs())
+        {
+            // Two layers with biases: one op (fused without a tape, the same bits).
+            let mut shape = x.shape().to_vec();
+            let rows = x.value().numel() / first.inputs().max(1);
+            let y = x
+                .reshape(&[rows, first.inputs()])
+                .linear_relu_linear((w1, b1), (w2, b2));
+            *shape.last_mut().expect("a last axis") = second.outputs();
+            return y.reshape(&shape);
+        }
         let mut h = x.clone();
         for (i, layer) in self.layers.iter().enumerate() {
             let hidden = i + 1 < self.layers.len();

@@ -169,6 +169,76 @@ pub fn linear<T: Float>(x: &Tensor<T>, w: &Tensor<T>, b: &Tensor<T>, relu: bool)
     Tensor::from_vec(out, &[rows, outputs])
 }
 
+/// `relu(x·W1ᵀ + b1)·W2ᵀ + b2`, a two-layer perceptron, without its hidden rows in memory:
+/// each block of [`LINEAR_BLOCK_ROWS`] rows makes its hidden block in a buffer of its own
+/// (it stays in the core's cache) and then its output block. The blocks and the products on
+/// them are those of [`linear`] twice, so the bits are those of
+/// `linear(&linear(x, w1, b1, true), w2, b2, false)`. For inference: nothing is kept for a
+/// backward pass.
+///
+/// # Panics
+/// If the shapes do not chain: `x [rows, in]`, `W1 [hidden, in]`, `b1 [hidden]`,
+/// `W2 [out, hidden]`, `b2 [out]`.
+#[track_caller]
+pub fn linear_relu_linear<T: Float>(
+    x: &Tensor<T>,
+    (w1, b1): (&Tensor<T>, &Tensor<T>),
+    (w2, b2): (&Tensor<T>, &Tensor<T>),
+) -> Tensor<T> {
+    let (xs, w1s, b1s, w2s, b2s) = (x.shape(), w1.shape(), b1.shape(), w2.shape(), b2.shape());
+    assert!(
+        xs.len() == 2
+            && w1s.len() == 2
+            && w2s.len() == 2
+            && xs[1] == w1s[1]
+            && b1s == [w1s[0]]
+            && w2s[1] == w1s[0]
+            && b2s == [w2s[0]],
+        "linear_relu_linear: x {xs:?} must be [rows, in], W1 {w1s:?} [hidden, in], b1 {b1s:?} \
+         [hidden], W2 {w2s:?} [out, hidden] and b2 {b2s:?} [out]"
+    );
+    let (rows, inputs, hidden, outputs) = (xs[0], xs[1], w1s[0], w2s[0]);
+    if rows * outputs == 0 {
+        return Tensor::zeros(&[rows, outputs]);
+    }
+    let (xd, b1d) = (x.data(), b1.data());
+    let (w1t, w2t) = (
+        view(w1.data(), hidden, inputs, true),
+        view(w2.data(), outputs, hidden, true),
+    );
+    let macs = rows * hidden * (inputs + outputs);
+    let parallel = rayon::current_num_threads() > 1 && macs >= PARALLEL_MIN_MACS;
+    let out = filled_from(
+        b2.data(),
+        rows * outputs,
+        LINEAR_BLOCK_ROWS * outputs,
+        parallel,
+        |blk, dst| {
+            let (r0, n) = (blk * LINEAR_BLOCK_ROWS, dst.len() / outputs);
+            let mut h: Vec<T> = b1d.repeat(n);
+            let lhs = view(&xd[r0 * inputs..(r0 + n) * inputs], n, inputs, false);
+            faer_matmul(
+                MatMut::from_row_major_slice_mut(&mut h, n, hidden),
+                Accum::Add,
+                lhs,
+                w1t,
+                T::ONE,
+                Par::Seq,
+            );
+            h.iter_mut().for_each(|v| *v = v.max(T::ZERO));
+            faer_matmul(
+                MatMut::from_row_major_slice_mut(&mut *dst, n, outputs),
+                Accum::Add,
+                view(&h, n, hidden, false),
+                w2t,
+                T::ONE,
+                Par::Seq,
+            );
+        },
+    );
+    Tensor::from_vec(out, &[rows, outputs])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -200,6 +270,39 @@ mod tests {
                     assert!((got.at(&[r, c]) - want.at(&[r, c]) - c as f64).abs() < 1e-12);
                     assert_eq!(rectified.at(&[r, c]), got.at(&[r, c]).max(0.0));
                 }
+            }
+        }
+    }
+
+    proptest::proptest! {
+        /// The fused perceptron gives the bits of its two layers one after the other, for
+        /// row counts across the block boundaries, on one thread and on two.
+        #[test]
+        fn the_fused_perceptron_is_its_two_layers(
+            rows in 0usize..400,
+            inputs in 1usize..12,
+            hidden in 1usize..40,
+            outputs in 1usize..9,
+            seed in 0u64..1000,
+        ) {
+            let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+            let mut draw = |shape: &[usize]| Tensor::<f32>::randn(shape, 1.0, &mut rng);
+            let (x, w1, b1, w2, b2) = (
+                draw(&[rows, inputs]),
+                draw(&[hidden, inputs]),
+                draw(&[hidden]),
+                draw(&[outputs, hidden]),
+                draw(&[outputs]),
+            );
+            let want = linear(&linear(&x, &w1, &b1, true), &w2, &b2, false);
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            for got in [
+                linear_relu_linear(&x, (&w1, &b1), (&w2, &b2)),
+                pool.install(|| linear_relu_linear(&x, (&w1, &b1), (&w2, &b2))),
+            ] {
+                proptest::prop_assert_eq!(got.shape(), want.shape());
+                let bits = |t: &Tensor<f32>| t.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                proptest::prop_assert_eq!(bits(&got), bits(&want));
             }
         }
     }

@@ -1,7 +1,7 @@
 //! Matrix products.
 
 use crate::element::Float;
-use crate::kernels::matmul::{linear, matmul};
+use crate::kernels::matmul::{linear, linear_relu_linear, matmul};
 use crate::op::Op;
 use crate::var::Var;
 
@@ -63,5 +63,28 @@ impl<T: Float> Var<T> {
                 w: weight.value().clone(),
                 relu_out: Some(value),
             })
+    }
+
+    /// `relu(self·W1ᵀ + b1)·W2ᵀ + b2`. On a tape that records, the two layers as
+    /// [`Var::linear_relu`] and [`Var::linear`] (what backward needs); on a no-grad tape, one
+    /// fused pass that keeps no hidden rows ([`linear_relu_linear`]), with the same bits.
+    ///
+    /// # Panics
+    /// As [`linear_relu_linear`].
+    #[track_caller]
+    pub fn linear_relu_linear(
+        &self,
+        (w1, b1): (&Var<T>, &Var<T>),
+        (w2, b2): (&Var<T>, &Var<T>),
+    ) -> Var<T> {
+        if self.tape().is_recording() {
+            return self.linear_relu(w1, b1).linear(w2, b2);
+        }
+        let value = linear_relu_linear(
+            self.value(),
+            (w1.value(), b1.value()),
+            (w2.value(), b2.value()),
+        );
+        self.tape().constant(value)
     }
 }

@@ -171,13 +171,12 @@ impl Transformer {
         } else {
             inference_chunk(cfg)
         };
-        let (pooled, mut traj) = if chunk >= m {
+        let spans = agent_chunks(m, chunk);
+        let (pooled, mut traj) = if spans.len() == 1 {
             decode_agents(0, m)
         } else {
-            let parts: Vec<(Var<T>, Var<T>)> = (0..m)
-                .step_by(chunk)
-                .map(|m0| decode_agents(m0, chunk.min(m - m0)))
-                .collect();
+            let parts: Vec<(Var<T>, Var<T>)> =
+                spans.iter().map(|&(m0, c)| decode_agents(m0, c)).collect();
             let pooled: Vec<&Var<T>> = parts.iter().map(|(f, _)| f).collect();
             let traj: Vec<&Var<T>> = parts.iter().map(|(_, t)| t).collect();
             (Var::concat(&pooled, 0), Var::concat(&traj, 0))
@@ -204,6 +203,26 @@ pub(crate) fn inference_chunk(cfg: &ModelConfig) -> usize {
     .max(1);
     let unit = 128 / gcd(128, per_agent);
     INFERENCE_CHUNK_TOKENS.div_ceil(per_agent).div_ceil(unit) * unit
+}
+
+/// `(first agent, agents)` of each chunk of `m` agents, `chunk` a chunk, the last one
+/// holding the rest. A rest of one agent joins the chunk before it: a product of one row takes
+/// another path in faer (a matrix-vector product, other rounding), and the per-mode heads
+/// multiply each mode's rows of the chunk alone. The chunks start where the whole batch's
+/// 128-row blocks do, so every other product sees the blocks of the whole batch.
+fn agent_chunks(m: usize, chunk: usize) -> Vec<(usize, usize)> {
+    let mut spans: Vec<(usize, usize)> = (0..m)
+        .step_by(chunk.max(1))
+        .map(|m0| (m0, chunk.min(m - m0)))
+        .collect();
+    if spans.len() > 1 && spans.last().is_some_and(|&(_, c)| c == 1) {
+        spans.pop();
+        spans.last_mut().expect("two spans").1 += 1;
+    }
+    if spans.is_empty() {
+        spans.push((0, m));
+    }
+    spans
 }
 
 /// About 1000 tokens of width 64 (256 KiB), with the feed-forward network's 256-wide
@@ -276,6 +295,23 @@ mod tests {
                 config.decoder
             );
             assert_eq!(bits(&whole.1), bits(&chunked.1), "log-probabilities");
+        }
+    }
+
+    #[test]
+    fn no_chunk_holds_a_single_agent_unless_the_batch_does() {
+        use super::agent_chunks;
+        assert_eq!(agent_chunks(0, 16), [(0, 0)]);
+        assert_eq!(agent_chunks(1, 16), [(0, 1)]);
+        assert_eq!(agent_chunks(16, 16), [(0, 16)]);
+        assert_eq!(agent_chunks(17, 16), [(0, 17)]);
+        assert_eq!(agent_chunks(18, 16), [(0, 16), (16, 2)]);
+        assert_eq!(agent_chunks(33, 16), [(0, 16), (16, 17)]);
+        for m in 0..100 {
+            let spans = agent_chunks(m, 16);
+            assert_eq!(spans.iter().map(|s| s.1).sum::<usize>(), m);
+            assert!(spans.windows(2).all(|w| w[0].0 + w[0].1 == w[1].0));
+            assert!(m <= 1 || spans.iter().all(|s| s.1 >= 2), "{m}: {spans:?}");
         }
     }
 
