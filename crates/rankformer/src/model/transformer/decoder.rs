@@ -192,9 +192,9 @@ impl Transformer {
     }
 }
 
-/// Decoded agents a chunk of inference: the fewest whose decoder tokens (`K` or `K·T_pred`
-/// an agent) reach [`INFERENCE_CHUNK_TOKENS`], in whole multiples of the agents that fill
-/// 128-row blocks (the row blocks of `autograd`'s linear kernel).
+/// The decoded agents of one inference chunk: the fewest whose decoder tokens (`K` or
+/// `K·T_pred` an agent) reach [`INFERENCE_CHUNK_TOKENS`], a whole multiple of the agents that
+/// fill 128-row blocks (the row blocks of `autograd`'s linear kernel).
 pub(crate) fn inference_chunk(cfg: &ModelConfig) -> usize {
     let per_agent = match cfg.decoder {
         DecoderKind::Steps => cfg.k * cfg.pred,
@@ -205,7 +205,7 @@ pub(crate) fn inference_chunk(cfg: &ModelConfig) -> usize {
     INFERENCE_CHUNK_TOKENS.div_ceil(per_agent).div_ceil(unit) * unit
 }
 
-/// `(first agent, agents)` of each chunk of `m` agents, `chunk` a chunk, the last one
+/// `(first agent, agents)` of each chunk of `m` agents, `chunk` agents a chunk, the last one
 /// holding the rest. A rest of one agent joins the chunk before it: a product of one row takes
 /// another path in faer (a matrix-vector product, other rounding), and the per-mode heads
 /// multiply each mode's rows of the chunk alone. The chunks start where the whole batch's
