@@ -27,19 +27,19 @@ fn config_file(dir: &Path, extra: &str) -> PathBuf {
 }
 
 fn train_cmd(config: &Path, out: &Path) -> Command {
+    let mut c = sim_train_cmd(config, out, "4");
+    c.arg("--quiet");
+    c
+}
+
+/// `rankformer train` of `config` into `out` on `minutes` of the simulator, progress printed.
+fn sim_train_cmd(config: &Path, out: &Path, minutes: &str) -> Command {
     let mut c = bin();
-    c.args([
-        "train",
-        "--dataset",
-        "synthetic",
-        "--sim-minutes",
-        "4",
-        "--quiet",
-    ])
-    .arg("--config")
-    .arg(config)
-    .arg("--out")
-    .arg(out);
+    c.args(["train", "--dataset", "synthetic", "--sim-minutes", minutes])
+        .arg("--config")
+        .arg(config)
+        .arg("--out")
+        .arg(out);
     c
 }
 
@@ -126,21 +126,8 @@ fn min_targets_cuts_the_training_windows_only() {
         .enumerate()
         .map(|(i, extra)| {
             let config = config_file(&dir, extra);
-            let mut cmd = bin();
-            cmd.args([
-                "train",
-                "--dataset",
-                "synthetic",
-                "--sim-minutes",
-                "4",
-                "--epochs",
-                "1",
-            ])
-            .arg("--config")
-            .arg(&config)
-            .arg("--out")
-            .arg(dir.join(format!("run{i}")));
-            let (code, o, err) = run(&mut cmd);
+            let mut cmd = sim_train_cmd(&config, &dir.join(format!("run{i}")), "4");
+            let (code, o, err) = run(cmd.args(["--epochs", "1"]));
             assert_eq!(code, 0, "{o}{err}");
             let line = o
                 .lines()
@@ -385,19 +372,8 @@ fn a_step_too_big_for_the_memory_is_refused_before_anything_runs() {
     )
     .unwrap();
     let out = dir.join("run");
-    let mut cmd = bin();
-    cmd.args([
-        "train",
-        "--dataset",
-        "synthetic",
-        "--sim-minutes",
-        "60",
-        "--quiet",
-    ])
-    .arg("--config")
-    .arg(&path)
-    .arg("--out")
-    .arg(&out);
+    let mut cmd = sim_train_cmd(&path, &out, "60");
+    cmd.arg("--quiet");
     let (code, _, err) = run(&mut cmd);
     assert_eq!(code, 2, "{err}");
     assert!(

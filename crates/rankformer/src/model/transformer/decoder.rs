@@ -195,7 +195,7 @@ impl Transformer {
 /// The decoded agents of one inference chunk: the fewest whose decoder tokens (`K` or
 /// `K·T_pred` an agent) reach [`INFERENCE_CHUNK_TOKENS`], a whole multiple of the agents that
 /// fill 128-row blocks (the row blocks of `autograd`'s linear kernel).
-pub(crate) fn inference_chunk(cfg: &ModelConfig) -> usize {
+fn inference_chunk(cfg: &ModelConfig) -> usize {
     let per_agent = match cfg.decoder {
         DecoderKind::Steps => cfg.k * cfg.pred,
         DecoderKind::Modes => cfg.k,
