@@ -89,6 +89,8 @@ struct SplitReport {
     #[serde(flatten)]
     main: EvalRecord,
     baselines: Vec<EvalRecord>,
+    /// The part of the split evaluated (`test`, `val` or `train`).
+    part: &'static str,
     /// Every target was evaluated alone (`--isolate`).
     isolated: bool,
 }
@@ -128,6 +130,7 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
             SplitReport {
                 main: baseline_record(&args.data, &config, baseline, &windows),
                 baselines: Vec::new(),
+                part: crate::data_args::part(args.part).dir(),
                 isolated: args.isolate,
             }
         }
@@ -202,6 +205,7 @@ fn model_report(
             .into_iter()
             .map(|b| baseline_record(&m.data, &m.windows, b, &windows))
             .collect(),
+        part: crate::data_args::part(args.part).dir(),
         isolated: args.isolate,
     })
 }
@@ -268,8 +272,9 @@ fn print_one(report: &SplitReport, format: EvalFormat) -> Result<(), String> {
         EvalFormat::Table => {
             let m = &report.main.metrics;
             say!(
-                "{} test (protocol {}, {} windows, {} targets{}; metres):",
+                "{} {} (protocol {}, {} windows, {} targets{}; metres):",
                 report.main.split,
+                report.part,
                 report.main.protocol,
                 m.windows,
                 m.targets,
@@ -330,7 +335,8 @@ fn print_all(reports: &[SplitReport], format: EvalFormat) -> Result<(), String> 
         EvalFormat::Table => {
             let k = reports.first().map_or(0, |r| r.main.metrics.k);
             say!(
-                "ETH/UCY test, top-1 ADE/FDE and minADE_{k}/minFDE_{k} (metres; protocol {}):",
+                "ETH/UCY {}, top-1 ADE/FDE and minADE_{k}/minFDE_{k} (metres; protocol {}):",
+                reports.first().map_or("test", |r| r.part),
                 reports.first().map_or("", |r| r.main.protocol.as_str())
             );
             let models: Vec<String> = reports

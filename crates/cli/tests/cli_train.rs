@@ -243,6 +243,7 @@ fn killed_run_resumes_exactly(name: &str, train_extra: &str) {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["model"], "rankformer");
+    assert_eq!(v["part"], "test");
     assert_eq!(v["k"], 3);
     assert!(v["targets"].as_u64().unwrap() > 0);
     assert!(v["top1_ade"].as_f64().unwrap() >= v["min_ade"].as_f64().unwrap());
@@ -262,6 +263,7 @@ fn killed_run_resumes_exactly(name: &str, train_extra: &str) {
         .arg(&whole));
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["part"], "val");
     let best_val = metrics_without_time(&whole)[1..]
         .iter()
         .map(|l| l.split(',').nth(7).unwrap().parse::<f64>().unwrap())
@@ -270,6 +272,13 @@ fn killed_run_resumes_exactly(name: &str, train_extra: &str) {
     assert!(
         (evaluated - best_val).abs() < 6e-5,
         "best.safetensors validates at {evaluated}, metrics.csv's best epoch at {best_val}"
+    );
+    // The table names the part it scored.
+    let (code, out, err) = run(bin().args(["eval", "--part", "val", "--run"]).arg(&whole));
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.lines().next().unwrap_or("").contains(" val (protocol"),
+        "{out}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
