@@ -103,6 +103,19 @@ fn changes_of_pace_change_what_is_trained() {
     option_changes_what_is_trained("pace-differs", "pace_augment = 1.6\n");
 }
 
+/// Observation noise (`train.obs_noise`) is drawn from the step's seed: a kill must not
+/// change which positions are moved, or by how much.
+#[test]
+fn a_run_with_observation_noise_resumes_to_the_same_numbers() {
+    killed_run_resumes_exactly("resume-noise", "obs_noise = 0.05\n");
+}
+
+/// Observation noise trains on other inputs: the same seed gives another run with it on.
+#[test]
+fn observation_noise_changes_what_is_trained() {
+    option_changes_what_is_trained("noise-differs", "obs_noise = 0.05\n");
+}
+
 /// Partial targets (`train.partial_targets`) add agents who leave the view to the loss: the
 /// same seed gives another run.
 #[test]
@@ -304,6 +317,10 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run")));
     assert_eq!(code, 2);
     assert!(err.contains("train.clip_norm"), "{err}");
+    let config = config_file(&dir, "obs_noise = -0.1\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run-noise")));
+    assert_eq!(code, 2);
+    assert!(err.contains("train.obs_noise"), "{err}");
     let config = config_file(&dir, "clip_norm = 0.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run0")));
     assert_eq!(code, 2);

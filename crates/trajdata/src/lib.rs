@@ -19,6 +19,8 @@
 //! - [`pace`]: windows walked at another pace, the same paths faster or slower (a training
 //!   augmentation).
 //! - [`partial`]: training targets whose future is cut short (agents who leave the view).
+//! - [`jitter`]: Gaussian noise on the observed positions before each agent's last one (a
+//!   training augmentation).
 //! - [`stats`]: what `rankformer data stats` prints.
 //!
 //! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
@@ -31,6 +33,7 @@ pub mod cache;
 pub mod csv_reader;
 mod error;
 pub mod eth_ucy;
+pub mod jitter;
 pub mod metrics;
 pub mod pace;
 pub mod partial;

@@ -92,6 +92,12 @@ pub struct TrainConfig {
     /// (`trajdata::reversal`: the same frames with the future as the past, cut from the
     /// time-reversed recording). 0 (the default): never.
     pub reverse_augment: f64,
+    /// Not in the paper: the standard deviation (the data's length units, each axis) of
+    /// Gaussian noise added to the observed positions of every agent of a training window,
+    /// each agent's last observed position excepted (`trajdata::jitter`: the targets stay as
+    /// recorded; the velocities, accelerations and headings the model reads become noisy).
+    /// `tune-ranker` does not jitter. 0 (the default): none.
+    pub obs_noise: f64,
     /// The validation figure that picks `best.safetensors`.
     pub select: Selection,
     /// Shards of each training batch, each with its own forward and backward on its own
@@ -141,6 +147,7 @@ impl Default for TrainConfig {
             partial_targets: 0,
             min_targets: None,
             reverse_augment: 0.0,
+            obs_noise: 0.0,
             select: Selection::Top1Ade,
             shards: 4,
             eval_batch_scenes: 32,
@@ -277,6 +284,15 @@ impl TrainConfig {
                 "pace_augment",
                 "must lie in [1, 4] (1: the recorded pace; 1.6 walks between 1/1.6 and 1.6 \
                  times as fast)",
+            );
+        }
+        if !(self.obs_noise.is_finite()
+            && (0.0..=trajdata::jitter::MAX_SIGMA).contains(&self.obs_noise))
+        {
+            return bad(
+                "obs_noise",
+                "must lie in [0, 10] (the standard deviation of the noise, in the data's length \
+                 units; 0: none)",
             );
         }
         if !(0.0..=1.0).contains(&self.reverse_augment) {

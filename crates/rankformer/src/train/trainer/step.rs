@@ -6,6 +6,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use trajdata::batch::{augmentation, pace_level, reversal, shuffled};
+use trajdata::jitter::jittered;
 use trajdata::scene::Transform;
 use trajdata::window::Window;
 
@@ -22,6 +23,9 @@ fn mix(seed: u64, step: u64) -> u64 {
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
 }
+
+/// Salt of the per-window streams of observation noise (apart from the step's own stream).
+const NOISE_STREAM: u64 = 0x6a09_e667_f3bc_c908;
 
 /// What a shard's forward and backward read (shared, read-only, by the rayon workers).
 struct ShardContext<'a> {
@@ -104,6 +108,32 @@ impl Trainer<'_> {
                 (window, transform)
             })
             .collect();
+        // Observation noise: each window of the batch jittered from a stream of its own (its
+        // position in the batch), so a rank's share is what one process would give it; the
+        // presence of every agent is unchanged, so are the costs and sizes above. Drawn only
+        // when on (a run without it draws what it drew before the option existed).
+        let noisy: Vec<Window> = if t.obs_noise > 0.0 {
+            drawn
+                .iter()
+                .enumerate()
+                .map(|(at, (w, _))| {
+                    let mut stream =
+                        ChaCha8Rng::seed_from_u64(mix(step_seed ^ NOISE_STREAM, at as u64));
+                    jittered(w, self.data.scene.obs, t.obs_noise, &mut stream)
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let drawn: Vec<(&Window, Transform)> = if noisy.is_empty() {
+            drawn
+        } else {
+            noisy
+                .iter()
+                .zip(&drawn)
+                .map(|(w, &(_, tr))| (w, tr))
+                .collect()
+        };
         // This rank's windows of the batch (in batch order), balanced by estimated cost.
         let mine: Vec<usize> = balance(&costs, self.group.size())
             .into_iter()
