@@ -65,7 +65,7 @@ mod tests {
         let track = |id: i64, first: usize| WindowAgent {
             id,
             positions: (0..20)
-                .map(|t| (t >= first).then(|| [t as f64, id as f64]))
+                .map(|t| (t >= first).then_some([t as f64, id as f64]))
                 .collect(),
             target: first == 0,
         };
