@@ -125,14 +125,14 @@ impl Trainer<'_> {
         } else {
             Vec::new()
         };
-        let drawn: Vec<(&Window, Transform)> = if noisy.is_empty() {
-            drawn
-        } else {
+        let drawn: Vec<(&Window, Transform)> = if t.obs_noise > 0.0 {
             noisy
                 .iter()
                 .zip(&drawn)
                 .map(|(w, &(_, tr))| (w, tr))
                 .collect()
+        } else {
+            drawn
         };
         // This rank's windows of the batch (in batch order), balanced by estimated cost.
         let mine: Vec<usize> = balance(&costs, self.group.size())
