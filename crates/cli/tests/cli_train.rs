@@ -116,6 +116,22 @@ fn observation_noise_changes_what_is_trained() {
     option_changes_what_is_trained("noise-differs", "obs_noise = 0.05\n");
 }
 
+/// Noise that keeps the last three observed positions (`train.obs_noise_exact`) moves
+/// fewer of them: another run than noise on all but the last, and a kill still resumes to
+/// the same numbers.
+#[test]
+fn observation_noise_on_the_older_history_only_is_its_own_run() {
+    configs_train_differently(
+        "noise-exact-differs",
+        "obs_noise = 0.05\n",
+        "obs_noise = 0.05\nobs_noise_exact = 3\n",
+    );
+    killed_run_resumes_exactly(
+        "resume-noise-exact",
+        "obs_noise = 0.05\nobs_noise_exact = 3\n",
+    );
+}
+
 /// Partial targets (`train.partial_targets`) add agents who leave the view to the loss: the
 /// same seed gives another run.
 #[test]
@@ -164,8 +180,14 @@ fn min_targets_cuts_the_training_windows_only() {
 /// Trains the same seed without and with `train_extra` in the `[train]` table and asserts
 /// that some epoch's figures differ.
 fn option_changes_what_is_trained(name: &str, train_extra: &str) {
+    configs_train_differently(name, "", train_extra);
+}
+
+/// Trains the same seed with `base` and with `train_extra` added to the `[train]` table and
+/// asserts that some epoch's validation figures differ.
+fn configs_train_differently(name: &str, base: &str, train_extra: &str) {
     let dir = scratch(name);
-    let runs: Vec<Vec<String>> = ["", train_extra]
+    let runs: Vec<Vec<String>> = [base, train_extra]
         .iter()
         .enumerate()
         .map(|(i, extra)| {
@@ -321,6 +343,13 @@ fn bad_configs_are_refused_with_the_field_named() {
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run-noise")));
     assert_eq!(code, 2);
     assert!(err.contains("train.obs_noise"), "{err}");
+    let config = config_file(&dir, "obs_noise = 0.05\nobs_noise_exact = 0\n");
+    let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run-exact")));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("train.obs_noise_exact: must lie in [1, 1000]"),
+        "{err}"
+    );
     let config = config_file(&dir, "clip_norm = 0.0\n");
     let (code, _, err) = run(&mut train_cmd(&config, &dir.join("run0")));
     assert_eq!(code, 2);

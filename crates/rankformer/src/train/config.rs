@@ -5,6 +5,9 @@ use serde::{Deserialize, Serialize};
 use crate::config::ModelConfig;
 use crate::loss::TrajDistance;
 
+/// The most positions `train.obs_noise_exact` may keep: far beyond any observation length.
+const MAX_NOISE_EXACT: usize = 1000;
+
 /// How a run trains. Every field has a default; a TOML `[train]` table overrides any of
 /// them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -98,6 +101,11 @@ pub struct TrainConfig {
     /// recorded; the velocities, accelerations and headings the model reads become noisy).
     /// `tune-ranker` does not jitter. 0 (the default): none.
     pub obs_noise: f64,
+    /// Not in the paper: how many of each agent's last observed positions `obs_noise`
+    /// leaves as recorded (at least 1, the default: the origin of the agent's frame and
+    /// future). 3 keeps the velocity and acceleration at the last observed frame exact, so
+    /// that only the older history is noisy.
+    pub obs_noise_exact: usize,
     /// The validation figure that picks `best.safetensors`.
     pub select: Selection,
     /// Shards of each training batch, each with its own forward and backward on its own
@@ -148,6 +156,7 @@ impl Default for TrainConfig {
             min_targets: None,
             reverse_augment: 0.0,
             obs_noise: 0.0,
+            obs_noise_exact: 1,
             select: Selection::Top1Ade,
             shards: 4,
             eval_batch_scenes: 32,
@@ -293,6 +302,13 @@ impl TrainConfig {
                 "obs_noise",
                 "must lie in [0, 10] (the standard deviation of the noise, in the data's length \
                  units; 0: none)",
+            );
+        }
+        if !(1..=MAX_NOISE_EXACT).contains(&self.obs_noise_exact) {
+            return bad(
+                "obs_noise_exact",
+                "must lie in [1, 1000] (the last observed positions of each agent that the \
+                 observation noise leaves as recorded)",
             );
         }
         if !(0.0..=1.0).contains(&self.reverse_augment) {

@@ -119,7 +119,13 @@ impl Trainer<'_> {
                 .map(|(at, (w, _))| {
                     let mut stream =
                         ChaCha8Rng::seed_from_u64(mix(step_seed ^ NOISE_STREAM, at as u64));
-                    jittered(w, self.data.scene.obs, t.obs_noise, &mut stream)
+                    jittered(
+                        w,
+                        self.data.scene.obs,
+                        t.obs_noise,
+                        t.obs_noise_exact,
+                        &mut stream,
+                    )
                 })
                 .collect()
         } else {
