@@ -8,6 +8,11 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[path = "common/sgan_layout.rs"]
+mod sgan_layout;
+
+use sgan_layout::{SCENES, test_scenes, write_layout};
+
 /// The recording site of a Social-GAN file name, as the script groups them.
 fn site(name: &str) -> &'static str {
     if name.starts_with("biwi_eth") {
@@ -21,54 +26,12 @@ fn site(name: &str) -> &'static str {
     }
 }
 
-const SCENES: [&str; 8] = [
-    "biwi_eth",
-    "biwi_hotel",
-    "crowds_zara01",
-    "crowds_zara02",
-    "crowds_zara03",
-    "students001",
-    "students003",
-    "uni_examples",
-];
-
-/// The scenes each split tests on (every other scene is in its train and val parts).
-fn test_scenes(split: &str) -> &'static [&'static str] {
-    match split {
-        "eth" => &["biwi_eth"],
-        "hotel" => &["biwi_hotel"],
-        "univ" => &["students001", "students003"],
-        "zara1" => &["crowds_zara01"],
-        _ => &["crowds_zara02"],
-    }
-}
-
 /// A scratch directory under the target dir, emptied first.
 fn scratch(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-/// A data root with the split's layout and empty files.
-fn fake_root(dir: &Path) {
-    for split in ["eth", "hotel", "univ", "zara1", "zara2"] {
-        let base = dir.join("eth_ucy").join(split);
-        for part in ["train", "val", "test"] {
-            std::fs::create_dir_all(base.join(part)).unwrap();
-        }
-        for scene in SCENES {
-            if test_scenes(split).contains(&scene) {
-                std::fs::write(base.join("test").join(format!("{scene}.txt")), "").unwrap();
-            } else {
-                for part in ["train", "val"] {
-                    let file = format!("{scene}_{part}.txt");
-                    std::fs::write(base.join(part).join(file), "").unwrap();
-                }
-            }
-        }
-    }
 }
 
 /// The `(part, file name)` each link of a fold folder points at, relative to the data root.
@@ -151,7 +114,7 @@ fn check_folds(root: &Path, out: &Path, unseen_test: bool) -> usize {
 fn both_fold_layouts_hold_out_one_site_and_never_read_a_test_file() {
     let dir = scratch("fold_script");
     let root = dir.join("data");
-    fake_root(&root);
+    write_layout(&root, &|_| String::new());
     let root = root.canonicalize().unwrap();
     for unseen_test in [false, true] {
         let out = dir.join(if unseen_test { "nested" } else { "plain" });

@@ -10,27 +10,10 @@ use common::{bin, ok, scratch};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-const SCENES: [&str; 8] = [
-    "biwi_eth",
-    "biwi_hotel",
-    "crowds_zara01",
-    "crowds_zara02",
-    "crowds_zara03",
-    "students001",
-    "students003",
-    "uni_examples",
-];
+#[path = "../../../tests/common/sgan_layout.rs"]
+mod sgan_layout;
 
-/// The scenes each split tests on (every other scene is in its train and val parts).
-fn test_scenes(split: &str) -> &'static [&'static str] {
-    match split {
-        "eth" => &["biwi_eth"],
-        "hotel" => &["biwi_hotel"],
-        "univ" => &["students001", "students003"],
-        "zara1" => &["crowds_zara01"],
-        _ => &["crowds_zara02"],
-    }
-}
+use sgan_layout::write_layout;
 
 /// Four walkers over 30 frames (frame step 10), their speed set by the scene's place in
 /// [`SCENES`] so that the sites differ.
@@ -53,24 +36,9 @@ fn walkers(scene: usize) -> String {
     text
 }
 
-/// A data root with the Social-GAN split layout.
+/// A data root with the Social-GAN split layout, every scene its own walkers.
 fn data_root(dir: &Path) -> PathBuf {
-    for split in ["eth", "hotel", "univ", "zara1", "zara2"] {
-        let base = dir.join("eth_ucy").join(split);
-        for part in ["train", "val", "test"] {
-            std::fs::create_dir_all(base.join(part)).unwrap();
-        }
-        for (i, scene) in SCENES.iter().enumerate() {
-            if test_scenes(split).contains(scene) {
-                std::fs::write(base.join("test").join(format!("{scene}.txt")), walkers(i)).unwrap();
-            } else {
-                for part in ["train", "val"] {
-                    let file = base.join(part).join(format!("{scene}_{part}.txt"));
-                    std::fs::write(file, walkers(i)).unwrap();
-                }
-            }
-        }
-    }
+    write_layout(dir, &walkers);
     dir.to_path_buf()
 }
 
