@@ -365,6 +365,29 @@ mod gradcheck {
         });
     }
 
+    /// Each mode's residual in the smooth basis (`model.residual_basis`; one vector for the
+    /// two predicted frames of the tiny model), with the K=20 model's per-mode heads and
+    /// speed residuals.
+    #[test]
+    fn whole_loss_with_a_residual_basis() {
+        check_config(&ModelConfig {
+            residual_basis: 1,
+            mode_heads: true,
+            speed_residuals: true,
+            ..tiny(true)
+        });
+    }
+
+    /// The own-states MLP with its residuals in the smooth basis (as many vectors as frames).
+    #[test]
+    fn whole_loss_of_the_own_states_mlp_with_a_residual_basis() {
+        check_config(&ModelConfig {
+            architecture: rankformer::Architecture::OwnMlp,
+            residual_basis: 2,
+            ..tiny(false)
+        });
+    }
+
     /// The learned baseline over the agent's own states.
     #[test]
     fn whole_loss_of_the_own_states_mlp() {

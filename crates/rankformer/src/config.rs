@@ -105,6 +105,12 @@ pub struct ModelConfig {
     /// seen for fewer; `crate::input::observed_velocity`). The states the network reads are
     /// unchanged. 1 (the default, the paper's): the last step alone.
     pub velocity_steps: usize,
+    /// Not in the paper: each mode's residual to the trajectory base as `r` coefficients per
+    /// axis of a smooth basis over the predicted frames (the polynomials `τ … τ^r` through
+    /// the last observed position, `model::residual_basis`), in place of a free value per
+    /// frame and axis: a low-rank output space, as EigenTrajectory's. 0 (the default, the
+    /// paper's): free residuals.
+    pub residual_basis: usize,
 }
 
 /// The largest mode count a config may ask for (the inter-modal attention is `K × K` per
@@ -126,6 +132,17 @@ impl ModelConfig {
             agent_frame: AgentFrame::Translation,
             neighbours: 0,
             ..Self::default()
+        }
+    }
+
+    /// The width of each mode's output in the decoder head (and the own-states MLP): `2·r`
+    /// basis coefficients under `residual_basis = r`, else one value per predicted frame
+    /// and axis (`2·T_pred`).
+    pub fn residual_width(&self) -> usize {
+        if self.residual_basis > 0 {
+            2 * self.residual_basis
+        } else {
+            2 * self.pred
         }
     }
 
@@ -184,6 +201,23 @@ impl ModelConfig {
                     self.obs.saturating_sub(1).max(1),
                     self.obs
                 ),
+            );
+        }
+        if self.residual_basis > self.pred {
+            return bad(
+                "residual_basis",
+                format!(
+                    "{} basis vectors for {} predicted frames; at most one a frame",
+                    self.residual_basis, self.pred
+                ),
+            );
+        }
+        if self.residual_basis > 0 && self.decoder != DecoderKind::Modes {
+            return bad(
+                "residual_basis",
+                "a basis over the predicted frames needs the one-token-per-mode decoder \
+                 (decoder = \"modes\")"
+                    .into(),
             );
         }
         if self.k > MAX_MODES {
@@ -350,6 +384,7 @@ impl Default for ModelConfig {
             dropout: 0.0,
             mode_heads: false,
             velocity_steps: 1,
+            residual_basis: 0,
         }
     }
 }
@@ -402,6 +437,22 @@ mod tests {
         assert!(error(|c| c.neighbour_dropout = 1.0).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.dropout = 1.0).starts_with("model.dropout:"));
+        assert!(error(|c| c.residual_basis = 13).starts_with("model.residual_basis: 13 basis"));
+        let steps = error(|c| {
+            c.residual_basis = 4;
+            c.decoder = DecoderKind::Steps;
+        });
+        assert!(
+            steps.starts_with("model.residual_basis: a basis"),
+            "{steps}"
+        );
+        let ok = ModelConfig {
+            residual_basis: 12,
+            ..ModelConfig::default()
+        };
+        assert_eq!(ok.validate(), Ok(()));
+        assert_eq!(ok.residual_width(), 24);
+        assert_eq!(ModelConfig::default().residual_width(), 24);
         assert!(
             error(|c| {
                 c.mode_heads = true;

@@ -8,6 +8,7 @@ use trajdata::scene::STATE_DIM;
 
 use crate::config::ModelConfig;
 use crate::input::ModelInput;
+use crate::model::residual_basis::residual_paths;
 use crate::model::{ModelOutput, on_trajectory_base};
 
 /// Per observed frame: the 7 state values and a presence bit.
@@ -53,7 +54,7 @@ impl OwnMlp {
             paths: Mlp::new(
                 store,
                 "mlp.paths",
-                &[width, h, h, k * 2 * config.pred],
+                &[width, h, h, k * config.residual_width()],
                 Activation::Relu,
                 rng,
             ),
@@ -68,10 +69,10 @@ impl OwnMlp {
         p: &Binding<T>,
         input: &ModelInput<T>,
     ) -> ModelOutput<T> {
-        let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
+        let m = input.real_agents();
         let flat = own_histories(input);
         let x = p.constant(flat);
-        let residuals = self.paths.forward(p, &x).reshape(&[m, k, pred, 2]);
+        let residuals = residual_paths(cfg, p, &self.paths.forward(p, &x), m);
         let traj = on_trajectory_base(cfg, p, input, residuals);
         let log_probs = self.scores.forward(p, &x).log_softmax(-1);
         ModelOutput {

@@ -5,7 +5,7 @@
 //!
 //! Files: `layout` (where each packed token sits on the batch's grids), `relative` (the
 //! pairwise `Δs_ij` the bias MLPs read), `transformer` (the layers) with its `encoder`,
-//! `decoder` and `ranker` passes.
+//! `decoder` and `ranker` passes, `residual_basis` (a smooth output space, optional).
 
 use autograd::{Float, Tensor, Var};
 use nn::{Binding, ParamId, ParamStore};
@@ -19,6 +19,7 @@ use crate::own_mlp::OwnMlp;
 
 mod layout;
 mod relative;
+pub(crate) mod residual_basis;
 mod transformer;
 
 use transformer::Transformer;

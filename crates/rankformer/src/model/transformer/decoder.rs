@@ -12,6 +12,7 @@ use crate::config::{DecoderKind, DecoderQuery, ModelConfig};
 use crate::input::ModelInput;
 use crate::model::layout::BatchLayout;
 use crate::model::on_trajectory_base;
+use crate::model::residual_basis::residual_paths;
 use crate::neighbours::nearest_neighbours;
 use crate::own_mlp::own_histories;
 
@@ -159,7 +160,7 @@ impl Transformer {
                     };
                     let y = query.reshape(&[c, 1, d]).add(&e.reshape(&[1, k, d]));
                     let y = self.decode(p, y, 1, &memory, &memory_pad);
-                    let traj = self.head.forward(p, &y).reshape(&[c, k, pred, 2]);
+                    let traj = residual_paths(cfg, p, &self.head.forward(p, &y), c);
                     (y, traj)
                 }
             }

@@ -17,7 +17,7 @@ pub(super) enum Head {
 }
 
 /// `d → ffn` shared (`decoder.head.0`, ReLU), then `ffn → 2·T_pred` per mode
-/// (`decoder.head.2`: weight `[K, 2·T_pred, ffn]`), the names of the shared MLP's layers.
+/// (`decoder.head.2`: weight `[K, 2·T_pred, ffn]`; `2·r` under `model.residual_basis`), the names of the shared MLP's layers.
 #[derive(Clone, Debug)]
 pub(super) struct PerModeHead {
     hidden: Linear,
@@ -31,7 +31,7 @@ impl PerModeHead {
         config: &ModelConfig,
         rng: &mut R,
     ) -> Self {
-        let (d, f, out) = (config.d_model, config.ffn, 2 * config.pred);
+        let (d, f, out) = (config.d_model, config.ffn, config.residual_width());
         let hidden = Linear::new(
             store,
             "decoder.head.0",

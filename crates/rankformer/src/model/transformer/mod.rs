@@ -126,7 +126,7 @@ impl Transformer {
                 "decoder.head",
                 d,
                 config.ffn,
-                2 * config.pred,
+                config.residual_width(),
                 rng,
             )),
             (DecoderKind::Modes, true) => Head::PerMode(PerModeHead::new(store, config, rng)),
