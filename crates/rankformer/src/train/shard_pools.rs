@@ -74,6 +74,10 @@ impl ShardResult {
     }
 }
 
+/// The stack of a thread that only hands a pool its work and waits (the work runs on the
+/// pool's own thread).
+const WAITER_STACK_BYTES: usize = 64 << 10;
+
 /// One single-thread pool per worker (as many as the caller's pool has threads), made when
 /// first needed and kept for the run.
 #[derive(Default)]
@@ -132,14 +136,37 @@ impl ShardPools {
         order.sort_by_key(|&s| (std::cmp::Reverse(costs[s]), s));
         let next = AtomicUsize::new(0);
         let slots: Vec<Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
-        let pools = &self.pools[..workers];
-        pools.par_iter().for_each(|pool| {
-            pool.install(|| {
-                while let Some(&s) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
-                    let r = f(s, &items[s]);
-                    *slots[s].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+        let work = || {
+            while let Some(&s) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
+                let r = f(s, &items[s]);
+                *slots[s].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            }
+        };
+        // Each pool is handed its work by a plain thread of its own, which sleeps until the
+        // pool is done. A rayon worker that called `install` would instead wait by stealing
+        // and yielding: two such waiters beside the two busy shard threads kept four threads
+        // runnable on two cores (about 87 involuntary context switches a step and 4–14% more
+        // CPU time than one thread on an epoch; docs/benchmarks.md, session 39).
+        std::thread::scope(|scope| {
+            let waiters: Vec<_> = self.pools[..workers]
+                .iter()
+                .enumerate()
+                .map(|(index, pool)| {
+                    let work = &work;
+                    std::thread::Builder::new()
+                        .name(format!("rankformer-shard-waiter-{index}"))
+                        .stack_size(WAITER_STACK_BYTES)
+                        .spawn_scoped(scope, move || pool.install(work))
+                        .unwrap_or_else(|e| {
+                            panic!("ShardPools: cannot start worker {index}'s waiter: {e}")
+                        })
+                })
+                .collect();
+            for waiter in waiters {
+                if let Err(panic) = waiter.join() {
+                    std::panic::resume_unwind(panic);
                 }
-            })
+            }
         });
         slots
             .into_iter()
