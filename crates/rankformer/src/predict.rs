@@ -100,68 +100,81 @@ pub fn predict_windows(
     batch_scenes: usize,
     decode: Decode,
 ) -> Vec<WindowPrediction> {
-    let pass = |mirror| {
-        forward_windows(
+    let run = Forward {
+        model,
+        store,
+        windows,
+        scene_config,
+        batch_scenes,
+        decode,
+    };
+    run.predict(&mut ShardPools::default())
+}
+
+/// What one prediction over a list of windows reads.
+struct Forward<'a> {
+    model: &'a RankFormer,
+    store: &'a ParamStore<f32>,
+    windows: &'a [Window],
+    scene_config: &'a SceneConfig,
+    batch_scenes: usize,
+    decode: Decode,
+}
+
+impl Forward<'_> {
+    /// [`predict_windows`] on `pools`.
+    fn predict(&self, pools: &mut ShardPools) -> Vec<WindowPrediction> {
+        let direct = self.pass(pools, false);
+        if !self.model.config().mirror_average {
+            return direct;
+        }
+        let reflected = self.pass(pools, true);
+        direct
+            .into_iter()
+            .zip(reflected)
+            .map(|(d, r)| mirror_average::average_window(d, &mirror_average::reflect_back(r)))
+            .collect()
+    }
+
+    /// One forward pass over every window, each reflected (`y → −y` about its reference)
+    /// first when `mirror`. The batches of `batch_scenes` windows run on `pools`, one worker
+    /// per thread each on a one-thread pool of its own (a batch's kernels run sequentially,
+    /// and give the bits they give on any number of threads), each batch on its own tape,
+    /// and come back in window order, so the result is the same on any number of threads.
+    fn pass(&self, pools: &mut ShardPools, mirror: bool) -> Vec<WindowPrediction> {
+        let Self {
             model,
             store,
             windows,
             scene_config,
             batch_scenes,
             decode,
-            mirror,
-        )
-    };
-    let direct = pass(false);
-    if !model.config().mirror_average {
-        return direct;
-    }
-    let reflected = pass(true);
-    direct
-        .into_iter()
-        .zip(reflected)
-        .map(|(d, r)| mirror_average::average_window(d, &mirror_average::reflect_back(r)))
-        .collect()
-}
-
-/// One forward pass over every window, each reflected (`y → −y` about its reference) first
-/// when `mirror`. The batches of `batch_scenes` windows run on the rayon workers, one
-/// worker per thread each on a one-thread pool of its own (`ShardPools`: a batch's kernels
-/// run sequentially, and give the bits they give on any number of threads), each batch on
-/// its own tape, and come back in window order, so the result is the same on any number of
-/// threads.
-fn forward_windows(
-    model: &RankFormer,
-    store: &ParamStore<f32>,
-    windows: &[Window],
-    scene_config: &SceneConfig,
-    batch_scenes: usize,
-    decode: Decode,
-    mirror: bool,
-) -> Vec<WindowPrediction> {
-    let chunks: Vec<&[Window]> = windows.chunks(batch_scenes.max(1)).collect();
-    // A padded batch's work: its windows times its largest window's agents.
-    let costs: Vec<u64> = chunks
-        .iter()
-        .map(|c| (c.len() * c.iter().map(|w| w.agents.len()).max().unwrap_or(0)) as u64)
-        .collect();
-    let per_batch = ShardPools::default().map(&chunks, &costs, |_, chunk| {
-        let scenes: Vec<_> = chunk
+        } = *self;
+        let chunks: Vec<&[Window]> = windows.chunks(batch_scenes.max(1)).collect();
+        // A padded batch's work: its windows times its largest window's agents.
+        let costs: Vec<u64> = chunks
             .iter()
-            .map(|w| scene_transformed(w, scene_config, &Transform::mirror(mirror)))
+            .map(|c| (c.len() * c.iter().map(|w| w.agents.len()).max().unwrap_or(0)) as u64)
             .collect();
-        let refs: Vec<_> = scenes.iter().collect();
-        let b = batch(&refs, None);
-        let x = ModelInput::<f32>::for_model(&b, decode, model.config());
-        if x.real_agents() > 0 {
-            let tape = Tape::no_grad();
-            let p = store.bind(&tape, Mode::Eval);
-            let y = model.forward(&p, &x);
-            unpack(&b, &x, y.traj.value(), y.log_probs.value())
-        } else {
-            vec![WindowPrediction::default(); chunk.len()]
-        }
-    });
-    per_batch.into_iter().flatten().collect()
+        let per_batch = pools.map(&chunks, &costs, |_, chunk| {
+            let scenes: Vec<_> = chunk
+                .iter()
+                .map(|w| scene_transformed(w, scene_config, &Transform::mirror(mirror)))
+                .collect();
+            let refs: Vec<_> = scenes.iter().collect();
+            let b = batch(&refs, None);
+            let x = ModelInput::<f32>::for_model(&b, decode, model.config());
+            if x.real_agents() > 0 {
+                let tape = Tape::no_grad();
+                let p = store.bind(&tape, Mode::Eval);
+                let y = model.forward(&p, &x);
+                unpack(&b, &x, y.traj.value(), y.log_probs.value())
+            } else {
+                vec![WindowPrediction::default(); chunk.len()]
+            }
+        });
+        per_batch.into_iter().flatten().collect()
+    }
 }
 
 /// Top-1 and min-over-K ADE/FDE (per agent and joint) over the windows' target agents.
@@ -183,15 +196,37 @@ pub fn accumulate(
     scene_config: &SceneConfig,
     batch_scenes: usize,
 ) -> MetricsAccumulator {
-    let mut acc = MetricsAccumulator::new();
-    for w in predict_windows(
+    let mut pools = ShardPools::default();
+    accumulate_on(
+        &mut pools,
         model,
         store,
         windows,
         scene_config,
         batch_scenes,
-        Decode::Targets,
-    ) {
+    )
+}
+
+/// [`accumulate`] on the caller's worker pools (a trainer's validation runs on the threads,
+/// and so reuses the memory, of its training shards: the same numbers).
+pub(crate) fn accumulate_on(
+    pools: &mut ShardPools,
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    windows: &[Window],
+    scene_config: &SceneConfig,
+    batch_scenes: usize,
+) -> MetricsAccumulator {
+    let mut acc = MetricsAccumulator::new();
+    let run = Forward {
+        model,
+        store,
+        windows,
+        scene_config,
+        batch_scenes,
+        decode: Decode::Targets,
+    };
+    for w in run.predict(pools) {
         acc.add_window(&w.agents, &w.truths);
     }
     acc

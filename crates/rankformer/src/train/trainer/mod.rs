@@ -19,7 +19,7 @@ use super::run_dir::RunDir;
 use super::shard_pools::ShardPools;
 use super::state::{EpochRecord, TrainState};
 use crate::model::RankFormer;
-use crate::predict::accumulate;
+use crate::predict::accumulate_on;
 
 mod budget;
 mod events;
@@ -609,12 +609,15 @@ impl<'a> Trainer<'a> {
     }
 
     /// Validation metrics: each rank evaluates its share of the windows, the sums are added.
-    fn validate(&self) -> Metrics {
+    fn validate(&mut self) -> Metrics {
         let val = &self.data.val;
         let mine = contiguous_share(&self.val_costs, self.group.rank(), self.group.size());
-        let acc = accumulate(
+        // On the training shards' threads: their heaps already hold the memory a batch needs.
+        let scored = self.average.as_ref().map_or(&self.store, |a| &a.store);
+        let acc = accumulate_on(
+            &mut self.shard_pools,
             &self.model,
-            self.scored_weights(),
+            scored,
             &val[mine],
             &self.data.scene,
             self.config.train.eval_batch_scenes,
