@@ -100,6 +100,29 @@ pub fn predict_windows(
     batch_scenes: usize,
     decode: Decode,
 ) -> Vec<WindowPrediction> {
+    let mut pools = ShardPools::default();
+    predict_windows_on(
+        &mut pools,
+        model,
+        store,
+        windows,
+        scene_config,
+        batch_scenes,
+        decode,
+    )
+}
+
+/// [`predict_windows`] on the caller's worker pools (a trainer's validation runs on the
+/// threads, and so reuses the memory, of its training shards: the same numbers).
+fn predict_windows_on(
+    pools: &mut ShardPools,
+    model: &RankFormer,
+    store: &ParamStore<f32>,
+    windows: &[Window],
+    scene_config: &SceneConfig,
+    batch_scenes: usize,
+    decode: Decode,
+) -> Vec<WindowPrediction> {
     let run = Forward {
         model,
         store,
@@ -108,7 +131,7 @@ pub fn predict_windows(
         batch_scenes,
         decode,
     };
-    run.predict(&mut ShardPools::default())
+    run.predict(pools)
 }
 
 /// What one prediction over a list of windows reads.
@@ -207,8 +230,7 @@ pub fn accumulate(
     )
 }
 
-/// [`accumulate`] on the caller's worker pools (a trainer's validation runs on the threads,
-/// and so reuses the memory, of its training shards: the same numbers).
+/// [`accumulate`] on the caller's worker pools ([`predict_windows_on`]).
 pub(crate) fn accumulate_on(
     pools: &mut ShardPools,
     model: &RankFormer,
@@ -218,15 +240,16 @@ pub(crate) fn accumulate_on(
     batch_scenes: usize,
 ) -> MetricsAccumulator {
     let mut acc = MetricsAccumulator::new();
-    let run = Forward {
+    let predictions = predict_windows_on(
+        pools,
         model,
         store,
         windows,
         scene_config,
         batch_scenes,
-        decode: Decode::Targets,
-    };
-    for w in run.predict(pools) {
+        Decode::Targets,
+    );
+    for w in predictions {
         acc.add_window(&w.agents, &w.truths);
     }
     acc
