@@ -95,8 +95,9 @@ impl ShardPools {
     /// even out unequal shards. Which worker ran a shard does not change its result.
     ///
     /// # Panics
-    /// If `costs` and `items` differ in length, or a pool's thread cannot be started (the
-    /// operating system refused a thread).
+    /// If `costs` and `items` differ in length, or a pool's thread or the thread that hands it
+    /// its work cannot be started (the operating system refused a thread); a panic of `f` is
+    /// passed on to the caller once every worker has stopped.
     pub fn map<T: Sync, R: Send>(
         &mut self,
         items: &[T],
