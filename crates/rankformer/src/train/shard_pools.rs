@@ -258,6 +258,34 @@ mod tests {
     }
 
     #[test]
+    fn a_panicking_shard_reaches_the_caller_after_the_others_ran() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let global = two_threads();
+        let mut pools = ShardPools::default();
+        let ran = AtomicUsize::new(0);
+        let caught = global.install(|| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                pools.map(&[0u64, 1, 2, 3], &[4, 3, 2, 1], |s, _| {
+                    if s == 0 {
+                        panic!("shard 0 fails");
+                    }
+                    ran.fetch_add(1, Ordering::SeqCst);
+                })
+            }))
+        });
+        let message = caught.expect_err("the shard's panic is the caller's");
+        assert_eq!(message.downcast_ref::<&str>(), Some(&"shard 0 fails"));
+        assert_eq!(
+            ran.load(Ordering::SeqCst),
+            3,
+            "the other worker ran shards 1-3"
+        );
+        // The pools still work after a shard panicked.
+        let again = global.install(|| pools.map(&[5, 6], &[1, 1], |_, &v| v * 2));
+        assert_eq!(again, vec![10, 12]);
+    }
+
+    #[test]
     fn one_shard_keeps_the_callers_pool() {
         let global = two_threads();
         let mut pools = ShardPools::default();
