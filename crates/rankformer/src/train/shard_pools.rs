@@ -146,8 +146,10 @@ impl ShardPools {
         // Each pool is handed its work by a plain thread of its own, which sleeps until the
         // pool is done. A rayon worker that called `install` would instead wait by stealing
         // and yielding: two such waiters beside the two busy shard threads kept four threads
-        // runnable on two cores (about 87 involuntary context switches a step and 4–14% more
-        // CPU time than one thread on an epoch; docs/benchmarks.md, session 39).
+        // runnable on two cores (about 87 involuntary context switches a step and up to 14%
+        // more CPU time than one thread on an epoch; docs/benchmarks.md, session 39). Starting
+        // and joining the two waiters costs about 0.1 ms a call on that machine, against a
+        // step of 20–50 ms.
         std::thread::scope(|scope| {
             let waiters: Vec<_> = self.pools[..workers]
                 .iter()
