@@ -206,6 +206,85 @@ fn residuals_are_the_futures_beyond_constant_velocity_and_mirrored() {
     assert!(r.iter().all(|v| v.abs() < 1e-5), "{r:?}");
 }
 
+/// A walker seen at constant velocity `(speed, 0)` m/s for the 8 observed frames who then
+/// drifts sideways, `side` metres a frame, over the 12 predicted ones.
+fn drifting(id: i64, y: f64, speed: f64, side: f64) -> WindowAgent {
+    WindowAgent {
+        id,
+        positions: (0..20)
+            .map(|t| {
+                let lateral = side * (t as f64 - 7.0).max(0.0);
+                Some([speed * 0.4 * t as f64, y + lateral])
+            })
+            .collect(),
+        target: true,
+    }
+}
+
+/// Two drifting walkers, 1.2 m/s and 0.3 m/s (whose unit is the floor, 0.5 m/s).
+fn two_speeds() -> (Window, [f64; 2]) {
+    let w = Window {
+        agents: vec![drifting(0, 0.0, 1.2, 0.05), drifting(1, 3.0, 0.3, -0.04)],
+        ..window(0, 1)
+    };
+    (w, [1.2, 0.5])
+}
+
+#[test]
+fn speed_anchors_are_in_units_of_each_agents_speed() {
+    let cfg = ModelConfig {
+        trajectory_base: TrajectoryBase::LastPosition,
+        speed_residuals: true,
+        speed_anchors: true,
+        ..small(Anchors::KmeansAssigned)
+    };
+    assert_eq!(cfg.validate(), Ok(()));
+    let mut store = ParamStore::new();
+    let model = RankFormer::new(&mut store, &cfg, &mut ChaCha8Rng::seed_from_u64(1));
+    let id = model.anchors().unwrap();
+    let (w, units) = two_speeds();
+    let x = input(&w);
+    let before = forward(&store, &model, &x);
+    let a = some_anchors(3, 12);
+    *store.get_mut(id) = a.clone();
+    let after = forward(&store, &model, &x);
+    let (tb, ta) = (before.traj.value().data(), after.traj.value().data());
+    let per_agent = 3 * 24;
+    let winners = after
+        .winner_paths
+        .expect("assigned anchors decide the winners");
+    for (f, (b, v)) in tb.iter().zip(ta).enumerate() {
+        let expected = a.data()[f % per_agent] * units[f / per_agent];
+        assert!(
+            (v - b - expected).abs() < 1e-4,
+            "element {f}: {v} − {b} ≠ {expected}"
+        );
+        // With the last position as the base, the winner paths are the scaled anchors.
+        assert!((winners.data()[f] - expected).abs() < 1e-4, "winner {f}");
+    }
+
+    // The k-means rows are the metre residuals divided by the same units.
+    let metres = base_residuals(
+        std::slice::from_ref(&w),
+        &SceneConfig::default(),
+        &ModelConfig {
+            speed_anchors: false,
+            ..cfg.clone()
+        },
+        false,
+    );
+    let speed = base_residuals(&[w], &SceneConfig::default(), &cfg, false);
+    assert_eq!(metres.len(), 2 * 24);
+    assert!(metres.iter().any(|v| v.abs() > 0.1), "the walkers drift");
+    for (j, (m, s)) in metres.iter().zip(&speed).enumerate() {
+        let unit = units[j / 24];
+        assert!(
+            (s * unit - m).abs() < 1e-4,
+            "row value {j}: {s} × {unit} ≠ {m}"
+        );
+    }
+}
+
 #[test]
 fn training_sets_the_anchors_from_the_data_and_keeps_them_frozen() {
     let train_windows: Vec<Window> = (0..12).map(|s| window(s, 3)).collect();

@@ -483,6 +483,24 @@ mod gradcheck {
         }
     }
 
+    /// Anchors in units of each agent's speed (`model.speed_anchors`): mode `k` is the base
+    /// plus `σ_i·(a_k + r_ik)`.
+    #[test]
+    fn whole_loss_with_speed_anchors() {
+        for anchors in [
+            rankformer::anchors::Anchors::Kmeans,
+            rankformer::anchors::Anchors::KmeansAssigned,
+        ] {
+            check_config(&ModelConfig {
+                anchors,
+                speed_anchors: true,
+                speed_residuals: true,
+                agent_frame: rankformer::AgentFrame::Heading,
+                ..tiny(true)
+            });
+        }
+    }
+
     #[test]
     fn whole_loss_with_the_options_off_the_default() {
         check_config(&ModelConfig {

@@ -14,7 +14,7 @@ use trajdata::window::Window;
 
 use crate::config::{ModelConfig, TrajectoryBase};
 use crate::input::{Decode, ModelInput};
-use crate::model::constant_velocity_base;
+use crate::model::{constant_velocity_base, residual_units};
 
 /// The name of the anchors in a parameter store and a checkpoint (`[K, 2·T_pred]`, frozen:
 /// the network reads them as constants, so no gradient or weight decay moves them).
@@ -49,7 +49,8 @@ impl Anchors {
 const LLOYD_ITERATIONS: usize = 50;
 
 /// The training targets' futures relative to the trajectory base, in the agent frame and
-/// its units (divided by the frame scale): one row of `2·T_pred` values per target, and with
+/// its units (divided by the frame scale; under `model.speed_anchors` also by each agent's
+/// residual unit `σ_i`): one row of `2·T_pred` values per target, and with
 /// `mirror` each row's reflection (`y ↦ −y`) too, the symmetry the augmentation trains.
 pub fn base_residuals(
     windows: &[Window],
@@ -68,12 +69,14 @@ pub fn base_residuals(
             }
             TrajectoryBase::LastPosition => Tensor::zeros(&[x.real_agents(), 1, pred, 2]),
         };
+        let units = model.speed_anchors.then(|| residual_units(&x));
         let (future, base) = (x.future.data(), base.data());
         for mi in (0..x.real_agents()).filter(|&mi| x.target[mi]) {
             let scale = x.frame_scale[x.real[mi]];
+            let unit = units.as_ref().map_or(1.0, |u| u.data()[mi]);
             let at = mi * pred * 2;
             let row: Vec<f64> = (0..pred * 2)
-                .map(|j| future[at + j] / scale - base[at + j])
+                .map(|j| (future[at + j] / scale - base[at + j]) / unit)
                 .collect();
             if mirror {
                 rows.extend(

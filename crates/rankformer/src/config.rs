@@ -83,6 +83,12 @@ pub struct ModelConfig {
     /// Not in the paper: whether each mode is a residual to a k-means prototype of the
     /// training futures (`decoder.anchors`), and which mode a target trains.
     pub anchors: Anchors,
+    /// Not in the paper: with `anchors` and `speed_residuals`, the anchors are in the
+    /// residuals' units (each agent's observed speed `σ_i`, EigenTrajectory's and
+    /// SingularTrajectory's scale-normalised space): mode `k` is the base plus
+    /// `σ_i·(a_k + r_ik)`, and the k-means runs over the futures' residuals divided by `σ_i`.
+    /// Off (the default): the anchors are in the agent frame's units, added to the base.
+    pub speed_anchors: bool,
     /// Not in the paper: predict every window also reflected (`y → −y`) and average the two
     /// predictions, modes paired by distance (`crate::mirror_average`). Inference only:
     /// predictions become exactly equivariant to a reflection of the scene, at twice the
@@ -189,6 +195,14 @@ impl ModelConfig {
                 "speed_residuals",
                 "agent_frame = \"heading_speed\" already measures every length in units of the \
                  agent's speed; use one or the other"
+                    .into(),
+            );
+        }
+        if self.speed_anchors && !(self.speed_residuals && self.anchors.on()) {
+            return bad(
+                "speed_anchors",
+                "anchors in units of the agent's speed need anchored modes (anchors = \"kmeans\" \
+                 or \"kmeans_assigned\") and speed_residuals = true"
                     .into(),
             );
         }
@@ -378,6 +392,7 @@ impl Default for ModelConfig {
             neighbours: 0,
             decoder_query: DecoderQuery::LastState,
             anchors: Anchors::None,
+            speed_anchors: false,
             mirror_average: false,
             speed_residuals: false,
             neighbour_dropout: 0.0,
@@ -437,6 +452,21 @@ mod tests {
         assert!(error(|c| c.neighbour_dropout = 1.0).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.dropout = 1.0).starts_with("model.dropout:"));
+        assert!(error(|c| c.speed_anchors = true).starts_with("model.speed_anchors:"));
+        assert!(
+            error(|c| {
+                c.speed_anchors = true;
+                c.anchors = Anchors::Kmeans;
+            })
+            .starts_with("model.speed_anchors:")
+        );
+        let speed_anchored = ModelConfig {
+            speed_anchors: true,
+            speed_residuals: true,
+            anchors: Anchors::Kmeans,
+            ..ModelConfig::default()
+        };
+        assert_eq!(speed_anchored.validate(), Ok(()));
         assert!(error(|c| c.residual_basis = 13).starts_with("model.residual_basis: 13 basis"));
         let steps = error(|c| {
             c.residual_basis = 4;

@@ -68,7 +68,7 @@ pub(crate) fn constant_velocity_base<T: Float>(
 
 /// `[M, 1, 1, 1]`: each decoded agent's mean observed speed `σ_i` (at least
 /// [`MIN_SCALE_SPEED`]), the unit of its residuals under `model.speed_residuals`.
-fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
+pub(crate) fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
     let (t, ld) = (input.obs, input.local.data());
     Tensor::from_fn(&[input.real.len(), 1, 1, 1], |mi| {
         let slot = input.real[mi];
@@ -100,7 +100,8 @@ pub(crate) fn on_trajectory_base<T: Float>(
 }
 
 /// `[M, K, T_pred, 2]`: each decoded agent's trajectory base plus every anchor (`a`,
-/// `[1, K, T_pred, 2]`), in its frame's units.
+/// `[1, K, T_pred, 2]`), in its frame's units; under `model.speed_anchors` each anchor times
+/// the agent's [`residual_units`].
 fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<T>) -> Tensor<T> {
     let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
     let base = match cfg.trajectory_base {
@@ -109,10 +110,12 @@ fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<
         }
         TrajectoryBase::LastPosition => Tensor::zeros(&[m, 1, pred, 2]),
     };
+    let units = cfg.speed_anchors.then(|| residual_units(input));
     let (bd, ad) = (base.data(), a.data());
     Tensor::from_fn(&[m, k, pred, 2], |f| {
         let (mi, rest) = (f / (k * pred * 2), f % (pred * 2));
-        bd[mi * pred * 2 + rest] + ad[f % (k * pred * 2)]
+        let unit = units.as_ref().map_or(T::from_f64(1.0), |u| u.data()[mi]);
+        bd[mi * pred * 2 + rest] + ad[f % (k * pred * 2)] * unit
     })
 }
 
@@ -227,7 +230,12 @@ impl RankFormer {
             if cfg.anchors == Anchors::KmeansAssigned {
                 out.winner_paths = Some(anchored_base(cfg, input, a.value()));
             }
-            out.traj = out.traj.add(&a);
+            let offsets = if cfg.speed_anchors {
+                a.mul(&p.constant(residual_units(input)))
+            } else {
+                a
+            };
+            out.traj = out.traj.add(&offsets);
         }
         if cfg.agent_frame == AgentFrame::HeadingSpeed {
             // Displacements come out in units of each agent's speed σ_i; back to the data's.
