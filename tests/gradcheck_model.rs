@@ -234,16 +234,18 @@ mod gradcheck {
         } else {
             input()
         };
-        check_on(config, distance, mixing, diversity, x);
+        check_on(config, distance, mixing, diversity, x, 0.0);
     }
 
-    /// [`check_full`] on the input `x`.
+    /// [`check_full`] on the input `x`, each target weighted under `train.window_balance =
+    /// balance`.
     fn check_on(
         config: &ModelConfig,
         distance: rankformer::DistanceSpec,
         mixing: rankformer::Mixing,
         diversity: Option<(f64, f64)>,
         x: ModelInput<f64>,
+        balance: f64,
     ) {
         let (mut store, model) = model_of(config);
         // Biases start at zero, and zero-valued inputs (padding, the last observed position,
@@ -290,7 +292,10 @@ mod gradcheck {
             |v: &[Var<f64>]| {
                 let p = Binding::from_vars(v[0].tape(), v.to_vec(), Mode::Eval);
                 let out = model.forward(&p, &x);
-                let loss = rankformer_loss(&out, &x, mixing, 1.0, distance, None).total;
+                let loss = rankformer::rankformer_loss_balanced(
+                    &out, &x, mixing, 1.0, distance, None, balance,
+                )
+                .total;
                 match diversity {
                     None => loss,
                     Some((w, sigma)) => loss
@@ -422,6 +427,35 @@ mod gradcheck {
             0.2.into(),
             None,
             input_with_a_partial_target(),
+            0.0,
+        );
+    }
+
+    /// Targets weighted by their window's target count (`train.window_balance`): the two
+    /// scenes' targets weigh differently.
+    #[test]
+    fn whole_loss_with_window_balance() {
+        let mut x = input();
+        // Scene 0's second walker only as context: one target there, two in scene 1.
+        x.target[1] = false;
+        let per_scene: Vec<usize> = (0..x.scenes)
+            .map(|s| {
+                (0..x.real_agents())
+                    .filter(|&mi| x.target[mi] && x.real[mi] / x.agents == s)
+                    .count()
+            })
+            .collect();
+        assert!(
+            per_scene[0] != per_scene[1],
+            "the scenes' target counts differ: {per_scene:?}"
+        );
+        check_on(
+            &tiny(true),
+            rankformer::TrajDistance::L2.into(),
+            0.2.into(),
+            None,
+            x,
+            0.7,
         );
     }
 

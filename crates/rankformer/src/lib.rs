@@ -38,5 +38,8 @@ pub use input::{
     AgentFrame, Decode, MIN_ALIGN_SPEED, MIN_SCALE_SPEED, ModelInput, observed_speed,
     observed_velocity,
 };
-pub use loss::{DistanceSpec, Loss, Mixing, TrajDistance, nearest_count, rankformer_loss};
+pub use loss::{
+    DistanceSpec, Loss, Mixing, TrajDistance, nearest_count, rankformer_loss,
+    rankformer_loss_balanced,
+};
 pub use model::{ModelOutput, RankFormer, SpatialLayer, SpatialTrace};

@@ -108,6 +108,38 @@ pub fn rankformer_loss<T: Float>(
     distance: impl Into<DistanceSpec>,
     ranker_temperature: Option<f64>,
 ) -> Loss<T> {
+    rankformer_loss_balanced(out, input, mixing, alpha, distance, ranker_temperature, 0.0)
+}
+
+/// The weight of a window of `targets` targets in a batch's loss under `train.window_balance
+/// = b`: `targets^(1 − b)` (each of its targets weighs `targets^(−b)`). `b = 0`: its target
+/// count (every target counts the same); `b = 1`: 1 (every window counts the same).
+pub fn window_mass(targets: usize, balance: f64) -> f64 {
+    (targets as f64).powf(1.0 - balance)
+}
+
+/// [`rankformer_loss`] with each target weighted by `n^(−balance)`, `n` the targets of its
+/// scene in the batch (weights of mean 1 over the batch's targets), in `L_traj` and
+/// `L_prob` alike: `balance = 0` is the plain mean over targets (the paper's), `balance = 1`
+/// the mean over scenes of each scene's mean, so that a crowd's many targets do not outweigh
+/// a sparse scene's few.
+///
+/// # Panics
+/// As [`rankformer_loss`]; also if `balance` is not in `[0, 1]`.
+#[track_caller]
+pub fn rankformer_loss_balanced<T: Float>(
+    out: &ModelOutput<T>,
+    input: &ModelInput<T>,
+    mixing: impl Into<Mixing>,
+    alpha: f64,
+    distance: impl Into<DistanceSpec>,
+    ranker_temperature: Option<f64>,
+    balance: f64,
+) -> Loss<T> {
+    assert!(
+        (0.0..=1.0).contains(&balance),
+        "rankformer_loss: window balance {balance} is not in [0, 1]"
+    );
     let distance = distance.into();
     let Mixing {
         eps,
@@ -235,6 +267,19 @@ pub fn rankformer_loss<T: Float>(
             }
         })
     };
+    let (q, r) = if balance == 0.0 {
+        (q, r)
+    } else {
+        let w = target_weights(input, &targets, balance);
+        let by_target = |t: Tensor<T>| {
+            let mut t = t;
+            for (f, v) in t.data_mut().iter_mut().enumerate() {
+                *v = *v * T::from_f64(w[f / k]);
+            }
+            t
+        };
+        (by_target(q), by_target(r))
+    };
     let q = d.constant_like(q);
     let r = d.constant_like(r);
     let l_traj = d.mul(&q).sum(&[1], false).mean_all();
@@ -246,6 +291,22 @@ pub fn rankformer_loss<T: Float>(
         total,
         prob_term: l_prob,
     }
+}
+
+/// Each of `targets` (decoded agents) weighted by `n^(−balance)`, `n` the targets of its
+/// scene among them, scaled to a mean of 1.
+fn target_weights<T: Float>(input: &ModelInput<T>, targets: &[usize], balance: f64) -> Vec<f64> {
+    let scene = |mi: usize| input.real[mi] / input.agents.max(1);
+    let mut per_scene = vec![0usize; input.scenes.max(1)];
+    for &mi in targets {
+        per_scene[scene(mi)] += 1;
+    }
+    let raw: Vec<f64> = targets
+        .iter()
+        .map(|&mi| (per_scene[scene(mi)] as f64).powf(-balance))
+        .collect();
+    let mean = raw.iter().sum::<f64>() / raw.len() as f64;
+    raw.iter().map(|w| w / mean).collect()
 }
 
 /// Per target (rows `targets` of `paths` `[M, K, P, 2]` and `future` `[M, P, 2]`): the mode

@@ -80,6 +80,12 @@ pub struct TrainConfig {
     /// backwards, or one whose paced version has too few targets, keeps the recorded pace.
     /// 1 (the default): no change of pace.
     pub pace_augment: f64,
+    /// Not in the paper: each training target's weight in the loss is `n^(−window_balance)`,
+    /// `n` the targets of its window (`crate::loss::rankformer_loss_balanced`; each shard's
+    /// and rank's share of the batch weighted alike), so that the crowds of a dense recording
+    /// do not outweigh the few walkers of a sparse one. 0 (the default, the paper's): every
+    /// target counts the same; 1: every window counts the same.
+    pub window_balance: f64,
     /// Not in the paper: the fewest future frames of a partial training target
     /// (`trajdata::partial`): an agent seen in every observed frame of a training window who
     /// leaves the view after at least this many future frames is trained on those frames.
@@ -153,6 +159,7 @@ impl Default for TrainConfig {
             scale_augment: 1.0,
             pace_augment: 1.0,
             partial_targets: 0,
+            window_balance: 0.0,
             min_targets: None,
             reverse_augment: 0.0,
             obs_noise: 0.0,
@@ -302,6 +309,13 @@ impl TrainConfig {
                 "obs_noise",
                 "must lie in [0, 10] (the standard deviation of the noise, in the data's length \
                  units; 0: none)",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.window_balance) {
+            return bad(
+                "window_balance",
+                "is not an exponent in [0, 1] (0: every target counts the same, 1: every \
+                 window)",
             );
         }
         if !(1..=MAX_NOISE_EXACT).contains(&self.obs_noise_exact) {

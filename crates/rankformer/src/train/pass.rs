@@ -13,7 +13,7 @@ use super::config::TrainConfig;
 use crate::config::ModelConfig;
 use crate::diversity::{Diversity, diversity_term};
 use crate::input::{Decode, ModelInput};
-use crate::loss::{DistanceSpec, Mixing, rankformer_loss};
+use crate::loss::{DistanceSpec, Mixing, rankformer_loss_balanced};
 use crate::model::RankFormer;
 
 /// The training input of `windows`, each moved as its [`Transform`] says, batched with the
@@ -54,6 +54,8 @@ pub(crate) struct LossSpec {
     pub ranker_temperature: Option<f64>,
     /// The diversity term, if any (added to `L`).
     pub diversity: Option<Diversity>,
+    /// `train.window_balance`: each target weighted by `n^(−b)`, `n` its window's targets.
+    pub window_balance: f64,
     /// What is descended.
     pub descend: Descend,
 }
@@ -67,6 +69,7 @@ impl LossSpec {
             distance: train.distance(),
             ranker_temperature: train.ranker_temperature,
             diversity: train.diversity(),
+            window_balance: train.window_balance,
             descend,
         }
     }
@@ -96,13 +99,14 @@ pub(crate) fn forward_backward(
     let tape = Tape::new();
     let p = store.bind(&tape, Mode::Train { seed });
     let out = model.forward(&p, x);
-    let mut loss = rankformer_loss(
+    let mut loss = rankformer_loss_balanced(
         &out,
         x,
         spec.mixing,
         spec.alpha,
         spec.distance,
         spec.ranker_temperature,
+        spec.window_balance,
     );
     if let Some(div) = spec.diversity {
         let term = diversity_term(&out, x, div.sigma).mul_scalar(div.weight as f32);
