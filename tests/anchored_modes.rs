@@ -9,8 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use rankformer::anchors::{ANCHORS_PARAM, Anchors, base_residuals, kmeans};
 use rankformer::train::{RunConfig, RunDir, TrainData, checkpoint::load_model, train};
 use rankformer::{
-    AgentFrame, Decode, ModelConfig, ModelInput, ModelOutput, RankFormer, TrajDistance,
-    TrajectoryBase, rankformer_loss,
+    AgentFrame, Decode, ModelConfig, ModelInput, ModelOutput, RankFormer, ResidualUnit,
+    TrajDistance, TrajectoryBase, rankformer_loss,
 };
 use trajdata::batch::batch;
 use trajdata::scene::{SceneConfig, scene};
@@ -324,4 +324,68 @@ fn training_sets_the_anchors_from_the_data_and_keeps_them_frozen() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Under `residual_unit = "base_speed"` the unit is the constant-velocity base's speed (the
+/// last observed step's), not the mean observed speed: for a walker speeding up over the
+/// observed frames the two differ.
+#[test]
+fn base_speed_units_are_the_last_observed_steps_speed() {
+    let speeding = WindowAgent {
+        id: 0,
+        positions: (0..20)
+            .map(|t| {
+                let t = t as f64;
+                let along = if t <= 7.0 {
+                    0.1 * t * t
+                } else {
+                    4.9 + 1.3 * (t - 7.0)
+                };
+                Some([along, 0.05 * (t - 7.0).max(0.0)])
+            })
+            .collect(),
+        target: true,
+    };
+    let w = Window {
+        agents: vec![speeding, drifting(1, 3.0, 0.3, -0.04)],
+        ..window(0, 1)
+    };
+    let base = ModelConfig {
+        speed_residuals: true,
+        speed_anchors: true,
+        ..small(Anchors::Kmeans)
+    };
+    let unit = |residual_unit| {
+        let cfg = ModelConfig {
+            residual_unit,
+            ..base.clone()
+        };
+        base_residuals(
+            std::slice::from_ref(&w),
+            &SceneConfig::default(),
+            &cfg,
+            false,
+        )
+    };
+    let metres = base_residuals(
+        std::slice::from_ref(&w),
+        &SceneConfig::default(),
+        &ModelConfig {
+            speed_anchors: false,
+            ..base.clone()
+        },
+        false,
+    );
+    let (last, mean) = (unit(ResidualUnit::BaseSpeed), unit(ResidualUnit::MeanSpeed));
+    // The last observed step: 0.1·(49 − 36) m in 0.4 s; the slow walker at the 0.5 floor.
+    let last_speed = 0.1 * 13.0 / 0.4;
+    for (j, (m, l)) in metres.iter().zip(&last).enumerate() {
+        let u = if j < 24 { last_speed } else { 0.5 };
+        assert!((l * u - m).abs() < 1e-4, "value {j}: {l} × {u} ≠ {m}");
+    }
+    let ratio = metres[23] / mean[23];
+    assert!(
+        (ratio - last_speed).abs() > 0.5,
+        "the mean observed speed {ratio} is not the last step's"
+    );
 }

@@ -518,15 +518,23 @@ mod gradcheck {
     }
 
     /// Anchors in units of each agent's speed (`model.speed_anchors`): mode `k` is the base
-    /// plus `σ_i·(a_k + r_ik)`.
+    /// plus `σ_i·(a_k + r_ik)`, `σ_i` its mean observed speed or its base's
+    /// (`model.residual_unit`).
     #[test]
     fn whole_loss_with_speed_anchors() {
-        for anchors in [
-            rankformer::anchors::Anchors::Kmeans,
-            rankformer::anchors::Anchors::KmeansAssigned,
+        for (anchors, residual_unit) in [
+            (
+                rankformer::anchors::Anchors::Kmeans,
+                rankformer::ResidualUnit::MeanSpeed,
+            ),
+            (
+                rankformer::anchors::Anchors::KmeansAssigned,
+                rankformer::ResidualUnit::BaseSpeed,
+            ),
         ] {
             check_config(&ModelConfig {
                 anchors,
+                residual_unit,
                 speed_anchors: true,
                 speed_residuals: true,
                 agent_frame: rankformer::AgentFrame::Heading,

@@ -69,7 +69,7 @@ pub fn base_residuals(
             }
             TrajectoryBase::LastPosition => Tensor::zeros(&[x.real_agents(), 1, pred, 2]),
         };
-        let units = model.speed_anchors.then(|| residual_units(&x));
+        let units = model.speed_anchors.then(|| residual_units(model, &x));
         let (future, base) = (x.future.data(), base.data());
         for mi in (0..x.real_agents()).filter(|&mi| x.target[mi]) {
             let scale = x.frame_scale[x.real[mi]];

@@ -100,6 +100,9 @@ pub struct ModelConfig {
     /// being bounded by what the normalised decoder features reach; the inputs stay in the
     /// data's units. Off: residuals in the data's units.
     pub speed_residuals: bool,
+    /// Not in the paper: which speed `σ_i` measures the residuals under `speed_residuals`
+    /// (and the anchors under `speed_anchors`).
+    pub residual_unit: ResidualUnit,
     /// Not in the paper: with the one-token-per-mode decoder, each mode has its own output
     /// layer in the decoder head (`decoder.head.2`, `[K, 2·T_pred, ffn]`), the hidden layer
     /// shared — fixed output slots, as the own-states MLP's — instead of one output layer
@@ -354,6 +357,20 @@ pub enum Architecture {
     OwnMlp,
 }
 
+/// The speed `σ_i` (at least [`crate::input::MIN_SCALE_SPEED`]) that is the unit of each
+/// decoded agent's residuals under `model.speed_residuals`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResidualUnit {
+    /// The mean of the agent's observed speeds `|v_t|`.
+    #[default]
+    MeanSpeed,
+    /// The speed of the constant-velocity base (`ModelInput::base_velocity`, the last
+    /// observed step's under `velocity_steps = 1`): SingularTrajectory's normaliser, so the
+    /// whole prediction scales with what constant velocity extrapolates.
+    BaseSpeed,
+}
+
 /// The base trajectory the decoder's displacements are relative to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -395,6 +412,7 @@ impl Default for ModelConfig {
             speed_anchors: false,
             mirror_average: false,
             speed_residuals: false,
+            residual_unit: ResidualUnit::MeanSpeed,
             neighbour_dropout: 0.0,
             dropout: 0.0,
             mode_heads: false,

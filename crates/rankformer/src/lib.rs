@@ -32,7 +32,8 @@ pub mod shipped;
 pub mod train;
 
 pub use config::{
-    Architecture, DecoderKind, DecoderQuery, MAX_MODES, MAX_PARAMETERS, ModelConfig, TrajectoryBase,
+    Architecture, DecoderKind, DecoderQuery, MAX_MODES, MAX_PARAMETERS, ModelConfig, ResidualUnit,
+    TrajectoryBase,
 };
 pub use input::{
     AgentFrame, Decode, MIN_ALIGN_SPEED, MIN_SCALE_SPEED, ModelInput, observed_speed,

@@ -13,7 +13,7 @@ use rand::Rng;
 use trajdata::scene::STATE_DIM;
 
 use crate::anchors::{ANCHORS_PARAM, Anchors};
-use crate::config::{Architecture, ModelConfig, TrajectoryBase};
+use crate::config::{Architecture, ModelConfig, ResidualUnit, TrajectoryBase};
 use crate::input::{AgentFrame, MIN_SCALE_SPEED, ModelInput, observed_speed};
 use crate::own_mlp::OwnMlp;
 
@@ -66,14 +66,20 @@ pub(crate) fn constant_velocity_base<T: Float>(
     })
 }
 
-/// `[M, 1, 1, 1]`: each decoded agent's mean observed speed `σ_i` (at least
-/// [`MIN_SCALE_SPEED`]), the unit of its residuals under `model.speed_residuals`.
-pub(crate) fn residual_units<T: Float>(input: &ModelInput<T>) -> Tensor<T> {
-    let (t, ld) = (input.obs, input.local.data());
+/// `[M, 1, 1, 1]`: each decoded agent's speed `σ_i` (`model.residual_unit`: its mean observed
+/// speed, or its constant-velocity base's), at least [`MIN_SCALE_SPEED`]: the unit of its
+/// residuals under `model.speed_residuals`.
+pub(crate) fn residual_units<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>) -> Tensor<T> {
+    let (t, ld, vd) = (input.obs, input.local.data(), input.base_velocity.data());
     Tensor::from_fn(&[input.real.len(), 1, 1, 1], |mi| {
-        let slot = input.real[mi];
-        let states = &ld[slot * t * STATE_DIM..(slot + 1) * t * STATE_DIM];
-        let speed = observed_speed(states, &input.obs_mask[slot * t..(slot + 1) * t]);
+        let speed = match cfg.residual_unit {
+            ResidualUnit::MeanSpeed => {
+                let slot = input.real[mi];
+                let states = &ld[slot * t * STATE_DIM..(slot + 1) * t * STATE_DIM];
+                observed_speed(states, &input.obs_mask[slot * t..(slot + 1) * t])
+            }
+            ResidualUnit::BaseSpeed => vd[mi * 2].to_f64().hypot(vd[mi * 2 + 1].to_f64()),
+        };
         T::from_f64(speed.max(MIN_SCALE_SPEED))
     })
 }
@@ -90,7 +96,7 @@ pub(crate) fn on_trajectory_base<T: Float>(
 ) -> Var<T> {
     let mut traj = residuals;
     if cfg.speed_residuals {
-        traj = traj.mul(&p.constant(residual_units(input)));
+        traj = traj.mul(&p.constant(residual_units(cfg, input)));
     }
     if cfg.trajectory_base == TrajectoryBase::ConstantVelocity {
         let base = constant_velocity_base(&input.base_velocity, cfg.pred, cfg.dt);
@@ -110,7 +116,7 @@ fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<
         }
         TrajectoryBase::LastPosition => Tensor::zeros(&[m, 1, pred, 2]),
     };
-    let units = cfg.speed_anchors.then(|| residual_units(input));
+    let units = cfg.speed_anchors.then(|| residual_units(cfg, input));
     let (bd, ad) = (base.data(), a.data());
     Tensor::from_fn(&[m, k, pred, 2], |f| {
         let (mi, rest) = (f / (k * pred * 2), f % (pred * 2));
@@ -231,7 +237,7 @@ impl RankFormer {
                 out.winner_paths = Some(anchored_base(cfg, input, a.value()));
             }
             let offsets = if cfg.speed_anchors {
-                a.mul(&p.constant(residual_units(input)))
+                a.mul(&p.constant(residual_units(cfg, input)))
             } else {
                 a
             };
