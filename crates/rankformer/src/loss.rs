@@ -274,7 +274,7 @@ pub fn rankformer_loss_balanced<T: Float>(
         let by_target = |t: Tensor<T>| {
             let mut t = t;
             for (f, v) in t.data_mut().iter_mut().enumerate() {
-                *v = *v * T::from_f64(w[f / k]);
+                *v *= T::from_f64(w[f / k]);
             }
             t
         };
