@@ -230,6 +230,20 @@ fn two_speeds() -> (Window, [f64; 2]) {
     (w, [1.2, 0.5])
 }
 
+/// `w`'s k-means rows under `cfg` with the anchors in metres (`speed_anchors` off).
+fn metre_residuals(w: &Window, cfg: &ModelConfig) -> Vec<f64> {
+    let metric = ModelConfig {
+        speed_anchors: false,
+        ..cfg.clone()
+    };
+    base_residuals(
+        std::slice::from_ref(w),
+        &SceneConfig::default(),
+        &metric,
+        false,
+    )
+}
+
 #[test]
 fn speed_anchors_are_in_units_of_each_agents_speed() {
     let cfg = ModelConfig {
@@ -264,15 +278,7 @@ fn speed_anchors_are_in_units_of_each_agents_speed() {
     }
 
     // The k-means rows are the metre residuals divided by the same units.
-    let metres = base_residuals(
-        std::slice::from_ref(&w),
-        &SceneConfig::default(),
-        &ModelConfig {
-            speed_anchors: false,
-            ..cfg.clone()
-        },
-        false,
-    );
+    let metres = metre_residuals(&w, &cfg);
     let speed = base_residuals(&[w], &SceneConfig::default(), &cfg, false);
     assert_eq!(metres.len(), 2 * 24);
     assert!(metres.iter().any(|v| v.abs() > 0.1), "the walkers drift");
@@ -367,15 +373,7 @@ fn base_speed_units_are_the_last_observed_steps_speed() {
             false,
         )
     };
-    let metres = base_residuals(
-        std::slice::from_ref(&w),
-        &SceneConfig::default(),
-        &ModelConfig {
-            speed_anchors: false,
-            ..base.clone()
-        },
-        false,
-    );
+    let metres = metre_residuals(&w, &base);
     let (last, mean) = (unit(ResidualUnit::BaseSpeed), unit(ResidualUnit::MeanSpeed));
     // The last observed step: 0.1·(49 − 36) m in 0.4 s; the slow walker at the 0.5 floor.
     let last_speed = 0.1 * 13.0 / 0.4;
