@@ -267,6 +267,17 @@ impl ModelConfig {
                 format!("{} is not a positive number of seconds", self.dt),
             );
         }
+        let bias = self.bias_parameter_estimate();
+        if bias > MAX_PARAMETERS as f64 {
+            return bad(
+                "bias_hidden",
+                format!(
+                    "{} hidden units in each relative-bias MLP describe about {bias:.2e} \
+                     parameters; at most {:.2e}",
+                    self.bias_hidden, MAX_PARAMETERS as f64
+                ),
+            );
+        }
         let params = self.parameter_estimate();
         if params > MAX_PARAMETERS as f64 {
             return bad(
@@ -309,7 +320,16 @@ impl ModelConfig {
         let blocks = 2.0 * self.enc_layers as f64 + self.dec_layers as f64 + 3.0;
         let io = (self.k as f64 + 2.0 * self.pred as f64 + 16.0 * self.obs as f64) * (d + f)
             + self.k as f64 * 2.0 * self.pred as f64 * f;
-        blocks * block + io + 4.0 * d * d
+        blocks * block + io + 4.0 * d * d + self.bias_parameter_estimate()
+    }
+
+    /// An upper estimate of the relative-bias MLPs' parameters (`7 → h → H` in every encoder
+    /// layer's spatial block, `7 → h → H` and `d → h → H` in the ranker; `h = bias_hidden`),
+    /// in `f64`.
+    fn bias_parameter_estimate(&self) -> f64 {
+        let (h, heads) = (self.bias_hidden as f64, self.heads as f64);
+        let widest = (self.d_model as f64).max(trajdata::scene::STATE_DIM as f64);
+        (self.enc_layers as f64 + 2.0) * ((widest + 1.0) * h + (h + 1.0) * heads)
     }
 }
 
@@ -471,6 +491,8 @@ mod tests {
         assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.dropout = 1.0).starts_with("model.dropout:"));
         assert!(error(|c| c.speed_anchors = true).starts_with("model.speed_anchors:"));
+        // (The fuzz campaign's case: a bias MLP of 2³⁰ hidden units, 120 GB to build.)
+        assert!(error(|c| c.bias_hidden = 1 << 30).starts_with("model.bias_hidden:"));
         assert!(
             error(|c| {
                 c.speed_anchors = true;
