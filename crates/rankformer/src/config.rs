@@ -491,7 +491,7 @@ mod tests {
         assert!(error(|c| c.neighbour_dropout = -0.1).starts_with("model.neighbour_dropout:"));
         assert!(error(|c| c.dropout = 1.0).starts_with("model.dropout:"));
         assert!(error(|c| c.speed_anchors = true).starts_with("model.speed_anchors:"));
-        // (The fuzz campaign's case: a bias MLP of 2³⁰ hidden units, 120 GB to build.)
+        // (The fuzz campaign found one of 2³² hidden units: a 120 GB allocation at build.)
         assert!(error(|c| c.bias_hidden = 1 << 30).starts_with("model.bias_hidden:"));
         assert!(
             error(|c| {
