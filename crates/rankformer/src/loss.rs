@@ -271,8 +271,7 @@ pub fn rankformer_loss_balanced<T: Float>(
         (q, r)
     } else {
         let w = target_weights(input, &targets, balance);
-        let by_target = |t: Tensor<T>| {
-            let mut t = t;
+        let by_target = |mut t: Tensor<T>| {
             for (f, v) in t.data_mut().iter_mut().enumerate() {
                 *v *= T::from_f64(w[f / k]);
             }

@@ -106,9 +106,14 @@ pub(crate) fn on_trajectory_base<T: Float>(
 }
 
 /// `[M, K, T_pred, 2]`: each decoded agent's trajectory base plus every anchor (`a`,
-/// `[1, K, T_pred, 2]`), in its frame's units; under `model.speed_anchors` each anchor times
-/// the agent's [`residual_units`].
-fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<T>) -> Tensor<T> {
+/// `[1, K, T_pred, 2]`), in its frame's units; with `units` (`[M, 1, 1, 1]`, the agents'
+/// [`residual_units`] under `model.speed_anchors`) each anchor times the agent's unit.
+fn anchored_base<T: Float>(
+    cfg: &ModelConfig,
+    input: &ModelInput<T>,
+    a: &Tensor<T>,
+    units: Option<&Tensor<T>>,
+) -> Tensor<T> {
     let (m, k, pred) = (input.real_agents(), cfg.k, cfg.pred);
     let base = match cfg.trajectory_base {
         TrajectoryBase::ConstantVelocity => {
@@ -116,11 +121,10 @@ fn anchored_base<T: Float>(cfg: &ModelConfig, input: &ModelInput<T>, a: &Tensor<
         }
         TrajectoryBase::LastPosition => Tensor::zeros(&[m, 1, pred, 2]),
     };
-    let units = cfg.speed_anchors.then(|| residual_units(cfg, input));
     let (bd, ad) = (base.data(), a.data());
     Tensor::from_fn(&[m, k, pred, 2], |f| {
         let (mi, rest) = (f / (k * pred * 2), f % (pred * 2));
-        let unit = units.as_ref().map_or(T::from_f64(1.0), |u| u.data()[mi]);
+        let unit = units.map_or(T::from_f64(1.0), |u| u.data()[mi]);
         bd[mi * pred * 2 + rest] + ad[f % (k * pred * 2)] * unit
     })
 }
@@ -233,13 +237,13 @@ impl RankFormer {
         if let Some(id) = self.anchors {
             // A parameter (its gradient is the loss's), that training keeps frozen.
             let a = p.var(id).reshape(&[1, cfg.k, cfg.pred, 2]);
+            let units = cfg.speed_anchors.then(|| residual_units(cfg, input));
             if cfg.anchors == Anchors::KmeansAssigned {
-                out.winner_paths = Some(anchored_base(cfg, input, a.value()));
+                out.winner_paths = Some(anchored_base(cfg, input, a.value(), units.as_ref()));
             }
-            let offsets = if cfg.speed_anchors {
-                a.mul(&p.constant(residual_units(cfg, input)))
-            } else {
-                a
+            let offsets = match units {
+                Some(u) => a.mul(&p.constant(u)),
+                None => a,
             };
             out.traj = out.traj.add(&offsets);
         }

@@ -148,22 +148,16 @@ impl Trainer<'_> {
             .filter(|&(_, r)| r == self.group.rank())
             .map(|(at, _)| at)
             .collect();
-        // What each window weighs in the batch's loss: its targets, or under
-        // `train.window_balance` its `window_mass` (the same figure at 0).
-        let mass = |at: usize| {
-            if t.window_balance == 0.0 {
-                counts[at] as f64
-            } else {
-                window_mass(counts[at], t.window_balance)
-            }
-        };
-        let batch_targets: f64 = (0..counts.len()).map(mass).sum();
-        let local_targets: f64 = mine.iter().map(|&at| mass(at)).sum();
+        // What each window weighs in the batch's loss: its targets (exactly, at the default
+        // `train.window_balance = 0`), or its `window_mass`.
+        let mass = |at: usize| window_mass(counts[at], t.window_balance);
+        let batch_mass: f64 = (0..counts.len()).map(mass).sum();
+        let local_mass: f64 = mine.iter().map(|&at| mass(at)).sum();
         let eps = self.eps();
         let lr = self.schedule().at(self.state.step + 1);
         // This rank's gradient of its share's mean loss, weighted by its share of the batch's
         // targets: the sum over ranks is the gradient of the whole batch's mean loss.
-        let weight = local_targets / batch_targets.max(1.0);
+        let weight = local_mass / batch_mass.max(1.0);
         let (mut grads, parts) = if mine.is_empty() {
             let zeros = self
                 .store
@@ -211,14 +205,14 @@ impl Trainer<'_> {
             // instead of waiting for the thread busy with another shard.
             let results: Vec<ShardResult> =
                 self.shard_pools.map(&shards, &shard_costs, |s, windows| {
-                    let shard_targets: f64 = windows.iter().map(|&at| mass(at)).sum();
+                    let shard_mass: f64 = windows.iter().map(|&at| mass(at)).sum();
                     // One shard keeps the step's own seed (the numbers of earlier versions).
                     let seed = if single {
                         step_seed
                     } else {
                         mix(step_seed, s as u64)
                     };
-                    let weight = shard_targets / local_targets.max(1.0);
+                    let weight = shard_mass / local_mass.max(1.0);
                     ctx.gradients(windows, drawn, eps, seed, weight)
                 });
             let ShardResult { mut grads, parts } = ShardResult::sum(results);
