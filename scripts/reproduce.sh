@@ -16,7 +16,8 @@
 # (scripts/eth_ucy_k20.toml; on the eth split scripts/eth_ucy_k20_eth.toml, what that split's
 # own data chose: see below), the best-of-6 model `k6-min` (the same recipe with the endpoint
 # term at 1.0 and a ranker that reads the proposed paths, scripts/eth_ucy_k6min.toml; on the eth
-# split scripts/eth_ucy_k6min_eth.toml; at K=6, chosen on validation minADE), the
+# split scripts/eth_ucy_k6min_eth.toml, its own K=20 recipe with the endpoint term at 1.0; at
+# K=6, chosen on validation minADE), the
 # paper's model
 # (scripts/paper.toml) at K=6, and the own-states
 # MLP baseline (scripts/mlp.toml) at K=1, 6, 20; the merge-zone simulator with spatial
@@ -80,9 +81,9 @@ for split in $splits; do
         # The eth split's own rule (docs/results-tried.md, session 26): the folds that chose
         # three of the K=20 recipe's changes validate on biwi_eth_val.txt, frames of this
         # split's test part. Judged on data of this split only, the three were not kept: its
-        # K=20 runs use scripts/eth_ucy_k20_eth.toml. Its best-of-6 model is the others'
-        # (that rule kept the endpoint term at 1.0 in session 27, the other four in 29)
-        # without the ranker's paths (session 33).
+        # K=20 runs use scripts/eth_ucy_k20_eth.toml. Its best-of-6 model is that recipe
+        # with the endpoint term at 1.0 (that rule kept the term in session 27, and dropped
+        # the three changes at K=6 too in session 41), without the ranker's paths (session 33).
         k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
         k6min="$d --config scripts/eth_ucy_k6min_eth.toml --epochs $e_full --k 6 --select min-ade"
     fi

@@ -1,7 +1,7 @@
 //! The run configs under `scripts/`: each one parses and validates, and the eth split's
 //! best-of-20 config is the pedestrian K=20 recipe without exactly the three changes its
 //! header names (`docs/results-tried.md`, session 26), and the best-of-6 config of every split
-//! the recipe with the endpoint term at 1.0 (sessions 27 and 29).
+//! its split's K=20 recipe with the endpoint term at 1.0 (sessions 27, 29 and 41).
 
 use std::path::Path;
 
@@ -65,21 +65,28 @@ fn the_eth_k20_config_drops_exactly_the_three_fold_chosen_changes() {
 }
 
 #[test]
-fn the_best_of_6_configs_are_the_k20_recipe_with_the_endpoint_term_at_one() {
-    let all = load("eth_ucy_k20.toml");
+fn the_best_of_6_configs_are_the_k20_recipes_with_the_endpoint_term_at_one() {
+    // The eth split's: its own K=20 recipe with the term at 1.0 (sessions 27 and 41).
+    let eth_k20 = load("eth_ucy_k20_eth.toml");
     let eth = load("eth_ucy_k6min_eth.toml");
     assert_eq!(
-        (all.train.endpoint_weight, eth.train.endpoint_weight),
+        (eth_k20.train.endpoint_weight, eth.train.endpoint_weight),
         (0.5, 1.0)
     );
     let mut back = eth.clone();
-    back.train.endpoint_weight = all.train.endpoint_weight;
-    assert_eq!(back, all, "anything else differs");
-    // The four other splits' best-of-6 model adds the ranker's paths (session 33), which the
-    // eth split's own data did not keep.
+    back.train.endpoint_weight = eth_k20.train.endpoint_weight;
+    assert_eq!(back, eth_k20, "anything else differs");
+    // The four other splits': the recipe of scripts/eth_ucy_k20.toml with the term at 1.0 and
+    // the ranker reading the paths (session 33), which the eth split's own data did not keep.
+    let all = load("eth_ucy_k20.toml");
     let k6 = load("eth_ucy_k6min.toml");
     assert!(k6.model.ranker_sees_paths && !eth.model.ranker_sees_paths);
+    assert_eq!(
+        (all.train.endpoint_weight, k6.train.endpoint_weight),
+        (0.5, 1.0)
+    );
     let mut back = k6.clone();
     back.model.ranker_sees_paths = false;
-    assert_eq!(back, eth, "anything else differs");
+    back.train.endpoint_weight = all.train.endpoint_weight;
+    assert_eq!(back, all, "anything else differs");
 }
