@@ -11,6 +11,7 @@ use std::path::PathBuf;
 
 use trajdata::baseline::{Baseline, evaluate};
 use trajdata::eth_ucy::{Part, SPLITS, part_files, read_part};
+use trajdata::speeds::LastSpeeds;
 use trajdata::stats::part_stats;
 use trajdata::window::{WindowConfig, windows};
 
@@ -150,6 +151,32 @@ fn constant_velocity_on_zara1_is_the_published_figure() {
     assert!(linear.top1_ade.is_finite() && linear.top1_ade > 0.0);
 }
 
+/// The eth split's test walkers are faster than nearly all of its training walkers, and the
+/// other four splits' are not (`rankformer data stats`; docs/results-tried.md, session 41).
+fn only_the_eth_test_part_is_faster_than_its_training_part() {
+    let Some(root) = eth_ucy_root() else { return };
+    let config = WindowConfig::default();
+    let speeds = |split: &str, part: Part| {
+        let w = windows(&read_part(&root, split, part).unwrap(), &config).unwrap();
+        LastSpeeds::of(&w, config.obs, 0.4)
+    };
+    for split in SPLITS {
+        let p99 = speeds(split, Part::Train).quantile(0.99).unwrap();
+        let test = speeds(split, Part::Test);
+        let share = test.share_above(p99);
+        if split == "eth" {
+            assert_eq!(test.len(), 181);
+            assert!((share - 76.0 / 181.0).abs() < 1e-12, "eth: {share}");
+            assert!((1.6..1.7).contains(&p99), "eth train p99 {p99}");
+        } else {
+            assert!(
+                share < 0.03,
+                "{split}: {share} of the test targets above p99 {p99}"
+            );
+        }
+    }
+}
+
 fn every_zara1_scene_has_finite_states_and_batches() {
     use trajdata::batch::batch;
     use trajdata::scene::{SceneConfig, scene};
@@ -247,7 +274,11 @@ fn the_shipped_hotel_model_scores_what_its_readme_states() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 7] = [
+    let tests: [(&str, fn()); 8] = [
+        (
+            "only_the_eth_test_part_is_faster_than_its_training_part",
+            only_the_eth_test_part_is_faster_than_its_training_part,
+        ),
         (
             "every_training_window_has_a_reversed_partner_on_every_split",
             every_training_window_has_a_reversed_partner_on_every_split,

@@ -4,7 +4,9 @@
 use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 use trajdata::eth_ucy::Part;
+use trajdata::speeds::{LastSpeeds, SpeedSummary};
 use trajdata::stats::part_stats;
+use trajdata::window::windows_of;
 
 use crate::data_args::{PartArg, part};
 use trajdata::spec::DataSpec;
@@ -27,7 +29,8 @@ pub struct DataCommand {
 
 #[derive(Subcommand)]
 enum DataSub {
-    /// Files, rows, agents, frame step and gaps, windows and target agents per part.
+    /// Files, rows, agents, frame step and gaps, windows and target agents per part, and the
+    /// targets' speeds at the last observed frame beside the training part's.
     Stats(StatsArgs),
     /// Write a dataset's parts (the simulator's included) as ETH/UCY-style text files,
     /// `<out>/<part>/<file>`, one `frame<TAB>agent<TAB>x<TAB>y` line per observation, in the
@@ -95,6 +98,11 @@ struct PartRecord {
     part: Part,
     #[serde(flatten)]
     stats: trajdata::stats::PartStats,
+    /// The targets' speeds at the last observed frame (units per second); `None` with no target.
+    last_speed: Option<SpeedSummary>,
+    /// The share of this part's targets faster than the training part's 99th percentile, when
+    /// the training part is reported too and this is another part.
+    above_train_p99: Option<f64>,
 }
 
 fn stats(args: &StatsArgs) -> Result<(), String> {
@@ -103,14 +111,35 @@ fn stats(args: &StatsArgs) -> Result<(), String> {
         Some(p) => vec![part(p)],
         None => args.data.parts(),
     };
+    let dt = args.data.scene_config()?.dt;
     let mut records = Vec::new();
+    let mut speeds = Vec::new();
     for p in parts {
         let recordings = args.data.load(p)?;
+        let windows: Vec<_> = recordings
+            .iter()
+            .flat_map(|r| windows_of(r, &config))
+            .collect();
+        let part_speeds = LastSpeeds::of(&windows, config.obs, dt);
         records.push(PartRecord {
             split: args.data.label(),
             part: p,
             stats: part_stats(&recordings, &config),
+            last_speed: part_speeds.summary(),
+            above_train_p99: None,
         });
+        speeds.push(part_speeds);
+    }
+    let train_p99 = records
+        .iter()
+        .position(|r| r.part == Part::Train)
+        .and_then(|i| speeds[i].quantile(0.99));
+    if let Some(p99) = train_p99 {
+        for (r, s) in records.iter_mut().zip(&speeds) {
+            if r.part != Part::Train && !s.is_empty() {
+                r.above_train_p99 = Some(s.share_above(p99));
+            }
+        }
     }
     match args.format {
         Format::Json => {
@@ -162,6 +191,18 @@ fn stats(args: &StatsArgs) -> Result<(), String> {
                         f.gaps,
                         f.windows,
                         f.targets
+                    );
+                }
+                if let Some(v) = &r.last_speed {
+                    let beside = r.above_train_p99.map_or_else(String::new, |share| {
+                        format!("; {:.1}% above the train part's p99", 100.0 * share)
+                    });
+                    say!(
+                        "  targets' speed at the last observed frame (units/s): median {:.2}, p90 {:.2}, p99 {:.2}, max {:.2}{beside}",
+                        v.median,
+                        v.p90,
+                        v.p99,
+                        v.max
                     );
                 }
             }

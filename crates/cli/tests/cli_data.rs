@@ -61,6 +61,52 @@ fn stats_json_has_windows_and_targets() {
     assert_eq!(v["per_file"][0]["frame_step"], 10);
 }
 
+/// Two agents walking straight along x for 25 frames (step 10, 0.4 s), at `steps[0]` and
+/// `steps[1]` metres a frame.
+fn walk_at(steps: [f64; 2]) -> String {
+    let mut s = String::new();
+    for f in 0..25 {
+        for (a, step) in (1..=2).zip(steps) {
+            s.push_str(&format!(
+                "{}.0\t{a}.0\t{}\t{}\n",
+                f * 10,
+                step * f as f64,
+                a
+            ));
+        }
+    }
+    s
+}
+
+#[test]
+fn stats_give_the_targets_last_speeds_beside_the_training_parts() {
+    // Train and val walk at 1 m/s; in the test part one of the two walks at 2 m/s.
+    let root = toy_root("speeds", &walk_at([0.4, 0.4]));
+    std::fs::write(root.join("toy/test/scene.txt"), walk_at([0.4, 0.8])).unwrap();
+    let (code, out, err) = run(bin()
+        .args(["data", "stats", "--split", "toy", "--format", "json"])
+        .args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let near = |x: &serde_json::Value, want: f64| (x.as_f64().unwrap() - want).abs() < 1e-9;
+    assert_eq!(v[0]["part"], "train");
+    assert!(near(&v[0]["last_speed"]["max"], 1.0), "{out}");
+    assert_eq!(v[0]["last_speed"]["targets"], 12);
+    assert!(v[0]["above_train_p99"].is_null(), "{out}");
+    assert!(near(&v[1]["above_train_p99"], 0.0), "{out}");
+    assert!(near(&v[2]["last_speed"]["max"], 2.0), "{out}");
+    assert!(near(&v[2]["last_speed"]["median"], 1.0), "{out}");
+    assert!(near(&v[2]["above_train_p99"], 0.5), "{out}");
+    let (code, table, err) = run(bin()
+        .args(["data", "stats", "--split", "toy"])
+        .args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        table.contains("max 2.00; 50.0% above the train part's p99"),
+        "{table}"
+    );
+}
+
 #[test]
 fn baselines_are_exact_on_straight_lines() {
     let root = toy_root("eval", &straight_walk());

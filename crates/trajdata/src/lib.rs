@@ -21,7 +21,8 @@
 //! - [`partial`]: training targets whose future is cut short (agents who leave the view).
 //! - [`jitter`]: Gaussian noise on the observed positions before each agent's last one (a
 //!   training augmentation).
-//! - [`stats`]: what `rankformer data stats` prints.
+//! - [`stats`]: what `rankformer data stats` prints; [`speeds`]: the targets' speeds at the
+//!   last observed frame, beside the training part's.
 //!
 //! - [`cache`]: windows cached on disk, keyed by input bytes and settings.
 //! - [`spec`]: a dataset and its cut as one value ([`spec::DataSpec`], the binary's data
@@ -41,6 +42,7 @@ pub mod reversal;
 pub mod scene;
 pub mod simulator;
 pub mod spec;
+pub mod speeds;
 pub mod stats;
 mod track;
 pub mod ute;
