@@ -105,6 +105,18 @@ fn stats_give_the_targets_last_speeds_beside_the_training_parts() {
         table.contains("max 2.00; 50.0% above the train part's p99"),
         "{table}"
     );
+    // One observed frame has no last step: no speed figure, and no crash.
+    let (code, out, err) = run(bin()
+        .args([
+            "data", "stats", "--split", "toy", "--obs", "1", "--format", "json",
+        ])
+        .args(data(&root)));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(
+        v[2]["last_speed"].is_null() && v[2]["above_train_p99"].is_null(),
+        "{out}"
+    );
 }
 
 #[test]

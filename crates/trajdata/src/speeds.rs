@@ -37,14 +37,17 @@ impl LastSpeeds {
     /// The speeds of every target of `windows` at observed frame `obs − 1`, from its
     /// positions at frames `obs − 2` and `obs − 1` taken `dt` seconds apart. A target missing
     /// from either frame (none under the ETH/UCY protocols, where targets are seen in every
-    /// frame) is left out.
+    /// frame) is left out; with fewer than two observed frames (`--obs 1`) no target has a
+    /// last step, and the result is empty.
     ///
     /// # Panics
-    /// If `obs < 2` or `dt` is not a positive finite number (programmer errors: every reader's
-    /// configuration has both).
+    /// If `dt` is not a positive finite number (a programmer error: every reader's
+    /// configuration refuses such an interval).
     #[track_caller]
     pub fn of(windows: &[Window], obs: usize, dt: f64) -> Self {
-        assert!(obs >= 2, "LastSpeeds::of: {obs} observed frames (needs 2)");
+        if obs < 2 {
+            return Self::default();
+        }
         assert!(
             dt.is_finite() && dt > 0.0,
             "LastSpeeds::of: frame interval {dt} s"
@@ -186,8 +189,13 @@ mod tests {
     }
 
     #[test]
-    #[should_panic(expected = "LastSpeeds::of: 1 observed frames")]
-    fn one_observed_frame_is_a_programmer_error() {
-        let _ = LastSpeeds::of(&[], 1, 0.4);
+    fn one_observed_frame_has_no_last_step() {
+        assert!(LastSpeeds::of(&[walkers(&[0.4], 1)], 1, 0.4).is_empty());
+    }
+
+    #[test]
+    #[should_panic(expected = "LastSpeeds::of: frame interval 0 s")]
+    fn a_zero_interval_is_a_programmer_error() {
+        let _ = LastSpeeds::of(&[], 8, 0.0);
     }
 }
