@@ -2,9 +2,9 @@
 //! of their last two observed positions, the speed a constant-velocity prediction carries on.
 //! `rankformer data stats` prints its quantiles per part and, beside the training part, the
 //! share of each other part's targets faster than nearly all training targets: a model has
-//! seen few walkers like those (on the eth split a quarter of the test windows are faster
-//! than 2 m/s, a speed the training sites hold seven times in 35 729 windows;
-//! `docs/results-tried.md`, session 41).
+//! seen few walkers like those (a quarter of the eth site's 20-frame tracks are faster than
+//! 2 m/s at the last observed step, a speed the other sites' tracks reach seven times in
+//! 35 729; `docs/results-tried.md`, session 41).
 //!
 //! Reads observed frames only: no future position enters a figure.
 
