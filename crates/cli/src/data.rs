@@ -5,7 +5,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 use trajdata::eth_ucy::Part;
 use trajdata::speeds::{LastSpeeds, SpeedSummary};
-use trajdata::stats::part_stats;
+use trajdata::stats::part_stats_of_windows;
 use trajdata::window::windows_of;
 
 use crate::data_args::{PartArg, part};
@@ -116,15 +116,12 @@ fn stats(args: &StatsArgs) -> Result<(), String> {
     let mut speeds = Vec::new();
     for p in parts {
         let recordings = args.data.load(p)?;
-        let windows: Vec<_> = recordings
-            .iter()
-            .flat_map(|r| windows_of(r, &config))
-            .collect();
-        let part_speeds = LastSpeeds::of(&windows, config.obs, dt);
+        let windows: Vec<Vec<_>> = recordings.iter().map(|r| windows_of(r, &config)).collect();
+        let part_speeds = LastSpeeds::of(windows.iter().flatten(), config.obs, dt);
         records.push(PartRecord {
             split: args.data.label(),
             part: p,
-            stats: part_stats(&recordings, &config),
+            stats: part_stats_of_windows(&recordings, &windows, &config),
             last_speed: part_speeds.summary(),
             above_train_p99: None,
         });

@@ -19,14 +19,20 @@ fn toy_root(tag: &str, text: &str) -> PathBuf {
 
 /// Two agents walking straight lines for 25 frames (step 10): 6 windows of 2 targets.
 fn straight_walk() -> String {
+    walk_at([0.4, 0.4])
+}
+
+/// Two agents walking straight along x for 25 frames (step 10, 0.4 s), at `steps[0]` and
+/// `steps[1]` metres a frame, agent `a` at `y = a`.
+fn walk_at(steps: [f64; 2]) -> String {
     let mut s = String::new();
     for f in 0..25 {
-        for a in 1..=2 {
+        for (a, step) in (1..=2).zip(steps) {
             s.push_str(&format!(
                 "{}.0\t{a}.0\t{}\t{}\n",
                 f * 10,
-                0.4 * f as f64,
-                a as f64
+                step * f as f64,
+                a
             ));
         }
     }
@@ -46,36 +52,24 @@ fn data(root: &Path) -> [String; 2] {
     ["--data".into(), root.display().to_string()]
 }
 
+/// `rankformer data stats --split toy --format json <extra>` on `root`, which must succeed:
+/// the parsed record (one part) or list of records, and the raw text for messages.
+fn stats_json(root: &Path, extra: &[&str]) -> (serde_json::Value, String) {
+    let (code, out, err) = run(bin()
+        .args(["data", "stats", "--split", "toy", "--format", "json"])
+        .args(extra)
+        .args(data(root)));
+    assert_eq!(code, 0, "{err}");
+    (serde_json::from_str(&out).unwrap(), out)
+}
+
 #[test]
 fn stats_json_has_windows_and_targets() {
     let root = toy_root("stats", &straight_walk());
-    let (code, out, err) = run(bin()
-        .args([
-            "data", "stats", "--split", "toy", "--part", "test", "--format", "json",
-        ])
-        .args(data(&root)));
-    assert_eq!(code, 0, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let (v, _) = stats_json(&root, &["--part", "test"]);
     assert_eq!(v["windows"], 6);
     assert_eq!(v["targets"], 12);
     assert_eq!(v["per_file"][0]["frame_step"], 10);
-}
-
-/// Two agents walking straight along x for 25 frames (step 10, 0.4 s), at `steps[0]` and
-/// `steps[1]` metres a frame.
-fn walk_at(steps: [f64; 2]) -> String {
-    let mut s = String::new();
-    for f in 0..25 {
-        for (a, step) in (1..=2).zip(steps) {
-            s.push_str(&format!(
-                "{}.0\t{a}.0\t{}\t{}\n",
-                f * 10,
-                step * f as f64,
-                a
-            ));
-        }
-    }
-    s
 }
 
 #[test]
@@ -83,11 +77,7 @@ fn stats_give_the_targets_last_speeds_beside_the_training_parts() {
     // Train and val walk at 1 m/s; in the test part one of the two walks at 2 m/s.
     let root = toy_root("speeds", &walk_at([0.4, 0.4]));
     std::fs::write(root.join("toy/test/scene.txt"), walk_at([0.4, 0.8])).unwrap();
-    let (code, out, err) = run(bin()
-        .args(["data", "stats", "--split", "toy", "--format", "json"])
-        .args(data(&root)));
-    assert_eq!(code, 0, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let (v, out) = stats_json(&root, &[]);
     let near = |x: &serde_json::Value, want: f64| (x.as_f64().unwrap() - want).abs() < 1e-9;
     assert_eq!(v[0]["part"], "train");
     assert!(near(&v[0]["last_speed"]["max"], 1.0), "{out}");
@@ -106,13 +96,7 @@ fn stats_give_the_targets_last_speeds_beside_the_training_parts() {
         "{table}"
     );
     // One observed frame has no last step: no speed figure, and no crash.
-    let (code, out, err) = run(bin()
-        .args([
-            "data", "stats", "--split", "toy", "--obs", "1", "--format", "json",
-        ])
-        .args(data(&root)));
-    assert_eq!(code, 0, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let (v, out) = stats_json(&root, &["--obs", "1"]);
     assert!(
         v[2]["last_speed"].is_null() && v[2]["above_train_p99"].is_null(),
         "{out}"

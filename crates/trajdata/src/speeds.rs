@@ -44,7 +44,7 @@ impl LastSpeeds {
     /// If `dt` is not a positive finite number (a programmer error: every reader's
     /// configuration refuses such an interval).
     #[track_caller]
-    pub fn of(windows: &[Window], obs: usize, dt: f64) -> Self {
+    pub fn of<'a>(windows: impl IntoIterator<Item = &'a Window>, obs: usize, dt: f64) -> Self {
         if obs < 2 {
             return Self::default();
         }
@@ -53,7 +53,7 @@ impl LastSpeeds {
             "LastSpeeds::of: frame interval {dt} s"
         );
         let mut sorted: Vec<f64> = windows
-            .iter()
+            .into_iter()
             .flat_map(|w| w.targets())
             .filter_map(|a| {
                 let (p, q) = (

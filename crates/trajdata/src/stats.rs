@@ -3,7 +3,7 @@
 use serde::Serialize;
 
 use crate::track::Recording;
-use crate::window::{WindowConfig, windows_of};
+use crate::window::{Window, WindowConfig, windows_of};
 
 /// Statistics of one file.
 #[derive(Clone, Debug, Serialize)]
@@ -51,20 +51,40 @@ pub struct PartStats {
 
 /// Computes the statistics of a part.
 pub fn part_stats(recordings: &[Recording], config: &WindowConfig) -> PartStats {
+    let windows: Vec<Vec<Window>> = recordings.iter().map(|r| windows_of(r, config)).collect();
+    part_stats_of_windows(recordings, &windows, config)
+}
+
+/// The statistics of a part whose windows are already cut: `windows[i]` are
+/// `recordings[i]`'s, by [`windows_of`] under `config`.
+///
+/// # Panics
+/// If the two slices differ in length (a programmer error).
+#[track_caller]
+pub fn part_stats_of_windows(
+    recordings: &[Recording],
+    windows: &[Vec<Window>],
+    config: &WindowConfig,
+) -> PartStats {
+    assert_eq!(
+        recordings.len(),
+        windows.len(),
+        "part_stats_of_windows: {} recordings, {} window lists",
+        recordings.len(),
+        windows.len()
+    );
     let per_file: Vec<FileStats> = recordings
         .iter()
-        .map(|r| {
-            let w = windows_of(r, config);
-            FileStats {
-                file: r.name(),
-                rows: r.rows.len(),
-                agents: r.agents().len(),
-                frames: r.frames().len(),
-                frame_step: r.frame_step(),
-                gaps: r.gaps().len(),
-                windows: w.len(),
-                targets: w.iter().map(|w| w.targets().count()).sum(),
-            }
+        .zip(windows)
+        .map(|(r, w)| FileStats {
+            file: r.name(),
+            rows: r.rows.len(),
+            agents: r.agents().len(),
+            frames: r.frames().len(),
+            frame_step: r.frame_step(),
+            gaps: r.gaps().len(),
+            windows: w.len(),
+            targets: w.iter().map(|w| w.targets().count()).sum(),
         })
         .collect();
     PartStats {
