@@ -37,6 +37,9 @@ jobs=2
 only=""
 # Epochs per variant (ETH/UCY); the simulator and vtp_tl have their own below.
 e_full=${E_FULL:-8}
+# The eth split's K=20 run: twelve epochs, which its own rule kept (docs/results-tried.md,
+# session 43: −0.85% over two seeds); the other splits' folds dropped them (seed 1 +2.3% / +4.1%).
+e_k20_eth=${E_K20_ETH:-12}
 e_paper=${E_PAPER:-4}
 e_mlp=${E_MLP:-20}
 e_sim=${E_SIM:-60}
@@ -84,7 +87,8 @@ for split in $splits; do
         # K=20 runs use scripts/eth_ucy_k20_eth.toml. Its best-of-6 model is that recipe
         # with the endpoint term at 1.0 (that rule kept the term in session 27, and dropped
         # the three changes at K=6 too in session 41), without the ranker's paths (session 33).
-        k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_full --k 20 --select min-ade"
+        # The same rule kept twelve epochs for its K=20 run (session 43).
+        k20="$d --config scripts/eth_ucy_k20_eth.toml --epochs $e_k20_eth --k 20 --select min-ade"
         k6min="$d --config scripts/eth_ucy_k6min_eth.toml --epochs $e_full --k 6 --select min-ade"
     fi
     echo "$split/k20 $k20" >> "$list"
