@@ -116,7 +116,7 @@ EOF
     for name in $names; do
         case $name in
             sim) what="the built-in merge-zone simulator (vehicles, 30 simulated minutes; \`scripts/vehicles.toml\`, K=5, 60 epochs)" ;;
-            eth-k20) what="ETH/UCY without eth (\`scripts/eth_ucy_k20_eth.toml\`, K=20, 8 epochs)" ;;
+            eth-k20) what="ETH/UCY without eth (\`scripts/eth_ucy_k20_eth.toml\`, K=20, 12 epochs)" ;;
             *-k20) what="ETH/UCY without ${name%-k20} (\`scripts/eth_ucy_k20.toml\`, K=20, 8 epochs)" ;;
             eth-k6-min) what="ETH/UCY without eth (\`scripts/eth_ucy_k6min_eth.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0)" ;;
             *-k6-min) what="ETH/UCY without ${name%-k6-min} (\`scripts/eth_ucy_k6min.toml\`, K=6, 8 epochs: the K=20 recipe with the endpoint term at 1.0 and a ranker that reads the proposed paths)" ;;
@@ -133,8 +133,8 @@ split's one K=20 run, its epoch selected on validation minADE₂₀: the best-of
 figure ETH/UCY papers usually report; \`<split>-k6-min\` is the same recipe at K=6 with the
 endpoint term weighted 1.0 instead of 0.5, its epoch selected on validation minADE₆: the
 best-of-6 model (for one prediction, \`<split>\` is the better model). \`eth-k20\` is what the
-eth split's own data chose (\`docs/results-tried.md\`, session 26): it leaves out three of the
-recipe's changes. Protocol: \`sgan\`
+eth split's own data chose (\`docs/results-tried.md\`, sessions 26 and 43): it leaves out three
+of the recipe's changes and trains twelve epochs. Protocol: \`sgan\`
 (Social-GAN's leave-one-out windows: 8 observed + 12 predicted frames at 0.4 s, targets in all
 20 frames, windows with ≥ 2 targets), metres, per-agent minimum; the simulator's test part is
 its own seed + 2 (\`docs/results.md\`). The weights are stored in half precision (IEEE f16,
